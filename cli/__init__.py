@@ -1,0 +1,1 @@
+"""The ``nmrf`` command line: thin typer commands over the library."""

@@ -1,0 +1,66 @@
+"""Option parsing and output helpers shared by the commands."""
+
+from __future__ import annotations
+
+import math
+import os
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from nmrf.errors import InputError
+from nmrf.sets import Interval
+
+
+def parse_range(text: str, option: str) -> Interval:
+    """``LO:HI`` (or a single value X meaning X:X) → Interval, with a message naming the option."""
+    parts = text.split(":")
+    if len(parts) not in (1, 2) or any(p.strip() == "" for p in parts):
+        raise InputError(f"{option}: expected LO:HI, got {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"{option}: expected two numbers LO:HI, got {text!r}") from None
+    if any(not math.isfinite(v) for v in values):
+        raise InputError(f"{option}: bounds must be finite numbers, got {text!r}")
+    lo, hi = values[0], values[-1]
+    if lo > hi:
+        raise InputError(f"{option}: LO {lo:g} is greater than HI {hi:g}")
+    return Interval(lo, hi)
+
+
+def positive_seconds(value: float | None, option: str) -> float | None:
+    if value is None:
+        return None
+    if not math.isfinite(value) or value <= 0.0:
+        raise InputError(f"{option}: must be a positive number of seconds, got {value:g}")
+    return value
+
+
+def check_writable(path: Path, option: str) -> None:
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"{option}: directory {str(parent)!r} does not exist")
+    if path.is_dir():
+        raise InputError(f"{option}: {str(path)!r} is a directory")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"{option}: cannot write to {str(parent)!r}")
+
+
+@contextmanager
+def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
+    """Yield temporary paths; rename them into place only if the block succeeds.
+
+    Output that exists is therefore complete: a failure leaves nothing that looks finished.
+    """
+    tmps = [None if p is None else p.with_name(f".{p.name}.part") for p in paths]
+    try:
+        yield tmps
+    except BaseException:
+        for t in tmps:
+            if t is not None and t.exists():
+                t.unlink()
+        raise
+    for t, p in zip(tmps, paths):
+        if t is not None:
+            t.replace(p)

@@ -1,0 +1,95 @@
+"""``nmrf reach``: the reachable force set of one collision model for one initial set."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from nmrf.cli.options import atomic_outputs, check_writable, parse_range, positive_seconds
+from nmrf.errors import InputError
+from nmrf.models import modelfile
+from nmrf.models.collision import KINDS
+from nmrf.reach import ReachProblem, solve, steps_for
+
+
+def reach(
+    model: str = typer.Argument(..., metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper)."),
+    collision: str = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
+    robot_speed: str = typer.Option(..., "--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5."),
+    hand_speed: str = typer.Option("0:0", "--hand-speed", metavar="LO:HI", help="Hand velocity at contact [m/s] (unconstrained only)."),
+    input_: str = typer.Option(..., "--input", metavar="LO:HI", help="Input u of eq. 9 [m/s^2], any signal within LO:HI, e.g. --input=-1:1."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Prediction horizon [s]; default: the model's horizon_s."),
+    dt: float = typer.Option(0.001, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="FILE.csv", help="Write t_start,t_end,f_lo,f_hi [s,s,N,N], one row per interval."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Write a plot of the force band over time."),
+) -> None:
+    """Bounds on the contact force [N] over every time interval of the horizon.
+
+    The bounds enclose the force for every initial state in the given velocity ranges
+    (positions 0), every input signal within --input and every disturbance in the
+    model's W and V, at every instant — not only at the grid points.
+    """
+    if collision not in KINDS:
+        raise InputError(f"--collision: unknown collision kind {collision!r} (expected {' or '.join(KINDS)})")
+    vr = parse_range(robot_speed, "--robot-speed")
+    vh = parse_range(hand_speed, "--hand-speed")
+    u = parse_range(input_, "--input")
+    horizon = positive_seconds(horizon, "--horizon")
+    dt = positive_seconds(dt, "--dt")
+    mf = modelfile.load(model)
+    m = mf.section(collision)
+    if collision == "constrained" and (vh.lo != 0.0 or vh.hi != 0.0):
+        raise InputError("--hand-speed: the constrained model has no hand velocity (the hand rests on a table)")
+    horizon = horizon if horizon is not None else m.horizon_s
+    try:
+        steps_for(horizon, dt)
+    except InputError as exc:
+        raise InputError(f"--horizon/--dt: {exc}") from None
+    for path, opt in ((out, "--out"), (plot, "--plot")):
+        if path is not None:
+            check_writable(path, opt)
+
+    problem = ReachProblem(m.system(), m.initial_set(vr, vh if collision == "unconstrained" else None),
+                           u, m.W, m.V, horizon, dt)
+    bounds = solve(problem)
+    f_qs = bounds.f_qs if collision == "constrained" else math.nan
+
+    with atomic_outputs(out, plot) as (tmp_csv, tmp_png):
+        if tmp_csv is not None:
+            _write_csv(tmp_csv, bounds)
+        if tmp_png is not None:
+            from nmrf.plotting import plot_reach
+            title = (f"{collision} collision, model '{model}': robot {vr.lo:g}..{vr.hi:g} m/s"
+                     + (f", hand {vh.lo:g}..{vh.hi:g} m/s" if collision == "unconstrained" else "")
+                     + f", u in [{u.lo:g}, {u.hi:g}] m/s²")
+            plot_reach(bounds, tmp_png, title)
+
+    _print_summary(bounds, collision, out, plot)
+    print(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")
+
+
+def _write_csv(path: Path, bounds) -> None:
+    data = np.column_stack([bounds.t_start, bounds.t_end, bounds.lo, bounds.hi])
+    header = "t_start,t_end,f_lo,f_hi"
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
+
+
+def _print_summary(bounds, collision: str, out, plot) -> None:
+    console = Console(stderr=False, highlight=False)
+    n = bounds.lo.size
+    rows = sorted(set(np.linspace(0, n - 1, min(n, 12)).round().astype(int).tolist()))
+    table = Table(title=f"reachable force, {collision} model ({n} intervals of {bounds.dt * 1e3:g} ms"
+                  + (f"; all rows in {out}" if out else "") + ")")
+    for col in ("t_start [s]", "t_end [s]", "f_lo [N]", "f_hi [N]"):
+        table.add_column(col, justify="right")
+    for k in rows:
+        table.add_row(f"{bounds.t_start[k]:.4f}", f"{bounds.t_end[k]:.4f}", f"{bounds.lo[k]:.2f}", f"{bounds.hi[k]:.2f}")
+    console.print(table)
+    if plot:
+        console.print(f"plot written to {plot}")

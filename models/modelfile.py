@@ -1,0 +1,167 @@
+"""The ``nmrf-model/1`` JSON file that every command exchanges.
+
+Layout (SI units; either model section may be absent; unknown keys survive a round trip)::
+
+    {"format": "nmrf-model/1",
+     "robot": {"m_r": kg, "d_r": N·s/m, "k_r": N/m},
+     "unconstrained": {"m_h": kg, "d_h": N·s/m, "k_h": N/m,
+                       "W": {"lo": [4 values], "hi": [4 values]},   # on dz/dt: m/s, m/s², m/s, m/s²
+                       "V": {"lo": N, "hi": N}, "horizon_s": s},
+     "constrained":   {"d_h": ..., "k_h": ..., "W": {"lo": [2], "hi": [2]}, "V": {...}, "horizon_s": s},
+     "fit": {...}}
+
+The built-in model ``paper`` is Table I of Liu & Althoff. Table I lists one number per
+state for W; it is read as a constant disturbance (W.lo = W.hi), the shape an optimal
+identification produces (a point W and a wide V). The box hull [-|w|, |w|] would be the
+other reading; under it the constrained model's quasi-static bound exceeds the paper's
+140 N limit even for a robot at standstill, so it cannot be what the authors verified with.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from nmrf.errors import InputError
+from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
+from nmrf.sets import Box, Interval
+
+FORMAT = "nmrf-model/1"
+BUILTIN = {"paper": "paper.json"}
+
+
+@dataclass
+class ModelFile:
+    robot: RobotImpedance
+    unconstrained: UnconstrainedCollision | None = None
+    constrained: ConstrainedCollision | None = None
+    fit: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)   # the raw document, for keys nmrf does not know
+    source: str = "<memory>"
+
+    def section(self, kind: str):
+        model = {"unconstrained": self.unconstrained, "constrained": self.constrained}.get(kind)
+        if kind not in ("unconstrained", "constrained"):
+            raise InputError(f"unknown collision kind {kind!r} (expected unconstrained or constrained)")
+        if model is None:
+            raise InputError(f"{self.source}: the model has no {kind!r} section")
+        return model
+
+    def to_dict(self) -> dict:
+        doc = copy.deepcopy(self.extra)
+        doc["format"] = FORMAT
+        robot = doc.get("robot") if isinstance(doc.get("robot"), dict) else {}
+        robot.update({"m_r": self.robot.m_r, "d_r": self.robot.d_r, "k_r": self.robot.k_r})
+        doc["robot"] = robot
+        for kind, model in (("unconstrained", self.unconstrained), ("constrained", self.constrained)):
+            if model is None:
+                doc.pop(kind, None)
+                continue
+            sec = doc.get(kind) if isinstance(doc.get(kind), dict) else {}
+            if kind == "unconstrained":
+                sec["m_h"] = model.m_h
+            sec.update({"d_h": model.d_h, "k_h": model.k_h,
+                        "W": {**(sec.get("W") or {}), "lo": model.W.lo.tolist(), "hi": model.W.hi.tolist()},
+                        "V": {**(sec.get("V") or {}), "lo": model.V.lo, "hi": model.V.hi},
+                        "horizon_s": model.horizon_s})
+            doc[kind] = sec
+        doc["fit"] = self.fit
+        return doc
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically: a half-written model file must never look complete."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_text(self.dumps())
+        tmp.replace(path)
+
+
+def _get(d: dict, key: str, where: str):
+    if not isinstance(d, dict) or key not in d:
+        raise InputError(f"{where}: missing key {key!r}")
+    return d[key]
+
+
+def _num(d: dict, key: str, where: str) -> float:
+    value = _get(d, key, where)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: {key!r} must be a number, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise InputError(f"{where}: {key!r} must be finite, got {value!r}")
+    return float(value)
+
+
+def _vector(d: dict, key: str, n: int, where: str) -> list[float]:
+    value = _get(d, key, where)
+    if not isinstance(value, list) or len(value) != n:
+        raise InputError(f"{where}: {key!r} must be a list of {n} numbers")
+    return [_num({"x": x}, "x", f"{where}.{key}") for x in value]
+
+
+def _sets(sec: dict, n: int, where: str) -> tuple[Box, Interval]:
+    W = _get(sec, "W", where)
+    V = _get(sec, "V", where)
+    box = Box(_vector(W, "lo", n, f"{where}.W"), _vector(W, "hi", n, f"{where}.W"), what=f"{where}.W")
+    interval = Interval(_num(V, "lo", f"{where}.V"), _num(V, "hi", f"{where}.V"), what=f"{where}.V")
+    return box, interval
+
+
+def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
+    if not isinstance(doc, dict):
+        raise InputError(f"{source}: expected a JSON object")
+    fmt = doc.get("format")
+    if fmt != FORMAT:
+        raise InputError(f"{source}: 'format' must be {FORMAT!r}, got {fmt!r}")
+    try:
+        r = _get(doc, "robot", source)
+        robot = RobotImpedance(_num(r, "m_r", f"{source}: robot"), _num(r, "d_r", f"{source}: robot"),
+                               _num(r, "k_r", f"{source}: robot"))
+        unc = con = None
+        if doc.get("unconstrained") is not None:
+            where = f"{source}: unconstrained"
+            s = doc["unconstrained"]
+            W, V = _sets(s, 4, where)
+            unc = UnconstrainedCollision(robot, _num(s, "m_h", where), _num(s, "d_h", where),
+                                         _num(s, "k_h", where), W, V,
+                                         _num(s, "horizon_s", where) if "horizon_s" in s else 0.06)
+        if doc.get("constrained") is not None:
+            where = f"{source}: constrained"
+            s = doc["constrained"]
+            W, V = _sets(s, 2, where)
+            con = ConstrainedCollision(robot, _num(s, "d_h", where), _num(s, "k_h", where), W, V,
+                                       _num(s, "horizon_s", where) if "horizon_s" in s else 0.5)
+    except InputError as exc:
+        msg = str(exc)
+        raise InputError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+    if unc is None and con is None:
+        raise InputError(f"{source}: neither an 'unconstrained' nor a 'constrained' section")
+    fit = doc.get("fit") if isinstance(doc.get("fit"), dict) else {}
+    return ModelFile(robot, unc, con, fit, copy.deepcopy(doc), source)
+
+
+def load(name_or_path: str | Path) -> ModelFile:
+    """A model by built-in name (``paper``) or from a JSON file."""
+    name = str(name_or_path)
+    if name in BUILTIN:
+        text = resources.files("nmrf.models").joinpath("data", BUILTIN[name]).read_text()
+        return from_dict(json.loads(text), source=name)
+    path = Path(name)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such model file (or built-in model; known: {', '.join(BUILTIN)})") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise InputError(f"{name}: cannot read model file ({exc.__class__.__name__})") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{name}: malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    return from_dict(doc, source=name)

@@ -1,0 +1,1 @@
+"""Data stages of the pipeline (simulate, ingest, identify, conform-check) live here."""
