@@ -17,6 +17,7 @@ except ImportError:  # pragma: no cover
 
 from nmrf import __version__
 from nmrf.cli.reach import reach
+from nmrf.cli.simulate import simulate
 from nmrf.errors import InputError
 
 app = typer.Typer(
@@ -44,6 +45,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
 
 
 app.command("reach")(reach)
+app.command("simulate")(simulate)
 
 
 def _fail(message: str) -> None:

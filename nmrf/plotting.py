@@ -41,3 +41,37 @@ def plot_reach(bounds: ForceBounds, path: Path, title: str, limits: dict | None 
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)
+
+
+def plot_simulated_cases(session, path: Path, n: int = 6) -> None:
+    """True contact force and what the F/T sensor logged, for the first n collisions."""
+    wrench = next(s for s in session.streams if s.topic.endswith("wrench"))
+    cases = [(c, t0, tr) for c, t0, tr in zip(session.cases, session.case_start_ns, session.truth["cases"])
+             if "onset_ns" in tr][:n]
+    cols = 3
+    rows = (len(cases) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), dpi=110, squeeze=False)
+    window = 0.12 if session.kind == "unconstrained" else 1.0
+    for ax, (case, t0, tr) in zip(axes.flat, cases):
+        on = tr["onset_ns"]
+        t_true = (t0 + np.round(case.t * 1e9).astype(np.int64) - on) * 1e-9
+        sel = (t_true >= -0.02) & (t_true <= window)
+        ax.plot(t_true[sel] * 1e3, np.linalg.norm(case.fext[sel], axis=1), color="tab:blue", lw=1.2,
+                label="true contact force")
+        tw = (wrench.stamp_ns - on) * 1e-9
+        ws = (tw >= -0.02) & (tw <= window)
+        bias = wrench.values[(tw > -0.25) & (tw < -0.05), :3].mean(axis=0)   # contact-free, same pose
+        ax.plot(tw[ws] * 1e3, np.linalg.norm(wrench.values[ws, :3] - bias, axis=1), color="black", lw=0.8,
+                label="logged |F| (bias removed)")
+        ax.set_title(f"case {tr['case_index']}: v_r0 = {tr['v_r0']:.2f} m/s"
+                     + (f", v_h0 = {tr['v_h0']:.2f} m/s" if tr.get("v_h0") is not None else ""), fontsize=9)
+        ax.set_xlabel("time since onset [ms]")
+        ax.set_ylabel("force [N]")
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(cases):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"simulated {session.kind} collisions (seed {session.seed})", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    plt.close(fig)

@@ -1,0 +1,60 @@
+"""``nmrf simulate``: synthetic collision recordings with ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.errors import InputError
+
+KINDS = ("unconstrained", "constrained")
+
+
+def simulate(
+    kind: str = typer.Option(..., "--kind", metavar="KIND", help="Experiment series: 'unconstrained' (free hand hit by, or hitting, the impactor) or 'constrained' (hand clamped on a table)."),
+    cases: int = typer.Option(..., "--cases", metavar="N", help="Number of collisions in the recording (>= 1)."),
+    seed: int = typer.Option(0, "--seed", metavar="S", help="Random seed; the same seed gives the same bytes."),
+    out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
+    truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]."),
+) -> None:
+    """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
+
+    Topics: /ft_sensor/wrench (1 kHz), /vicon/hand/hand and /vicon/impactor/impactor
+    (200 Hz), /impedance_controller/desired_pose (500 Hz), plus the metadata record
+    nmrf.experiment (kind, m_r, d_r, k_r).
+    """
+    from nmrf.pipeline.mcaplog import write_streams
+    from nmrf.pipeline.simulate import simulate_session
+
+    if kind not in KINDS:
+        raise InputError(f"--kind: unknown kind {kind!r} (expected {' or '.join(KINDS)})")
+    if cases < 1:
+        raise InputError(f"--cases: need at least 1 collision, got {cases}")
+    if cases > 10000:
+        raise InputError(f"--cases: {cases} is more than this simulator is meant for (at most 10000)")
+    check_writable(out, "--out")
+    for path, opt in ((truth, "--truth"), (plot, "--plot")):
+        if path is not None:
+            check_writable(path, opt)
+
+    with Progress(TextColumn("simulating {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task(f"{kind} collisions", total=cases)
+        session = simulate_session(kind, cases, seed, progress=lambda i: bar.update(task, completed=i))
+    with atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
+        write_streams(tmp_mcap, session.streams, session.metadata)
+        if tmp_truth is not None:
+            tmp_truth.write_text(json.dumps(session.truth, indent=1) + "\n")
+        if tmp_plot is not None:
+            from nmrf.plotting import plot_simulated_cases
+            plot_simulated_cases(session, tmp_plot)
+    peaks = [c["peak_force_N"] for c in session.truth["cases"] if "peak_force_N" in c]
+    n_msgs = sum(s.stamp_ns.size for s in session.streams)
+    print(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
+          f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))

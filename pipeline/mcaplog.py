@@ -1,0 +1,70 @@
+"""Writing recordings as ROS 2 MCAP files, the way ``ros2 bag record -s mcap`` lays them out.
+
+Messages are written in log-time order across topics (the order a recorder receives
+them), so header stamps within a topic may be out of order in the file, as in real logs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import contextlib
+
+import mcap.writer
+import numpy as np
+import zstandard
+from mcap.writer import CompressionType, Writer
+
+from nmrf import __version__
+from nmrf.pipeline.ros2msg import SCHEMAS, FixedLayout
+
+LIBRARY = f"nmrf {__version__}"
+EXPERIMENT_METADATA = "nmrf.experiment"
+
+
+class _Zstd19:
+    """Stand-in for the zstandard module inside mcap.writer, which always compresses at level 3.
+
+    Level 19 makes the sample logs about 10 % smaller at no cost to readers."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=19).compress(data)
+
+
+@contextlib.contextmanager
+def _strong_compression():
+    saved = mcap.writer.zstandard
+    mcap.writer.zstandard = _Zstd19
+    try:
+        yield
+    finally:
+        mcap.writer.zstandard = saved
+
+
+def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: str = EXPERIMENT_METADATA) -> None:
+    """Write streams (objects with topic, datatype, frame_id, child_frame_id, stamp_ns, values,
+    log_ns) to ``path``. Deterministic: the same streams give the same bytes."""
+    blobs, logs, chans, seqs = [], [], [], []
+    with open(path, "wb") as fh, _strong_compression():
+        w = Writer(fh, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library=LIBRARY)
+        schema_ids: dict[str, int] = {}
+        for s in streams:
+            if s.datatype not in schema_ids:
+                schema_ids[s.datatype] = w.register_schema(s.datatype, "ros2msg", SCHEMAS[s.datatype].encode())
+            ch = w.register_channel(s.topic, "cdr", schema_ids[s.datatype],
+                                    metadata={"offered_qos_profiles": ""})
+            lay = FixedLayout.build(s.datatype, s.frame_id, s.child_frame_id)
+            blobs.extend(lay.encode(s.stamp_ns, s.values))
+            logs.append(np.asarray(s.log_ns, dtype=np.int64))
+            chans.append(np.full(s.stamp_ns.size, ch, dtype=np.int64))
+            seqs.append(np.arange(s.stamp_ns.size, dtype=np.int64))
+        log = np.concatenate(logs)
+        chan = np.concatenate(chans)
+        seq = np.concatenate(seqs)
+        order = np.lexsort((seq, chan, log))
+        for i in order.tolist():
+            w.add_message(int(chan[i]), int(log[i]), blobs[i], int(log[i]), int(seq[i]))
+        w.add_metadata(metadata_name, {k: str(v) for k, v in metadata.items()})
+        w.finish()

@@ -1,0 +1,659 @@
+"""Simulator of the paper's two collision-experiment series (Sec. V-A), richer than the models.
+
+Each session is one recording: a contact-free stretch, then collisions separated by
+contact-free stretches of 1–1.8 s, logged as a lab would with ``ros2 bag record -s mcap``.
+Parameter ranges and their sources are in ``datasets/README.md``; the physics:
+
+* 3-D point dynamics of the impactor (a sphere of radius 20 mm at the end effector) and,
+  in the unconstrained series, of the hand (a sphere of radius 35–50 mm).
+* Tissue contact by Hunt–Crossley plus viscous damping faded in over the first 0.5 mm,
+  ``F = k δ^p (1 + c δ') + b min(1, δ/0.5 mm) δ'``, clipped at zero: force only in
+  compression, so the hand can separate and hit again (bounces). Per-case k, p, c, b.
+  Constrained: the tissue layer lies on a rigid table and stiffens as it is squeezed
+  towards the bone (an extra quadratic term past 30 % of its thickness).
+* The end effector is an arm of apparent mass M_a (≠ m_r) under Cartesian impedance
+  control with the paper's target m_r = 5 kg, d_r = 50 N·s/m, k_r = 150 N/m, running at
+  1 kHz with a mass estimate that is off by up to ±10 % and force feedback delayed by one
+  or two controller cycles, plus viscous joint friction. With an exact mass and no delay
+  the law reduces to eq. 6 exactly.
+* Unconstrained: the hand is driven by the forearm through a soft spring–damper whose
+  anchor moves at the hand's own pre-contact velocity and retracts after a human reaction
+  time. Constrained: the hand rests on the table; x_d is driven beyond the contact point
+  and held, so a quasi-static clamping force builds up and settles.
+* Sensors: the F/T sensor sees contact force plus the impactor's weight and inertia, through
+  a 2nd-order low-pass, with white noise, a per-session bias, 2^-5 N quantisation and a
+  ±290 N range. Vicon: 200 Hz, 0.25 mm noise, dropped frames and occlusion bursts. Log
+  times lag the header stamps by a few ms with jitter; header stamps are the truth.
+
+Integration: semi-implicit Euler at 10 kHz (contact frequencies stay below 1 kHz, so
+ωh < 0.7). Deterministic: everything comes from one numpy Generator seeded by the user.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.signal
+
+from nmrf.models.collision import RobotImpedance
+
+ROBOT = RobotImpedance(5.0, 50.0, 150.0)
+H = 1e-4                    # s, integration step
+CTRL_DIV = 10               # controller runs every 10 steps: 1 kHz
+SIM_PER_MS = 10
+EPOCH_NS = 1_765_000_000 * 1_000_000_000   # session clock origin (Dec 2025), header-stamp time
+G = np.array([0.0, 0.0, -9.81])
+IMPACTOR_RADIUS = 0.020     # m
+TOOL_MASS = 0.15            # kg beyond the F/T sensor
+FT_RANGE = 290.0            # N per axis (ATI Mini45 SI-290-10)
+FT_LSB = 2.0 ** -5          # N (about the resolution of a Mini45-class sensor)
+TORQUE_LSB = 2.0 ** -9      # N·m
+VICON_PERIOD_MS = 5
+VICON_PHASE_MS = 1.3
+DESIRED_PERIOD_MS = 2
+HORIZON_S = {"unconstrained": 0.06, "constrained": 0.5}
+
+
+# ---------------------------------------------------------------- small geometry helpers
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def _random_unit(rng):
+    return _unit(rng.standard_normal(3))
+
+
+def _tilt(axis, max_angle, rng):
+    """A unit vector within max_angle [rad] of axis, uniformly in angle and azimuth."""
+    axis = _unit(axis)
+    perp = _unit(np.cross(axis, _random_unit(rng)))
+    ang = rng.uniform(0.0, max_angle)
+    return _unit(math.cos(ang) * axis + math.sin(ang) * perp)
+
+
+def quat_from_matrix(R):
+    """(x, y, z, w) of a rotation matrix."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1])
+    return np.array([x, y, z, w])
+
+
+def matrix_from_quat(q):
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def tool_rotation(approach, rng):
+    """Sensor frame whose z axis points along the approach direction, random roll."""
+    z = _unit(approach)
+    x = _unit(np.cross(z, _random_unit(rng)))
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def slerp(q0, q1, s):
+    """Quaternion interpolation for s in [0, 1] (array)."""
+    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
+    d = float(q0 @ q1)
+    if d < 0:
+        q1, d = -q1, -d
+    s = np.asarray(s, dtype=float)[:, None]
+    if d > 0.9995:
+        q = q0 + s * (q1 - q0)
+    else:
+        th = math.acos(d)
+        q = (np.sin((1 - s) * th) * q0 + np.sin(s * th) * q1) / math.sin(th)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+# ---------------------------------------------------------------- desired trajectory
+def _ramp_pos(x):
+    """∫_0^x (1 - cos πξ)/2 dξ."""
+    return x / 2.0 - np.sin(np.pi * x) / (2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Path parameter s(t) [m]: smooth start to speed v over t_acc, cruise, smooth stop at t_dec."""
+
+    v: float          # m/s
+    t_acc: float      # s
+    t_dec: float      # s, start of deceleration
+    t_stop: float     # s, duration of deceleration
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        v, ta, td, ts = self.v, self.t_acc, self.t_dec, self.t_stop
+        s_acc_end = v * ta * _ramp_pos(1.0)
+        s = np.where(t < ta, v * ta * _ramp_pos(np.clip(t / ta, 0, 1)), s_acc_end + v * (t - ta))
+        s_dec0 = s_acc_end + v * (td - ta)
+        x = np.clip((t - td) / ts, 0.0, 1.0)
+        s_dec = s_dec0 + v * ts * (x - _ramp_pos(x))
+        s = np.where(t >= td, s_dec, s)
+        vel = np.where(t < ta, v * (1 - np.cos(np.pi * np.clip(t / ta, 0, 1))) / 2, v)
+        vel = np.where(t >= td, v * (1 - (1 - np.cos(np.pi * x)) / 2), vel)
+        vel = np.where(t < 0, 0.0, vel)
+        acc = np.where(t < ta, v * np.pi / ta * np.sin(np.pi * np.clip(t / ta, 0, 1)) / 2, 0.0)
+        acc = np.where((t >= td) & (t < td + ts), -v * np.pi / ts * np.sin(np.pi * x) / 2, acc)
+        acc = np.where(t < 0, 0.0, acc)
+        return np.where(t < 0, 0.0, s), vel, acc
+
+
+# ---------------------------------------------------------------- one collision
+@dataclass
+class CaseResult:
+    t: np.ndarray              # s since window start, sim grid
+    xr: np.ndarray             # (K, 3) impactor centre, world [m]
+    vr: np.ndarray
+    ar: np.ndarray             # impactor acceleration [m/s²]
+    xh: np.ndarray             # hand centre (unconstrained) or contact point on the hand
+    fext: np.ndarray           # (K, 3) contact force on the impactor, world [N]
+    xd: np.ndarray             # (K, 3) desired position
+    R_tool: np.ndarray         # sensor frame in world
+    truth: dict = field(default_factory=dict)
+
+
+def _arm_params(rng):
+    return {"apparent_mass_kg": float(rng.uniform(3.5, 8.0)),
+            "mass_estimate_error": float(rng.uniform(-0.1, 0.1)),
+            "delay_cycles": int(rng.integers(1, 3)),
+            "joint_friction_Ns_per_m": float(rng.uniform(0.0, 4.0))}
+
+
+def _tissue_params(rng, kind):
+    p = float(rng.uniform(1.2, 1.6))
+    k_eq = float(75e3 * rng.uniform(0.5, 1.5))           # N/m at 3 mm, ISO/TS 15066 hand 75 N/mm
+    out = {"k_eq_N_per_m_at_3mm": k_eq, "exponent": p, "hc_damping_s_per_m": float(rng.uniform(0.8, 3.0))}
+    # viscous tissue damping, faded in over the first 0.5 mm so the force starts at zero
+    out["viscous_damping_Ns_per_m"] = float(rng.uniform(100, 400) if kind == "constrained" else rng.uniform(20, 80))
+    if kind == "constrained":
+        out["thickness_m"] = float(rng.uniform(0.010, 0.020))
+        out["bone_stiffness_N_per_m2"] = float(rng.uniform(2e7, 8e7))
+    return out
+
+
+def _free_approach(prof: Profile, arm: dict, t_end: float) -> tuple[np.ndarray, np.ndarray]:
+    """1-D free motion along the approach (no contact) with the same controller and integrator."""
+    n = int(round(t_end / H)) + 1
+    s_d, v_d, a_d = prof(np.arange(n) * H)
+    Ma = arm["apparent_mass_kg"]
+    Mh = Ma * (1 + arm["mass_estimate_error"])
+    b = arm["joint_friction_Ns_per_m"]
+    mr, dr, kr = ROBOT.m_r, ROBOT.d_r, ROBOT.k_r
+    x = v = 0.0
+    xs, vs = np.empty(n), np.empty(n)
+    fc = 0.0
+    for i in range(n):
+        xs[i], vs[i] = x, v
+        if i % CTRL_DIV == 0:
+            fc = Mh * a_d[i] - Mh / mr * (dr * (v - v_d[i]) + kr * (x - s_d[i]))
+        a = (fc - b * v) / Ma
+        v += a * H
+        x += v * H
+    return xs, vs
+
+
+def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray) -> CaseResult:
+    arm = _arm_params(rng)
+    tissue = _tissue_params(rng, kind)
+    horizon = HORIZON_S[kind]
+    t_contact = float(rng.uniform(0.4, 0.55))            # planned, s after window start
+    t_acc = float(rng.uniform(0.12, 0.2))
+    if kind == "unconstrained":
+        v_d = float(rng.uniform(0.1, 0.5))
+        approach = _random_unit(rng)
+        approach[2] = -abs(approach[2]) * 0.5             # mostly horizontal or downwards
+        approach = _unit(approach)
+        normal = _tilt(approach, math.radians(35), rng)
+        t_dec = t_contact + horizon + float(rng.uniform(0.1, 0.25))
+    else:
+        v_d = float(rng.uniform(0.04, 0.32))
+        up = _tilt(np.array([0.0, 0.0, 1.0]), math.radians(15), rng)   # hand surface normal
+        normal = -up                                                    # robot → hand
+        approach = _tilt(normal, math.radians(10), rng)
+        t_push = float(rng.uniform(0.3, 0.7))
+        t_dec = t_contact + t_push
+    t_stop = 0.15
+    prof = Profile(v_d, t_acc, t_dec, t_stop)
+    hold = 0.5 if kind == "constrained" else 0.1
+    t_end = t_dec + t_stop + hold
+    s_free, _ = _free_approach(prof, arm, t_contact)
+    xr0 = home.copy()
+    p_contact_r = xr0 + approach * s_free[-1]             # impactor centre at planned contact
+
+    hand = {}
+    if kind == "unconstrained":
+        m_h = float(rng.uniform(0.3, 0.6))
+        r_h = float(rng.uniform(0.035, 0.05))
+        vr_n = v_d * float(approach @ normal)
+        while True:
+            vh_n = float(rng.uniform(-0.45, 0.3))         # negative: hand moves towards robot
+            if vr_n - vh_n > 0.12:
+                break
+        tang = np.cross(normal, _random_unit(rng))
+        vh = vh_n * normal + rng.uniform(0, 0.2) * _unit(tang)
+        R = IMPACTOR_RADIUS + r_h
+        xh_contact = p_contact_r + normal * R
+        xh0 = xh_contact - vh * t_contact
+        hand = {"mass_kg": m_h, "radius_m": r_h, "arm_stiffness_N_per_m": float(rng.uniform(20, 200)),
+                "arm_damping_Ns_per_m": float(rng.uniform(1, 6)), "reaction_time_s": float(rng.uniform(0.1, 0.25)),
+                "retreat_speed_mps": float(rng.uniform(0.15, 0.4))}
+    else:
+        xh0 = p_contact_r + normal * IMPACTOR_RADIUS      # the point of the hand surface hit first
+        vh = np.zeros(3)
+
+    K = int(round(t_end / H)) + 1
+    tt = np.arange(K) * H
+    s_d, v_d_arr, a_d_arr = prof(tt)
+    xd = xr0 + np.outer(s_d, approach)
+    vd = np.outer(v_d_arr, approach)
+    ad = np.outer(a_d_arr, approach)
+
+    res = _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh, normal)
+    xr, vr, ar, xh, vh_arr, fext, onset_idx, contacts = res
+    R_tool = tool_rotation(approach, rng)
+    fmag = np.linalg.norm(fext, axis=1)
+    truth = {"kind": kind, "arm": arm, "tissue": tissue, "approach_speed_mps": v_d,
+             "approach_direction": approach.tolist(), "contact_intervals": contacts}
+    if hand:
+        truth["hand"] = hand
+    if onset_idx is not None:
+        if kind == "unconstrained":
+            n_on = _unit(xh[onset_idx] - xr[onset_idx])
+        else:
+            n_on = normal
+        k_h = onset_idx + int(round(horizon / H))
+        truth.update({
+            "onset_index": int(onset_idx),
+            "normal": n_on.tolist(),
+            "v_r0": float(vr[onset_idx] @ n_on),
+            "v_h0": float(vh_arr[onset_idx] @ n_on) if kind == "unconstrained" else None,
+            "peak_force_N": float(fmag.max()),
+            "peak_force_horizon_N": float(fmag[onset_idx:k_h + 1].max()),
+            "force_at_horizon_N": float(fmag[min(k_h, K - 1)]),
+        })
+    return CaseResult(tt, xr, vr, ar, xh, fext, xd, R_tool, truth)
+
+
+def _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh0, normal):
+    """Semi-implicit Euler over the case window in plain floats (this loop is the hot path)."""
+    mr, dr, kr = ROBOT.m_r, ROBOT.d_r, ROBOT.k_r
+    Ma = arm["apparent_mass_kg"]
+    Mh = Ma * (1.0 + arm["mass_estimate_error"])
+    b = arm["joint_friction_Ns_per_m"]
+    delay = arm["delay_cycles"]
+    p = tissue["exponent"]
+    k = tissue["k_eq_N_per_m_at_3mm"] * 0.003 ** (1.0 - p)
+    c = tissue["hc_damping_s_per_m"]
+    bt = tissue["viscous_damping_Ns_per_m"]
+    fade = 1.0 / 0.0005
+    unc = kind == "unconstrained"
+    if unc:
+        mh, R = hand["mass_kg"], IMPACTOR_RADIUS + hand["radius_m"]
+        ka, da = hand["arm_stiffness_N_per_m"], hand["arm_damping_Ns_per_m"]
+        t_react, v_ret = hand["reaction_time_s"], hand["retreat_speed_mps"]
+    else:
+        thick = tissue["thickness_m"]
+        kb = tissue["bone_stiffness_N_per_m2"]
+        nx, ny, nz = (-normal).tolist()                  # hand surface normal (up, out of the hand)
+        sx, sy, sz = xh0.tolist()                         # a point on the hand surface
+    xr = np.empty((K, 3))
+    vr = np.empty((K, 3))
+    ar = np.empty((K, 3))
+    xh = np.empty((K, 3))
+    fe = np.empty((K, 3))
+    x, y, z = xr0.tolist()
+    u, v, w = 0.0, 0.0, 0.0
+    hx, hy, hz = xh0.tolist()
+    hu, hv, hw = vh0.tolist()
+    anc = [hx, hy, hz]
+    avel0 = [hu, hv, hw]
+    avel = list(avel0)
+    vhs = np.empty((K, 3))
+    fhist = [(0.0, 0.0, 0.0)] * (delay + 1)
+    fcx = fcy = fcz = 0.0
+    fx = fy = fz = 0.0
+    onset = None
+    contacts = []
+    in_contact = False
+    xd_l, vd_l, ad_l = xd.tolist(), vd.tolist(), ad.tolist()
+    ret = (normal * 1.0).tolist()
+    for i in range(K):
+        # contact force on the impactor (fx, fy, fz)
+        if unc:
+            dx, dy, dz = hx - x, hy - y, hz - z
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            delta = R - dist
+            if delta > 0.0:
+                ex, ey, ez = dx / dist, dy / dist, dz / dist
+                ddot = (u - hu) * ex + (v - hv) * ey + (w - hw) * ez
+                F = k * delta ** p * (1.0 + c * ddot) + bt * min(1.0, delta * fade) * ddot
+                F = F if F > 0.0 else 0.0
+            else:
+                F = 0.0
+                ex = ey = ez = 0.0
+            fx, fy, fz = -F * ex, -F * ey, -F * ez
+        else:
+            delta = IMPACTOR_RADIUS - ((x - sx) * nx + (y - sy) * ny + (z - sz) * nz)
+            if delta > 0.0:
+                ddot = -(u * nx + v * ny + w * nz)
+                F = k * delta ** p * (1.0 + c * ddot) + bt * min(1.0, delta * fade) * ddot
+                F = F if F > 0.0 else 0.0
+                extra = delta - 0.3 * thick
+                if extra > 0.0:
+                    F += kb * extra * extra
+            else:
+                F = 0.0
+            fx, fy, fz = F * nx, F * ny, F * nz
+        if F > 0.0 and not in_contact:
+            in_contact = True
+            contacts.append([i, i])
+            if onset is None:
+                onset = i
+        elif F > 0.0:
+            contacts[-1][1] = i
+        elif in_contact:
+            in_contact = False
+        # controller: 1 kHz, impedance law with delayed force feedback
+        if i % CTRL_DIV == 0:
+            fhist.append((fx, fy, fz))
+            fhist.pop(0)
+            mx, my, mz = fhist[0]
+            gm = Mh / mr
+            q = xd_l[i]
+            qd = vd_l[i]
+            qa = ad_l[i]
+            fcx = Mh * qa[0] - gm * (dr * (u - qd[0]) + kr * (x - q[0])) + (gm - 1.0) * mx
+            fcy = Mh * qa[1] - gm * (dr * (v - qd[1]) + kr * (y - q[1])) + (gm - 1.0) * my
+            fcz = Mh * qa[2] - gm * (dr * (w - qd[2]) + kr * (z - q[2])) + (gm - 1.0) * mz
+        axx = (fcx - b * u + fx) / Ma
+        ayy = (fcy - b * v + fy) / Ma
+        azz = (fcz - b * w + fz) / Ma
+        xr[i] = (x, y, z)
+        vr[i] = (u, v, w)
+        ar[i] = (axx, ayy, azz)
+        xh[i] = (hx, hy, hz)
+        vhs[i] = (hu, hv, hw)
+        fe[i] = (fx, fy, fz)
+        u += axx * H
+        v += ayy * H
+        w += azz * H
+        x += u * H
+        y += v * H
+        z += w * H
+        if unc:
+            t = i * H
+            if onset is not None and t > onset * H + t_react:
+                blend = min(1.0, (t - onset * H - t_react) / 0.1)
+                for j in range(3):
+                    avel[j] = (1 - blend) * avel0[j] + blend * ret[j] * v_ret
+            for j in range(3):
+                anc[j] += avel[j] * H
+            hax = (-fx - ka * (hx - anc[0]) - da * (hu - avel[0])) / mh
+            hay = (-fy - ka * (hy - anc[1]) - da * (hv - avel[1])) / mh
+            haz = (-fz - ka * (hz - anc[2]) - da * (hw - avel[2])) / mh
+            hu += hax * H
+            hv += hay * H
+            hw += haz * H
+            hx += hu * H
+            hy += hv * H
+            hz += hw * H
+    return xr, vr, ar, xh, vhs, fe, onset, contacts
+
+
+# ---------------------------------------------------------------- a whole recording session
+@dataclass
+class Stream:
+    """One topic: header stamps [ns], values (K, n) and log times [ns]."""
+
+    topic: str
+    datatype: str
+    frame_id: str
+    child_frame_id: str | None
+    stamp_ns: np.ndarray
+    values: np.ndarray
+    log_ns: np.ndarray
+
+
+@dataclass
+class Session:
+    kind: str
+    seed: int
+    streams: list[Stream]
+    truth: dict
+    metadata: dict
+    cases: list = field(default_factory=list)        # CaseResult per collision (for plots)
+    case_start_ns: list = field(default_factory=list)
+
+
+TOPICS = {
+    "wrench": ("/ft_sensor/wrench", "geometry_msgs/msg/WrenchStamped", "ft_sensor", None),
+    "hand": ("/vicon/hand/hand", "geometry_msgs/msg/TransformStamped", "world", "hand"),
+    "robot": ("/vicon/impactor/impactor", "geometry_msgs/msg/TransformStamped", "world", "impactor"),
+    "desired": ("/impedance_controller/desired_pose", "geometry_msgs/msg/PoseStamped", "world", None),
+}
+
+
+class _CaseSegment:
+    def __init__(self, t0_ms: int, case: CaseResult, filt):
+        self.t0 = t0_ms * 1e-3
+        self.case = case
+        self.dur = case.t[-1]
+        self.q = quat_from_matrix(case.R_tool)
+        # what the F/T sensor feels, in world: contact + weight - inertia of the tool beyond it
+        f_world = case.fext + TOOL_MASS * (G[None, :] - case.ar)
+        f_sensor = f_world @ case.R_tool                  # rows: R^T f
+        b, a = filt
+        zi = scipy.signal.lfilter_zi(b, a)
+        self.f_sensor = np.column_stack([
+            scipy.signal.lfilter(b, a, f_sensor[:, j], zi=zi * f_sensor[0, j])[0] for j in range(3)])
+        # torque about the sensor origin, 40 mm behind the impactor centre along the tool axis
+        r_contact = np.zeros_like(case.fext)
+        fn = np.linalg.norm(case.fext, axis=1)
+        on = fn > 0
+        r_contact[on] = -case.fext[on] / fn[on, None] * IMPACTOR_RADIUS
+        r = r_contact + 0.04 * case.R_tool[:, 2][None, :]
+        self.t_sensor = np.cross(r, f_world) @ case.R_tool
+
+    def _idx(self, t):
+        return np.clip(np.round((t - self.t0) / H).astype(np.int64), 0, self.case.t.size - 1)
+
+    def wrench(self, t):
+        i = self._idx(t)
+        return np.column_stack([self.f_sensor[i], self.t_sensor[i]])
+
+    def robot(self, t):
+        i = self._idx(t)
+        return np.column_stack([self.case.xr[i], np.tile(self.q, (i.size, 1))])
+
+    def hand(self, t):
+        i = self._idx(t)
+        return np.column_stack([self.case.xh[i], np.tile([0.0, 0.0, 0.0, 1.0], (i.size, 1))])
+
+    def desired(self, t):
+        i = self._idx(t)
+        return np.column_stack([self.case.xd[i], np.tile(self.q, (i.size, 1))])
+
+
+class _RestSegment:
+    """Contact-free stretch: both bodies move smoothly from where they were to the next start."""
+
+    def __init__(self, t0_ms, t1_ms, r_from, r_to, q_from, q_to, h_from, h_to):
+        self.t0, self.t1 = t0_ms * 1e-3, t1_ms * 1e-3
+        self.r = (np.asarray(r_from), np.asarray(r_to))
+        self.qs = (np.asarray(q_from), np.asarray(q_to))
+        self.h = (np.asarray(h_from), np.asarray(h_to))
+
+    def _s(self, t):
+        a, b = self.t0 + 0.3, self.t1 - 0.5
+        x = np.clip((t - a) / max(b - a, 1e-3), 0.0, 1.0)
+        return (1 - np.cos(np.pi * x)) / 2
+
+    def wrench(self, t):
+        q = slerp(*self.qs, self._s(t))
+        f = np.stack([TOOL_MASS * G @ matrix_from_quat(qq) for qq in q])
+        r = 0.04 * np.stack([matrix_from_quat(qq)[:, 2] for qq in q])
+        tq = np.stack([np.cross(rr, TOOL_MASS * G) @ matrix_from_quat(qq) for rr, qq in zip(r, q)])
+        return np.column_stack([f, tq])
+
+    def robot(self, t):
+        s = self._s(t)[:, None]
+        return np.column_stack([self.r[0] + s * (self.r[1] - self.r[0]), slerp(*self.qs, s[:, 0])])
+
+    def hand(self, t):
+        s = self._s(t)[:, None]
+        return np.column_stack([self.h[0] + s * (self.h[1] - self.h[0]), np.tile([0.0, 0.0, 0.0, 1.0], (s.size, 1))])
+
+    def desired(self, t):
+        return self.robot(t)
+
+
+def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Session:
+    """All collisions of one recording, as sensor streams plus the ground truth."""
+    if kind not in HORIZON_S:
+        raise ValueError(f"unknown kind {kind!r}")
+    rng = np.random.default_rng(seed)
+    base = np.array([0.55, 0.0, 0.35])
+    sensor = {"bias_force_N": rng.uniform(-3, 3, 3).tolist(),
+              "bias_torque_Nm": rng.uniform(-0.15, 0.15, 3).tolist(),
+              "noise_force_N": float(rng.uniform(0.05, 0.15)),
+              "noise_torque_Nm": 0.003,
+              "bandwidth_Hz": float(rng.uniform(300, 600)),
+              "vicon_noise_m": 0.00025}
+    filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
+
+    segments, cases_truth, starts_ns = [], [], []
+    t_ms = 1500                                          # initial contact-free stretch
+    prev = None
+    cases = []
+    for i in range(n_cases):
+        home = base + rng.uniform(-0.08, 0.08, 3)
+        case = simulate_case(rng, kind, home)
+        cases.append(case)
+        if progress is not None:
+            progress(i + 1)
+    # lay out the timeline: rest, case, rest, case, ..., rest
+    r_prev, q_prev, h_prev = cases[0].xr[0], quat_from_matrix(cases[0].R_tool), cases[0].xh[0]
+    for i, case in enumerate(cases):
+        rest_ms = 1500 if i == 0 else int(rng.integers(1000, 1800))
+        t0 = t_ms - (1500 if i == 0 else 0)
+        segments.append(_RestSegment(t0, t0 + rest_ms, r_prev, case.xr[0], q_prev,
+                                     quat_from_matrix(case.R_tool), h_prev, case.xh[0]))
+        t_case = t0 + rest_ms
+        dur_ms = int(math.floor(case.t[-1] * 1e3))
+        segments.append(_CaseSegment(t_case, case, filt))
+        starts_ns.append(EPOCH_NS + t_case * 1_000_000)
+        tr = dict(case.truth)
+        tr["case_index"] = i
+        if "onset_index" in tr:
+            tr["onset_ns"] = int(EPOCH_NS + t_case * 1_000_000 + tr.pop("onset_index") * 100_000)
+        cases_truth.append(tr)
+        r_prev, q_prev, h_prev = case.xr[dur_ms * SIM_PER_MS], quat_from_matrix(case.R_tool), case.xh[dur_ms * SIM_PER_MS]
+        t_ms = t_case + dur_ms
+    segments.append(_RestSegment(t_ms, t_ms + 800, r_prev, r_prev, q_prev, q_prev, h_prev, h_prev))
+    t_total_ms = t_ms + 800
+
+    def sample(name, ticks_s):
+        out = None
+        starts = np.array([s.t0 for s in segments])
+        seg_of = np.searchsorted(starts, ticks_s + 1e-12, side="right") - 1
+        for j, seg in enumerate(segments):
+            sel = seg_of == j
+            if not np.any(sel):
+                continue
+            vals = getattr(seg, name)(ticks_s[sel])
+            if out is None:
+                out = np.empty((ticks_s.size, vals.shape[1]))
+            out[sel] = vals
+        return out
+
+    streams = []
+    # F/T sensor, 1 kHz
+    t_w = np.arange(t_total_ms) * 1e-3
+    w = sample("wrench", t_w)
+    w[:, :3] += np.asarray(sensor["bias_force_N"]) + rng.normal(0, sensor["noise_force_N"], (t_w.size, 3))
+    w[:, 3:] += np.asarray(sensor["bias_torque_Nm"]) + rng.normal(0, sensor["noise_torque_Nm"], (t_w.size, 3))
+    w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -FT_RANGE, FT_RANGE)
+    w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
+    streams.append(_stream("wrench", t_w, w, rng, latency_ms=(0.3, 0.7)))
+
+    # Vicon, 200 Hz with a phase offset, noise, dropped frames, occlusion bursts
+    t_v = (VICON_PHASE_MS + np.arange(int((t_total_ms - VICON_PHASE_MS) // VICON_PERIOD_MS)) * VICON_PERIOD_MS) * 1e-3
+    onsets = np.array([(c["onset_ns"] - EPOCH_NS) * 1e-9 for c in cases_truth if "onset_ns" in c])
+    for name in ("hand", "robot"):
+        v = sample(name, t_v)
+        v[:, :3] += rng.normal(0, sensor["vicon_noise_m"], (t_v.size, 3))
+        v[:, 3:] = _jitter_quat(v[:, 3:], rng, math.radians(0.1))
+        v = _quantize(v, 2.0 ** -15, 2.0 ** -14)
+        keep = rng.random(t_v.size) > 0.005
+        for _ in range(int(rng.poisson(0.1 * n_cases))):          # occlusions in contact-free time
+            t_occ = rng.uniform(0, t_total_ms * 1e-3)
+            if onsets.size and np.min(np.abs(onsets - t_occ)) < 0.4:
+                continue
+            keep &= ~((t_v >= t_occ) & (t_v < t_occ + rng.uniform(0.02, 0.1)))
+        for t_on in onsets:                                        # rare occlusion at an onset
+            if rng.random() < 0.015:
+                t_occ = t_on + rng.uniform(-0.04, 0.0)
+                keep &= ~((t_v >= t_occ) & (t_v < t_occ + rng.uniform(0.03, 0.08)))
+        streams.append(_stream(name, t_v[keep], v[keep], rng, latency_ms=(2.0, 1.5)))
+
+    # desired pose from the controller, 500 Hz
+    t_d = np.arange(t_total_ms // DESIRED_PERIOD_MS) * DESIRED_PERIOD_MS * 1e-3
+    streams.append(_stream("desired", t_d, _quantize(sample("desired", t_d), 2.0 ** -20, 2.0 ** -20), rng,
+                           latency_ms=(0.2, 0.3)))
+
+    occluded = {name: _gaps(s.stamp_ns) for name, s in zip(("wrench", "hand", "robot", "desired"), streams)}
+    for c in cases_truth:
+        if "onset_ns" in c:
+            c["vicon_gap_near_onset"] = bool(any(_gap_near(occluded[n], c["onset_ns"]) for n in ("hand", "robot")))
+    truth = {"format": "nmrf-truth/1", "kind": kind, "seed": seed, "n_cases": n_cases,
+             "robot": {"m_r": ROBOT.m_r, "d_r": ROBOT.d_r, "k_r": ROBOT.k_r},
+             "horizon_s": HORIZON_S[kind], "sensor": sensor, "cases": cases_truth}
+    meta = {"kind": kind, "m_r": f"{ROBOT.m_r:g}", "d_r": f"{ROBOT.d_r:g}", "k_r": f"{ROBOT.k_r:g}",
+            "generator": "nmrf simulate", "seed": str(seed)}
+    return Session(kind, seed, streams, truth, meta, cases, starts_ns)
+
+
+def _stream(name, t_s, values, rng, latency_ms):
+    topic, datatype, frame, child = TOPICS[name]
+    stamp = EPOCH_NS + np.round(t_s * 1e9).astype(np.int64)
+    base, scale = latency_ms
+    lat = (base + rng.exponential(scale, stamp.size)) * 1e6
+    spikes = rng.random(stamp.size) < 0.002                      # occasional scheduling hiccup
+    lat[spikes] += rng.uniform(3, 8, int(spikes.sum())) * 1e6
+    # the recorder's clock ticks in microseconds
+    return Stream(topic, datatype, frame, child, stamp, values, stamp + np.round(lat, -3).astype(np.int64))
+
+
+def _quantize(v, pos_lsb, quat_lsb):
+    """Vicon reports positions in mm with limited digits; fixed steps also keep the logs small."""
+    out = v.copy()
+    out[:, :3] = np.round(v[:, :3] / pos_lsb) * pos_lsb
+    out[:, 3:] = np.round(v[:, 3:] / quat_lsb) * quat_lsb
+    return out
+
+
+def _jitter_quat(q, rng, sigma_rad):
+    dq = np.column_stack([rng.normal(0, sigma_rad / 2, (q.shape[0], 3)), np.ones(q.shape[0])])
+    x1, y1, z1, w1 = q.T
+    x2, y2, z2, w2 = dq.T
+    out = np.column_stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                           w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                           w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                           w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _gaps(stamps):
+    d = np.diff(stamps)
+    big = np.flatnonzero(d > 12_000_000)                          # > 2 missing Vicon frames
+    return np.column_stack([stamps[big], stamps[big + 1]]) if big.size else np.empty((0, 2), dtype=np.int64)
+
+
+def _gap_near(gaps, onset_ns, window_ns=30_000_000):
+    return bool(np.any((gaps[:, 1] > onset_ns - window_ns) & (gaps[:, 0] < onset_ns + window_ns)))

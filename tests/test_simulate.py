@@ -1,0 +1,153 @@
+"""`nmrf simulate` and the committed sample datasets."""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from nmrf.pipeline.ros2msg import SCHEMAS
+from nmrf.pipeline.simulate import TOPICS, simulate_case
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = {"unconstrained": 43, "constrained": 41}
+TYPES = {t: d for t, d, _, _ in TOPICS.values()}
+
+
+def nmrf(*args):
+    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("kind", list(SAMPLES))
+def test_same_seed_same_bytes(tmp_path, kind):
+    a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
+    for path, seed in ((a, 7), (b, 7), (c, 8)):
+        r = nmrf("simulate", "--kind", kind, "--cases", "2", "--seed", str(seed), "--out", str(path))
+        assert r.returncode == 0, r.stderr
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+
+
+@pytest.mark.parametrize("kind", list(SAMPLES))
+def test_samples_decode_with_ros2_types(kind):
+    path = ROOT / "datasets" / "sample" / f"{kind}.mcap"
+    counts: dict[str, int] = {}
+    last_stamp: dict[str, int] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()} == TYPES
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["nmrf.experiment"]["kind"] == kind
+        assert float(meta["nmrf.experiment"]["m_r"]) == 5.0
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            stamp = decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec
+            assert message.log_time >= stamp          # recorded after it was stamped
+            last_stamp[channel.topic] = stamp
+            if channel.topic == "/ft_sensor/wrench" and counts[channel.topic] == 1:
+                assert decoded.header.frame_id == "ft_sensor"
+    truth = json.loads((ROOT / "datasets" / "sample" / f"{kind}.truth.json").read_text())
+    assert len(truth["cases"]) == SAMPLES[kind]
+    duration = (last_stamp["/ft_sensor/wrench"] - 1_765_000_000 * 10**9) * 1e-9
+    # rates: 1 kHz wrench, 500 Hz desired, about 200 Hz Vicon less dropped frames
+    assert counts["/ft_sensor/wrench"] == pytest.approx(1000 * duration, rel=0.01)
+    assert counts["/impedance_controller/desired_pose"] == pytest.approx(500 * duration, rel=0.01)
+    for topic in ("/vicon/hand/hand", "/vicon/impactor/impactor"):
+        assert 0.95 * 200 * duration < counts[topic] <= 200 * duration + 1
+
+
+@pytest.mark.parametrize("kind", list(SAMPLES))
+def test_independent_reader_rosbags(kind):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    # the schemas themselves parse as ROS 2 message definitions
+    for name, text in SCHEMAS.items():
+        main = text.split("=" * 80)[0]
+        assert get_types_from_msg(main, name)
+    path = ROOT / "datasets" / "sample" / f"{kind}.mcap"
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert {t: c.msgtype for t, c in conns.items()} == TYPES
+        n = 0
+        for conn, _, raw in reader.messages(connections=[conns["/vicon/impactor/impactor"]]):
+            msg = reader.deserialize(raw, conn.msgtype)
+            q = msg.transform.rotation
+            assert abs(q.x**2 + q.y**2 + q.z**2 + q.w**2 - 1.0) < 1e-3
+            assert msg.child_frame_id == "impactor"
+            n += 1
+        assert n > 1000
+
+
+@pytest.mark.parametrize("kind", list(SAMPLES))
+def test_sample_truth_is_consistent_with_the_log(kind):
+    """Around each truth onset the logged force rises from the contact-free level."""
+    truth = json.loads((ROOT / "datasets" / "sample" / f"{kind}.truth.json").read_text())
+    stamps, forces = [], []
+    with open(ROOT / "datasets" / "sample" / f"{kind}.mcap", "rb") as fh:
+        for _, ch, msg in make_reader(fh).iter_messages(topics=["/ft_sensor/wrench"]):
+            sec, ns = struct.unpack_from("<iI", msg.data, 4)
+            stamps.append(sec * 10**9 + ns)
+            forces.append(struct.unpack_from("<3d", msg.data, len(msg.data) - 48))
+    stamps, forces = np.array(stamps), np.array(forces)
+    order = np.argsort(stamps)
+    stamps, forces = stamps[order], forces[order]
+    peaks = []
+    for case in truth["cases"]:
+        on = case["onset_ns"]
+        before = forces[(stamps > on - 200_000_000) & (stamps < on - 20_000_000)]
+        after = forces[(stamps >= on) & (stamps < on + 60_000_000)]
+        rise = np.linalg.norm(after - before.mean(axis=0), axis=1).max()
+        assert rise > 0.5 * case["peak_force_horizon_N"]
+        assert np.linalg.norm(before - before.mean(axis=0), axis=1).max() < 1.5   # contact-free
+        peaks.append(case["peak_force_N"])
+    assert min(peaks) < 30 and max(peaks) > 140             # spans the paper's range
+
+
+def test_physics_of_one_constrained_case_settles():
+    case = simulate_case(np.random.default_rng(3), "constrained", np.array([0.5, 0.0, 0.3]))
+    f = np.linalg.norm(case.fext, axis=1)
+    tail = f[-3000:]                                     # last 0.3 s of the hold
+    assert tail.min() > 1.0                              # still clamped
+    assert tail.max() - tail.min() < 0.05 * tail.mean() + 0.2   # settled (quasi-static)
+    # quasi-static force ≈ k_r * (how far x_d lies beyond the robot), the robot spring dominates
+    n = -np.asarray(case.truth["normal"])
+    overshoot = float((case.xd[-1] - case.xr[-1]) @ -n)
+    assert tail.mean() == pytest.approx(150.0 * overshoot, rel=0.15)
+
+
+def test_unconstrained_case_can_bounce():
+    bounces = 0
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        case = simulate_case(rng, "unconstrained", np.array([0.5, 0.0, 0.3]))
+        bounces += len(case.truth["contact_intervals"]) > 1
+        assert np.all(np.linalg.norm(case.fext, axis=1) >= 0)
+    assert bounces >= 1
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--kind", "sideways", "--cases", "2"], "--kind"),
+    (["--kind", "constrained", "--cases", "0"], "--cases"),
+    (["--kind", "constrained", "--cases", "-3"], "--cases"),
+])
+def test_bad_arguments(tmp_path, args, needle):
+    out = tmp_path / "x.mcap"
+    r = nmrf("simulate", *args, "--out", str(out), "--truth", str(tmp_path / "t.json"))
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
+    assert not out.exists() and not (tmp_path / "t.json").exists()
+
+
+def test_unwritable_output(tmp_path):
+    r = nmrf("simulate", "--kind", "constrained", "--cases", "1", "--out", str(tmp_path / "nope" / "x.mcap"))
+    assert r.returncode == 2 and "--out" in r.stderr
