@@ -89,11 +89,25 @@ def matrix_from_quat(q):
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
-def tool_rotation(approach, rng):
-    """Sensor frame whose z axis points along the approach direction, random roll."""
+def tool_rotation(approach, rng, prev=None):
+    """Sensor frame whose z axis points along the approach direction. The roll about it stays
+    within 20° of the previous frame's, as a robot re-orienting by the shortest way would."""
     z = _unit(approach)
-    x = _unit(np.cross(z, _random_unit(rng)))
-    return np.column_stack([x, np.cross(z, x), z])
+    ref = prev[:, 0] if prev is not None else _random_unit(rng)
+    x = ref - (ref @ z) * z
+    if np.linalg.norm(x) < 1e-3:
+        x = np.cross(z, _random_unit(rng))
+    x = _unit(x)
+    y = np.cross(z, x)
+    roll = math.radians(rng.uniform(-20, 20))
+    x, y = math.cos(roll) * x + math.sin(roll) * y, -math.sin(roll) * x + math.cos(roll) * y
+    return np.column_stack([x, y, z])
+
+
+def rotation_angle(q0, q1) -> float:
+    """Angle [rad] of the rotation between two unit quaternions."""
+    d = min(1.0, abs(float(np.dot(q0, q1)) / (np.linalg.norm(q0) * np.linalg.norm(q1))))
+    return 2.0 * math.acos(d)
 
 
 def slerp(q0, q1, s):
@@ -198,7 +212,7 @@ def _free_approach(prof: Profile, arm: dict, t_end: float) -> tuple[np.ndarray, 
     return xs, vs
 
 
-def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray) -> CaseResult:
+def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=None) -> CaseResult:
     arm = _arm_params(rng)
     tissue = _tissue_params(rng, kind)
     horizon = HORIZON_S[kind]
@@ -222,6 +236,9 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray) -> Case
     prof = Profile(v_d, t_acc, t_dec, t_stop)
     hold = 0.5 if kind == "constrained" else 0.1
     t_end = t_dec + t_stop + hold
+    t_retract = 0.35                                        # constrained: lift off the hand again
+    if kind == "constrained":
+        t_end += t_retract + 0.15
     s_free, _ = _free_approach(prof, arm, t_contact)
     xr0 = home.copy()
     p_contact_r = xr0 + approach * s_free[-1]             # impactor centre at planned contact
@@ -241,8 +258,8 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray) -> Case
         xh_contact = p_contact_r + normal * R
         xh0 = xh_contact - vh * t_contact
         hand = {"mass_kg": m_h, "radius_m": r_h, "arm_stiffness_N_per_m": float(rng.uniform(20, 200)),
-                "arm_damping_Ns_per_m": float(rng.uniform(1, 6)), "reaction_time_s": float(rng.uniform(0.1, 0.25)),
-                "retreat_speed_mps": float(rng.uniform(0.15, 0.4))}
+                "arm_damping_Ns_per_m": float(rng.uniform(4, 12)), "reaction_time_s": float(rng.uniform(0.1, 0.25)),
+                "retreat_speed_mps": vr_n + float(rng.uniform(0.15, 0.4))}   # outruns the robot
     else:
         xh0 = p_contact_r + normal * IMPACTOR_RADIUS      # the point of the hand surface hit first
         vh = np.zeros(3)
@@ -250,13 +267,21 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray) -> Case
     K = int(round(t_end / H)) + 1
     tt = np.arange(K) * H
     s_d, v_d_arr, a_d_arr = prof(tt)
+    if kind == "constrained":
+        t_r0 = t_dec + t_stop + hold
+        lift = float(prof(np.array([t_r0]))[0][0] - s_free[-1]) + 0.03   # back to 3 cm above contact
+        x = np.clip((tt - t_r0) / t_retract, 0.0, 1.0)
+        on = (tt >= t_r0) & (tt <= t_r0 + t_retract)
+        s_d = s_d - lift * (1 - np.cos(np.pi * x)) / 2
+        v_d_arr = v_d_arr - np.where(on, lift * np.pi / (2 * t_retract) * np.sin(np.pi * x), 0.0)
+        a_d_arr = a_d_arr - np.where(on, lift * (np.pi / t_retract) ** 2 / 2 * np.cos(np.pi * x), 0.0)
     xd = xr0 + np.outer(s_d, approach)
     vd = np.outer(v_d_arr, approach)
     ad = np.outer(a_d_arr, approach)
 
     res = _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh, normal)
     xr, vr, ar, xh, vh_arr, fext, onset_idx, contacts = res
-    R_tool = tool_rotation(approach, rng)
+    R_tool = tool_rotation(approach, rng, prev_R)
     fmag = np.linalg.norm(fext, axis=1)
     truth = {"kind": kind, "arm": arm, "tissue": tissue, "approach_speed_mps": v_d,
              "approach_direction": approach.tolist(), "contact_intervals": contacts}
@@ -531,9 +556,11 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
     t_ms = 1500                                          # initial contact-free stretch
     prev = None
     cases = []
+    prev_R = None
     for i in range(n_cases):
         home = base + rng.uniform(-0.08, 0.08, 3)
-        case = simulate_case(rng, kind, home)
+        case = simulate_case(rng, kind, home, prev_R)
+        prev_R = case.R_tool
         cases.append(case)
         if progress is not None:
             progress(i + 1)
@@ -541,6 +568,9 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
     r_prev, q_prev, h_prev = cases[0].xr[0], quat_from_matrix(cases[0].R_tool), cases[0].xh[0]
     for i, case in enumerate(cases):
         rest_ms = 1500 if i == 0 else int(rng.integers(1000, 1800))
+        # re-orienting takes time: at most 2.5 rad/s at the peak of the cosine profile
+        turn = rotation_angle(q_prev, quat_from_matrix(case.R_tool))
+        rest_ms = max(rest_ms, int(800 + 1000 * (math.pi / 2) * turn / 2.5))
         t0 = t_ms - (1500 if i == 0 else 0)
         segments.append(_RestSegment(t0, t0 + rest_ms, r_prev, case.xr[0], q_prev,
                                      quat_from_matrix(case.R_tool), h_prev, case.xh[0]))

@@ -1,0 +1,137 @@
+"""``nmrf ingest``: collision test cases (Parquet) from ROS 2 MCAP recordings."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.errors import InputError
+from nmrf.models.collision import KINDS, RobotImpedance
+
+TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
+
+
+def parse_impedance(value, where: str) -> RobotImpedance:
+    if isinstance(value, str):
+        parts = value.split(",")
+    elif isinstance(value, (list, tuple)):
+        parts = list(value)
+    else:
+        raise InputError(f"{where}: impedance must be M,D,K (kg, N·s/m, N/m)")
+    if len(parts) != 3:
+        raise InputError(f"{where}: impedance must be three numbers M,D,K (kg, N·s/m, N/m), got {value!r}")
+    try:
+        m, d, k = (float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: impedance must be three numbers M,D,K, got {value!r}") from None
+    try:
+        return RobotImpedance(m, d, k)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+
+
+def read_topics_file(path: Path) -> dict:
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such topics file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: malformed TOML ({exc})") from None
+    unknown = set(doc) - TOML_KEYS
+    if unknown:
+        raise InputError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(TOML_KEYS))})")
+    for key in ("wrench", "hand", "robot", "desired", "kind"):
+        if key in doc and not isinstance(doc[key], str):
+            raise InputError(f"{path}: {key!r} must be a string")
+    return doc
+
+
+def ingest(
+    logs: List[Path] = typer.Argument(..., metavar="LOG.mcap...", help="ROS 2 MCAP recordings."),
+    out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
+    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
+    impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
+    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help="WrenchStamped topic [default: /ft_sensor/wrench]."),
+    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help="Hand pose topic, TransformStamped or PoseStamped [default: /vicon/hand/hand]."),
+    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
+    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
+    topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default 0.06 unconstrained, 0.5 constrained."),
+    rate: float = typer.Option(1000.0, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+) -> None:
+    """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
+
+    Each case holds, on a uniform grid from the onset to the horizon: time t [s], the
+    measured force magnitude f [N], the input u of eq. 9 along the contact normal [m/s^2],
+    and the robot and hand velocities at onset v_r0, v_h0 [m/s].
+    """
+    from nmrf.pipeline.ingest import DEFAULT_TOPICS, IngestSettings, assemble, ingest_scan
+    from nmrf.pipeline.mcapscan import scan
+
+    conf = read_topics_file(topics) if topics is not None else {}
+    chosen_kind = kind or conf.get("kind")
+    if chosen_kind is not None and chosen_kind not in KINDS:
+        src = "--kind" if kind else str(topics)
+        raise InputError(f"{src}: unknown kind {chosen_kind!r} (expected unconstrained or constrained)")
+    imp = None
+    if impedance is not None:
+        imp = parse_impedance(impedance, "--impedance")
+    elif "impedance" in conf:
+        imp = parse_impedance(conf["impedance"], str(topics))
+    if horizon is not None and (not math.isfinite(horizon) or horizon <= 0):
+        raise InputError(f"--horizon: must be a positive number of seconds, got {horizon:g}")
+    if not math.isfinite(rate) or rate <= 0:
+        raise InputError(f"--rate: must be a positive number of Hz, got {rate:g}")
+    if horizon is not None and abs(round(horizon * rate) - horizon * rate) > 1e-6:
+        raise InputError(f"--horizon: {horizon:g} s is not a whole number of samples at {rate:g} Hz")
+    names = dict(DEFAULT_TOPICS)
+    for key, flag in (("wrench", wrench_topic), ("hand", hand_topic), ("robot", robot_topic), ("desired", desired_topic)):
+        names[key] = flag or conf.get(key) or names[key]
+    settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
+    check_writable(out, "--out")
+    for log in logs:
+        if not log.is_file():
+            raise InputError(f"{log}: no such file")
+
+    results = []
+    stems: dict[str, int] = {}
+    with Progress(TextColumn("reading {task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
+                  transient=True, disable=False) as bar:
+        for log in logs:
+            task = bar.add_task(log.name, total=log.stat().st_size)
+            sc = scan(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
+            idx = stems.get(log.stem, 0)
+            stems[log.stem] = idx + 1
+            results.append(ingest_scan(sc, settings, file_index=idx))
+    df = assemble(results)
+    if df.empty:
+        raise InputError("no usable collision in " + ", ".join(str(p) for p in logs)
+                         + "; every detected collision was rejected (see reasons above)")
+    with atomic_outputs(out) as (tmp,):
+        df.to_parquet(tmp, index=False)
+    _summary(results, out, df)
+
+
+def _summary(results, out: Path, df) -> None:
+    console = Console(highlight=False)
+    table = Table(title=f"nmrf ingest → {out}")
+    for col in ("file", "kind", "collisions", "cases", "rejected"):
+        table.add_column(col, justify="right" if col in ("collisions", "cases", "rejected") else "left")
+    for r in results:
+        table.add_row(r.source, r.kind, str(r.detected), str(len(r.cases)), str(len(r.rejected)))
+    console.print(table)
+    for r in results:
+        for case_id, reason, _ in r.rejected:
+            console.print(f"  rejected {case_id}: {reason}")
+        for note in r.notes:
+            console.print(f"  {r.source}: {note}")
+    n_cases = df["case_id"].nunique()
+    console.print(f"{n_cases} cases, {len(df)} samples written to {out}")
