@@ -16,6 +16,7 @@ except ImportError:  # pragma: no cover
     from click import exceptions as click_exc
 
 from nmrf import __version__
+from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
@@ -48,6 +49,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
 app.command("reach")(reach)
 app.command("simulate")(simulate)
 app.command("ingest")(ingest)
+app.command("identify")(identify)
 
 
 def _fail(message: str) -> None:

@@ -75,3 +75,42 @@ def plot_simulated_cases(session, path: Path, n: int = 6) -> None:
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)
+
+
+def _case_title(cases, i: int) -> str:
+    txt = f"{cases.case_ids[i]}: v_r0 = {cases.v_r0[i]:.2f} m/s"
+    if cases.kind == "unconstrained":
+        txt += f", v_h0 = {cases.v_h0[i]:.2f} m/s"
+    return txt
+
+
+def draw_case(ax, cases, chk, i: int, legend: bool = False) -> None:
+    """One test case as in the paper's Fig. 3: reachable set in gray, measurement in black."""
+    t_ms = cases.t * 1e3
+    ax.fill_between(t_ms, chk.lo[i], chk.hi[i], color=BAND, linewidth=0, label="reachable force set")
+    ax.plot(t_ms, cases.f[i], color="black", lw=1.0, label="measured force")
+    out = chk.violation[i] > 0
+    if np.any(out):
+        ax.plot(t_ms[out], cases.f[i][out], "o", color="tab:red", ms=3, label="outside the set")
+    ax.set_title(_case_title(cases, i), fontsize=8)
+    ax.set_xlabel("time since onset [ms]", fontsize=8)
+    ax.set_ylabel("force [N]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.set_xlim(t_ms[0], t_ms[-1])
+    ax.grid(True, alpha=0.3)
+    if legend:
+        ax.legend(fontsize=7, loc="upper right")
+
+
+def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int = 3) -> None:
+    idx = list(range(min(cases.m, 9))) if indices is None else list(indices)
+    rows = max(1, (len(idx) + ncols - 1) // ncols)
+    fig, axes = plt.subplots(rows, ncols, figsize=(4.0 * ncols, 2.8 * rows), dpi=110, squeeze=False)
+    for n, (ax, i) in enumerate(zip(axes.flat, idx)):
+        draw_case(ax, cases, chk, i, legend=(n == 0))
+    for ax in list(axes.flat)[len(idx):]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    plt.close(fig)

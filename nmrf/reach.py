@@ -216,11 +216,29 @@ def _abs_integral_bound(a: np.ndarray, b: np.ndarray, exact: np.ndarray,
     return np.where(certain, np.abs(exact), lin + ell * slack)
 
 
-class SupportKernel:
-    """Everything about one (system, W, dt, horizon) that does not depend on Z0, U or V."""
+@dataclass
+class SubstepTables:
+    """Impulse-response tables of (A, B, C) on a sub-step grid of step l = dt / substeps.
 
-    def __init__(self, system: StateSpace, W: Box, dt: float, n_steps: int,
-                 min_substeps: int, step_norm: float):
+    g = C e^{At}, phi = g B; per sub-step j: integrals of g and phi (exact) and upper bounds of
+    the integrals of |g_i| and |phi|; sup bounds of |g'|, |g''|, |phi'| for the interval bounds.
+    """
+
+    G: np.ndarray          # (M+1, n)   g at sub-grid instants
+    Ig: np.ndarray         # (M, n)     ∫ g over each sub-step
+    Iabs_g: np.ndarray     # (M, n)     ≥ ∫ |g_i|
+    Iphi: np.ndarray       # (M,)
+    Iabs_phi: np.ndarray   # (M,)
+    S2g: np.ndarray        # (M, n)     ≥ sup |g_i''|
+    S1g: np.ndarray        # (M, n)     ≥ sup |g_i'|
+    S1phi: np.ndarray      # (M,)       ≥ sup |phi'|
+    substeps: int
+    ell: float
+    a_norm: float
+
+    @classmethod
+    def build(cls, system: StateSpace, dt: float, n_steps: int, min_substeps: int = 4,
+              step_norm: float = 0.1) -> "SubstepTables":
         A, B, C = system.A, system.B, system.C
         n = system.nstates
         _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
@@ -238,25 +256,120 @@ class SupportKernel:
         ex = scipy.linalg.expm(aug * ell)
         E, F = ex[:n, :n], ex[:n, n:]
 
-        G = np.empty((M + 1, n))
-        G[0] = C
-        for j in range(M):
-            G[j + 1] = G[j] @ E
+        # g at all sub-grid instants by doubling: [G; G E^k] — log2(M) matrix products
+        G = C[None, :].copy()
+        P = E
+        while G.shape[0] < M + 1:
+            G = np.vstack([G, G @ P])
+            P = P @ P
+        G = G[:M + 1]
         if not np.all(np.isfinite(G)):
             raise VerificationError("impulse response overflowed (unstable system over this horizon?)")
-        G1 = G @ A
+        G1 = G[:-1] @ A
         G2 = G1 @ A
         eye = np.eye(n)
-
-        phi = G @ B                                  # (M+1,)
-        Ig = G[:-1] @ F                              # (M, n)  int over sub-step of g
-        Iphi = Ig @ B                                # (M,)
-        S2g = _sup_bound(G2[:-1], eye, scale, eta)    # sup |g_i''| on each sub-step
-        S1g = _sup_bound(G1[:-1], eye, scale, eta)    # sup |g_i'|
-        S2phi = _sup_bound(G2[:-1], B[:, None], scale, eta)[:, 0]
-        S1phi = _sup_bound(G1[:-1], B[:, None], scale, eta)[:, 0]
+        phi = G @ B
+        Ig = G[:-1] @ F
+        Iphi = Ig @ B
+        S2g = _sup_bound(G2, eye, scale, eta)
+        S1g = _sup_bound(G1, eye, scale, eta)
+        S2phi = _sup_bound(G2, B[:, None], scale, eta)[:, 0]
+        S1phi = _sup_bound(G1, B[:, None], scale, eta)[:, 0]
         Iabs_g = _abs_integral_bound(G[:-1], G[1:], Ig, S2g, ell)
         Iabs_phi = _abs_integral_bound(phi[:-1], phi[1:], Iphi, S2phi, ell)
+        return cls(G, Ig, Iabs_g, Iphi, Iabs_phi, S2g, S1g, S1phi, s, ell, a_norm)
+
+
+class PointKernel:
+    """Bounds at the grid instants only: what fitting and checking measured samples need.
+
+    For a point (or box) initial state and an input known per time step (InputBounds),
+    the bounds at t_k are ``mid_k ± rad_k`` plus the W and V terms, with
+    ``Gamma_k = ∫_0^{t_k} g`` and ``Lambda_k ≥ ∫_0^{t_k} |g|`` multiplying W's centre and radius.
+    identify and conform-check both go through ``response`` and ``bounds``.
+    """
+
+    def __init__(self, tables: SubstepTables, dt: float, n_steps: int):
+        s = tables.substeps
+        n = tables.G.shape[1]
+        zero = np.zeros((1, n))
+        self.G = tables.G[::s]                                       # (N+1, n)
+        self.absG = np.abs(self.G)
+        self.Gamma = np.vstack([zero, np.cumsum(tables.Ig, axis=0)])[::s]
+        self.Lambda = np.vstack([zero, np.cumsum(tables.Iabs_g, axis=0)])[::s]
+        self.Pphi = tables.Iphi.reshape(n_steps, s).sum(axis=1)     # ∫ phi over each step
+        self.Pabs_phi = tables.Iabs_phi.reshape(n_steps, s).sum(axis=1)
+        self.dt, self.n_steps = float(dt), int(n_steps)
+        self.t = np.arange(n_steps + 1) * float(dt)
+        self._T = None
+
+    @classmethod
+    def build(cls, system: StateSpace, dt: float, n_steps: int) -> "PointKernel":
+        return cls(SubstepTables.build(system, dt, n_steps), dt, n_steps)
+
+    def response(self, Z0: Box, U: Interval | InputBounds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mid, rad, magnitude) at t_0..t_N of the response to Z0 and U alone (no W, no V)."""
+        N = self.n_steps
+        if isinstance(U, Interval):
+            uc, ur = np.full(N, U.center), np.full(N, U.radius)
+        else:
+            if U.lo.size != N:
+                raise InputError(f"input bounds have {U.lo.size} steps, the horizon has {N}")
+            uc, ur = 0.5 * (U.lo + U.hi), 0.5 * (U.hi - U.lo)
+        a_c = self.G @ Z0.center
+        i_c = np.concatenate([[0.0], np.convolve(self.Pphi, uc)[:N]])
+        i_r = np.concatenate([[0.0], np.convolve(self.Pabs_phi, ur)[:N]])
+        rad = self.absG @ Z0.radius + i_r
+        mag = np.abs(a_c) + np.abs(i_c) + rad
+        return a_c + i_c, rad, mag
+
+    def many(self, Z: np.ndarray, u_samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mid, rad), each (m, N+1), for m point initial states Z (m, n) and inputs known at
+        the grid instants, u_samples (m, N+1), enclosing the linear interpolation between
+        them (per step: InputBounds.linear_hull). No W, no V. identify and conform-check
+        both use this one function, so they agree to the last bit."""
+        N = self.n_steps
+        uc = 0.5 * (u_samples[:, :-1] + u_samples[:, 1:])
+        ur = 0.5 * np.abs(u_samples[:, 1:] - u_samples[:, :-1])
+        mid = Z @ self.G.T
+        rad = np.zeros_like(mid)
+        if self._T is None:      # spectra of the step integrals, for FFT convolution
+            nfft = 1 << (2 * N - 1).bit_length()
+            self._T = (nfft, np.fft.rfft(self.Pphi, nfft), np.fft.rfft(self.Pabs_phi, nfft))
+        nfft, H_c, H_r = self._T
+        mid[:, 1:] += np.fft.irfft(np.fft.rfft(uc, nfft, axis=1) * H_c, nfft, axis=1)[:, :N]
+        rad[:, 1:] += np.abs(np.fft.irfft(np.fft.rfft(ur, nfft, axis=1) * H_r, nfft, axis=1)[:, :N])
+        return mid, rad
+
+    def many_bounds(self, Z: np.ndarray, u_samples: np.ndarray, W: Box, V: Interval) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (m, N+1) [N], the time-point reachable force sets of m cases."""
+        mid, rad = self.many(Z, u_samples)
+        w_mid = self.Gamma @ W.center
+        w_rad = self.Lambda @ W.radius
+        pad = _FP_PAD * (np.abs(mid) + rad + (np.abs(self.Gamma) @ np.abs(W.center) + w_rad)[None, :]
+                         + abs(V.lo) + abs(V.hi)) + 1e-12
+        return mid + w_mid - rad - w_rad + V.lo - pad, mid + w_mid + rad + w_rad + V.hi + pad
+
+    def bounds(self, Z0: Box, U: Interval | InputBounds, W: Box, V: Interval) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) at t_0..t_N [N], padded for rounding like the interval bounds."""
+        mid, rad, mag = self.response(Z0, U)
+        w_mid = self.Gamma @ W.center
+        w_rad = self.Lambda @ W.radius
+        pad = _FP_PAD * (mag + np.abs(self.Gamma) @ np.abs(W.center) + w_rad + abs(V.lo) + abs(V.hi)) + 1e-12
+        return mid + w_mid - rad - w_rad + V.lo - pad, mid + w_mid + rad + w_rad + V.hi + pad
+
+
+class SupportKernel:
+    """Everything about one (system, W, dt, horizon) that does not depend on Z0, U or V."""
+
+    def __init__(self, system: StateSpace, W: Box, dt: float, n_steps: int,
+                 min_substeps: int, step_norm: float):
+        n = system.nstates
+        tab = SubstepTables.build(system, dt, n_steps, min_substeps, step_norm)
+        G, Ig, Iabs_g, Iphi, Iabs_phi = tab.G, tab.Ig, tab.Iabs_g, tab.Iphi, tab.Iabs_phi
+        S2g, S1g, S1phi = tab.S2g, tab.S1g, tab.S1phi
+        s, ell = tab.substeps, tab.ell
+        self.points = PointKernel(tab, dt, n_steps)
 
         zero = np.zeros((1, n))
         self.cum_Ig = np.vstack([zero, np.cumsum(Ig, axis=0)])
@@ -276,7 +389,7 @@ class SupportKernel:
         self.system, self.W = system, W
         self.dt, self.n_steps, self.substeps, self.ell = float(dt), int(n_steps), s, ell
         self.t = np.arange(n_steps + 1) * float(dt)
-        self.a_norm = a_norm
+        self.a_norm = tab.a_norm
 
         # One matrix holds every precomputed column, so a query with a constant input
         # interval is a single (M+1) x (3n+7) product; see evaluate().

@@ -1,0 +1,103 @@
+"""``nmrf identify``: reachset-conformant human models and uncertainty sets from test cases."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.errors import InputError, VerificationError
+
+
+def identify(
+    cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
+    out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
+    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
+    folds: int = typer.Option(5, "--folds", metavar="K", help="Cross-validation folds (0 or 1: none)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
+    seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
+    beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
+) -> None:
+    """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
+
+    Every measured sample of every case lies in its reachable force set, and the summed
+    width of the sets [N·s] is as small as the search can make it. Also reports k-fold
+    cross-validation and a scenario bound on the chance that a new collision is not contained.
+    """
+    from nmrf.models.modelfile import ModelFile
+    from nmrf.pipeline.cases import read_cases
+    from nmrf.pipeline.identify import ConformantIdentification
+
+    if folds < 0:
+        raise InputError(f"--folds: must be 0 or more, got {folds}")
+    if not (0.0 < beta < 1.0):
+        raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
+    check_writable(out, "--out")
+    if plot is not None and plot.exists() and not plot.is_dir():
+        raise InputError(f"--plot: {plot} exists and is not a directory")
+    sets = read_cases(cases, kind)
+    robots = {(c.robot.m_r, c.robot.d_r, c.robot.k_r) for c in sets.values()}
+    if len(robots) > 1:
+        raise InputError(f"{', '.join(map(str, cases))}: the kinds were recorded with different robot impedances "
+                         f"{sorted(robots)}; identify them separately with --kind")
+    fitted = {}
+    with Progress(TextColumn("identifying {task.description}"), BarColumn(), TextColumn("{task.completed} evaluations"),
+                  TimeElapsedColumn(), transient=True) as bar:
+        for k, cs in sets.items():
+            task = bar.add_task(f"{k} ({cs.m} cases)", total=None)
+            est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta)
+            try:
+                est.fit(cs, progress=lambda n, t=task: bar.update(t, completed=n))
+            except VerificationError as exc:
+                raise InputError(f"{', '.join(map(str, cases))}: identification failed: {exc}") from None
+            fitted[k] = (est, cs)
+    robot = next(iter(sets.values())).robot
+    models = {k: est.model_ for k, (est, _) in fitted.items()}
+    mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),
+                   fit={k: est.fit_record(cs) for k, (est, cs) in fitted.items()},
+                   extra={"description": "identified by nmrf identify from " + ", ".join(p.name for p in cases)})
+    with atomic_outputs(out) as (tmp,):
+        mf.save(tmp)
+    if plot is not None:
+        from nmrf.pipeline import conformance
+        from nmrf.plotting import plot_case_grid
+        plot.mkdir(parents=True, exist_ok=True)
+        for k, (est, cs) in fitted.items():
+            chk = conformance.check(est.model_, cs)
+            plot_case_grid(cs, chk, plot / f"identify_{k}.png",
+                           f"identified {k} model: reachable force sets (gray) and measurements (black)")
+    _summary(fitted, out)
+
+
+def _summary(fitted, out: Path) -> None:
+    console = Console(highlight=False)
+    table = Table(title=f"nmrf identify → {out}")
+    table.add_column("")
+    for k in fitted:
+        table.add_column(k, justify="right")
+
+    def row(name, fn):
+        table.add_row(name, *[fn(est, cs) for est, cs in fitted.values()])
+
+    def w_txt(est, _):
+        return "[" + ", ".join(f"{a:.3g}" if a == b else f"{a:.3g}..{b:.3g}" for a, b in zip(est.W_.lo, est.W_.hi)) + "]"
+
+    row("m_h [kg]", lambda e, c: f"{e.params_['m_h']:.3g}" if "m_h" in e.params_ else "—")
+    row("d_h [N·s/m]", lambda e, c: f"{e.params_['d_h']:.4g}")
+    row("k_h [N/m]", lambda e, c: f"{e.params_['k_h']:.4g}")
+    row("W (on dz/dt)", w_txt)
+    row("V [N]", lambda e, c: f"[{e.V_.lo:.2f}, {e.V_.hi:.2f}]")
+    row("cost, eq. 12a [N·s]", lambda e, c: f"{e.cost_:.1f}")
+    row("cases / samples", lambda e, c: f"{c.m} / {c.f.size}")
+    row("outer evaluations / LPs", lambda e, c: f"{e.n_evaluations_} / {e.n_inner_solves_}")
+    row("seconds", lambda e, c: f"{e.seconds_:.1f}")
+    row("CV: held-out cases inside", lambda e, c: "—" if e.cv_conformant_share_ is None else f"{100 * e.cv_conformant_share_:.0f} %")
+    row("CV: worst held-out miss [N]", lambda e, c: "—" if e.cv_worst_violation_N_ is None else f"{e.cv_worst_violation_N_:.2f}")
+    row("scenario ε (confidence 1-β)", lambda e, c: f"{e.scenario_epsilon_:.3f} ({1 - e.beta:g})")
+    console.print(table)
+    console.print(f"model written to {out}")

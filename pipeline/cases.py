@@ -1,0 +1,128 @@
+"""Test cases (the Parquet files ``nmrf ingest`` writes) as arrays, one ``CaseSet`` per kind."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from nmrf.errors import InputError
+from nmrf.models.collision import KINDS, RobotImpedance
+from nmrf.pipeline.ingest import COLUMNS
+from nmrf.sets import Box
+
+
+@dataclass
+class CaseSet:
+    """m cases of one kind on a common grid t_0..t_N (s since onset)."""
+
+    kind: str
+    case_ids: list[str]
+    sources: list[str]
+    t: np.ndarray          # (N+1,) s
+    f: np.ndarray          # (m, N+1) measured force [N]
+    u: np.ndarray          # (m, N+1) input of eq. 9 [m/s²]
+    v_r0: np.ndarray       # (m,) m/s
+    v_h0: np.ndarray       # (m,) m/s (NaN for constrained)
+    robot: RobotImpedance
+
+    @property
+    def m(self) -> int:
+        return len(self.case_ids)
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0])
+
+    @property
+    def n_steps(self) -> int:
+        return self.t.size - 1
+
+    def initial_states(self) -> np.ndarray:
+        """(m, n): positions 0, velocities from the cases."""
+        z = np.zeros((self.m, 4 if self.kind == "unconstrained" else 2))
+        z[:, 1] = self.v_r0
+        if self.kind == "unconstrained":
+            z[:, 3] = self.v_h0
+        return z
+
+    def initial_set(self, i: int) -> Box:
+        return Box.point(self.initial_states()[i])
+
+    def subset(self, idx) -> "CaseSet":
+        idx = np.asarray(idx, dtype=int)
+        return CaseSet(self.kind, [self.case_ids[i] for i in idx], [self.sources[i] for i in idx], self.t,
+                       self.f[idx], self.u[idx], self.v_r0[idx], self.v_h0[idx], self.robot)
+
+
+def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]:
+    frames = []
+    for p in paths:
+        try:
+            df = pd.read_parquet(p)
+        except FileNotFoundError:
+            raise InputError(f"{p}: no such file") from None
+        except Exception as exc:
+            raise InputError(f"{p}: not a readable Parquet file ({exc.__class__.__name__})") from None
+        missing = [c for c in COLUMNS if c not in df.columns]
+        if missing:
+            raise InputError(f"{p}: missing column(s) {', '.join(missing)} (not an nmrf ingest file?)")
+        df = df[COLUMNS].copy()
+        df["_file"] = str(p)
+        frames.append(df)
+    df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+    if kind is not None:
+        if kind not in KINDS:
+            raise InputError(f"--kind: unknown kind {kind!r} (expected unconstrained or constrained)")
+        df = df[df["kind"] == kind]
+    if df.empty:
+        raise InputError(f"{', '.join(map(str, paths))}: no cases" + (f" of kind {kind!r}" if kind else ""))
+    bad_kind = sorted(set(df["kind"]) - set(KINDS))
+    if bad_kind:
+        raise InputError(f"{df[df.kind == bad_kind[0]]['_file'].iloc[0]}: unknown kind {bad_kind[0]!r}")
+    out = {}
+    for k, g in df.groupby("kind", sort=False):
+        out[k] = _case_set(k, g)
+    return out
+
+
+def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
+    where = g["_file"].iloc[0]
+    for col in ("t", "f", "u", "v_r0", "m_r", "d_r", "k_r") + (("v_h0",) if kind == "unconstrained" else ()):
+        vals = g[col].to_numpy(dtype=float)
+        if not np.all(np.isfinite(vals)):
+            bad = g[~np.isfinite(vals)].iloc[0]
+            raise InputError(f"{bad['_file']}: case {bad['case_id']} has a non-finite {col!r}")
+    imp = g[["m_r", "d_r", "k_r"]].drop_duplicates()
+    if len(imp) > 1:
+        raise InputError(f"{where}: {kind} cases of mixed robot impedance "
+                         f"({'; '.join(f'{r.m_r:g},{r.d_r:g},{r.k_r:g}' for r in imp.itertuples())}); "
+                         "identify them separately")
+    robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    key = g["_file"] + "\x00" + g["case_id"].astype(str)
+    ids, srcs, fs, us, vr, vh = [], [], [], [], [], []
+    t_ref = None
+    for _, c in g.groupby(key, sort=False):
+        c = c.sort_values("t")
+        t = c["t"].to_numpy(dtype=float)
+        if t_ref is None:
+            t_ref = t
+            if t.size < 3 or abs(t[0]) > 1e-12 or np.any(np.diff(t) <= 0):
+                raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} does not start at t = 0 "
+                                 "on an increasing grid")
+            dt = np.diff(t)
+            if np.max(np.abs(dt - dt[0])) > 1e-9 * max(1.0, t[-1]):
+                raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} is not on a uniform grid")
+        elif t.size != t_ref.size or np.max(np.abs(t - t_ref)) > 1e-9:
+            raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} has another time grid than "
+                             f"the other {kind} cases (same --horizon and --rate needed)")
+        ids.append(str(c["case_id"].iloc[0]))
+        srcs.append(str(c["source"].iloc[0]))
+        fs.append(c["f"].to_numpy(dtype=float))
+        us.append(c["u"].to_numpy(dtype=float))
+        vr.append(float(c["v_r0"].iloc[0]))
+        vh.append(float(c["v_h0"].iloc[0]) if kind == "unconstrained" else np.nan)
+    return CaseSet(kind, ids, srcs, np.asarray(t_ref), np.vstack(fs), np.vstack(us), np.asarray(vr),
+                   np.asarray(vh), robot)

@@ -1,0 +1,43 @@
+"""Reachset conformance of measured cases: is every sample inside its reachable force set?
+
+Semantics shared by identify and conform-check: each measured sample f(t_k) must lie in
+the time-point reachable set at its own instant t_k (exact for this model class), computed
+from the case's initial state (positions 0, velocities v_r0, v_h0) and its recorded input,
+taken as the linear interpolation between the samples (``PointKernel.many``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nmrf.pipeline.cases import CaseSet
+from nmrf.reach import PointKernel
+
+
+@dataclass
+class Conformance:
+    lo: np.ndarray               # (m, N+1) N
+    hi: np.ndarray               # (m, N+1) N
+    violation: np.ndarray        # (m, N+1) N, how far each sample lies outside (0 inside)
+    conformant: np.ndarray       # (m,) bool
+    max_violation_N: np.ndarray  # (m,)
+    worst_t: np.ndarray          # (m,) s, time of the worst sample (of the largest margin use if inside)
+    f_peak_meas: np.ndarray      # (m,) N
+    f_peak_bound: np.ndarray     # (m,) N, sup |bound| over the horizon
+
+
+def check(model, cases: CaseSet, kernel: PointKernel | None = None) -> Conformance:
+    kernel = kernel or PointKernel.build(model.system(), cases.dt, cases.n_steps)
+    lo, hi = kernel.many_bounds(cases.initial_states(), cases.u, model.W, model.V)
+    f = cases.f
+    viol = np.maximum(np.maximum(f - hi, lo - f), 0.0)
+    bad = ~np.isfinite(lo) | ~np.isfinite(hi)
+    viol = np.where(bad, np.inf, viol)              # a non-finite bound is never "inside"
+    max_v = viol.max(axis=1)
+    # where every sample is inside, report the instant where the measurement comes closest to a bound
+    margin = np.minimum(hi - f, f - lo)
+    worst_idx = np.where(max_v > 0, viol.argmax(axis=1), margin.argmin(axis=1))
+    return Conformance(lo, hi, viol, max_v == 0.0, max_v, cases.t[worst_idx], np.abs(f).max(axis=1),
+                       np.maximum(np.abs(lo), np.abs(hi)).max(axis=1))

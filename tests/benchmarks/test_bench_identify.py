@@ -1,0 +1,32 @@
+"""Identification of the sample datasets, cross-validation included (run with ``./dev bench``).
+
+Target: at most 60 s for both kinds on this 2-core machine.
+"""
+
+from pathlib import Path
+
+from nmrf.pipeline.cases import read_cases
+from nmrf.pipeline.identify import ConformantIdentification
+from nmrf.pipeline.ingest import IngestSettings, assemble, ingest_scan
+from nmrf.pipeline.mcapscan import scan
+
+SAMPLE = Path(__file__).resolve().parents[2] / "datasets" / "sample"
+
+
+def _cases(tmp_path):
+    df = assemble([ingest_scan(scan(SAMPLE / f"{k}.mcap"), IngestSettings()) for k in ("unconstrained", "constrained")])
+    p = tmp_path / "cases.parquet"
+    df.to_parquet(p, index=False)
+    return read_cases([p])
+
+
+def test_identify_samples_with_cv(benchmark, tmp_path):
+    sets = _cases(tmp_path)
+
+    def run():
+        return {k: ConformantIdentification(k, folds=5).fit(cs) for k, cs in sets.items()}
+    fitted = benchmark.pedantic(run, rounds=1, iterations=1)
+    for k, est in fitted.items():
+        benchmark.extra_info[f"{k}_inner_solves"] = est.n_inner_solves_
+        benchmark.extra_info[f"{k}_outer_evaluations"] = est.n_evaluations_
+        benchmark.extra_info[f"{k}_seconds"] = est.seconds_
