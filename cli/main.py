@@ -16,6 +16,7 @@ except ImportError:  # pragma: no cover
     from click import exceptions as click_exc
 
 from nmrf import __version__
+from nmrf.cli.conform_check import conform_check
 from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
 from nmrf.cli.reach import reach
@@ -50,6 +51,7 @@ app.command("reach")(reach)
 app.command("simulate")(simulate)
 app.command("ingest")(ingest)
 app.command("identify")(identify)
+app.command("conform-check")(conform_check)
 
 
 def _fail(message: str) -> None:

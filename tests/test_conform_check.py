@@ -1,0 +1,124 @@
+"""`nmrf conform-check`: known violations are measured exactly; the report is complete."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from nmrf.models import modelfile
+from nmrf.models.collision import UnconstrainedCollision
+from nmrf.models.modelfile import ModelFile
+from nmrf.pipeline import conformance
+from nmrf.pipeline.conform_report import CSV_COLUMNS
+from nmrf.sets import Box, Interval
+from tests.test_identify import ROBOT, _write_cases, synthetic_cases
+
+
+def nmrf(*args):
+    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *map(str, args)], capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.fixture()
+def model_and_cases(tmp_path):
+    params = {"m_h": 0.4, "d_h": 50.0, "k_h": 8000.0}
+    cases = synthetic_cases("unconstrained", 5, 0.06, seed=4, params=params, noise=1.0)
+    model = UnconstrainedCollision(ROBOT, 0.4, 50.0, 8000.0, Box.zeros(4), Interval(-1.0, 1.0), 0.06)
+    mf = ModelFile(ROBOT, unconstrained=model)
+    mpath = tmp_path / "m.json"
+    mf.save(mpath)
+    return mpath, model, cases
+
+
+def test_all_inside_exit_0_and_complete_report(tmp_path, model_and_cases):
+    mpath, model, cases = model_and_cases
+    cpath = _write_cases(tmp_path / "c.parquet", cases)
+    out = tmp_path / "report"
+    r = nmrf("conform-check", mpath, cpath, "--out", out)
+    assert r.returncode == 0, r.stderr
+    df = pd.read_csv(out / "conformance.csv")
+    assert list(df.columns) == CSV_COLUMNS
+    assert df.conformant.all() and (df.max_violation_N == 0).all()
+    assert sorted(p.stem for p in (out / "plots").glob("*.png")) == sorted(cases.case_ids)
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(cases.case_ids) + 1
+    assert "every case conforms" in page
+    assert (out / "summary.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_known_violation_is_measured(tmp_path, model_and_cases):
+    mpath, model, cases = model_and_cases
+    chk = conformance.check(model, cases)
+    i, k, excess = 2, 17, 4.25                       # case c2, sample at 17 ms, 4.25 N above the set
+    cases.f[i, k] = chk.hi[i, k] + excess
+    cpath = _write_cases(tmp_path / "c.parquet", cases)
+    out = tmp_path / "report"
+    r = nmrf("conform-check", mpath, cpath, "--out", out, "--no-plots")
+    assert r.returncode == 1, r.stderr
+    df = pd.read_csv(out / "conformance.csv").set_index("case_id")
+    row = df.loc["c2"]
+    assert not row.conformant
+    assert row.max_violation_N == pytest.approx(excess, abs=1e-6)
+    assert row.worst_t == pytest.approx(0.017, abs=1e-12)
+    assert df.drop("c2").conformant.all()
+    assert not (out / "plots").exists()
+    assert "do NOT conform" in (out / "report.html").read_text()
+    # below the set is measured the same way
+    cases.f[i, k] = chk.hi[i, k]
+    cases.f[1, 40] = chk.lo[1, 40] - 1.5
+    _write_cases(cpath, cases)
+    r = nmrf("conform-check", mpath, cpath, "--out", out, "--no-plots")
+    df = pd.read_csv(out / "conformance.csv").set_index("case_id")
+    assert r.returncode == 1
+    assert df.loc["c1"].max_violation_N == pytest.approx(1.5, abs=1e-6)
+    assert df.loc["c1"].worst_t == pytest.approx(0.040, abs=1e-12)
+    assert df.loc["c2"].conformant
+
+
+def test_identify_then_conform_check_round_trip(tmp_path):
+    cases = synthetic_cases("constrained", 6, 0.05, seed=9, params={"d_h": 500.0, "k_h": 25000.0})
+    cpath = _write_cases(tmp_path / "c.parquet", cases)
+    r = nmrf("identify", cpath, "--out", tmp_path / "m.json", "--folds", "0")
+    assert r.returncode == 0, r.stderr
+    r = nmrf("conform-check", tmp_path / "m.json", cpath, "--out", tmp_path / "rep", "--no-plots")
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_bad_input(tmp_path, model_and_cases):
+    mpath, model, cases = model_and_cases
+    cpath = _write_cases(tmp_path / "c.parquet", cases)
+    # the model has no constrained section, the cases are constrained
+    con = synthetic_cases("constrained", 3, 0.02, seed=1, params={"d_h": 500.0, "k_h": 25000.0})
+    cc = _write_cases(tmp_path / "cc.parquet", con)
+    out = tmp_path / "rep"
+    for args, needle in (((mpath, cc), "constrained"),
+                         ((tmp_path / "none.json", cpath), "none.json"),
+                         ((mpath, tmp_path / "none.parquet"), "none.parquet")):
+        r = nmrf("conform-check", *args, "--out", out)
+        assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        assert not out.exists()
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = nmrf("conform-check", mpath, cpath, "--out", f)
+    assert r.returncode == 2 and "--out" in r.stderr
+    other = tmp_path / "busy"
+    other.mkdir()
+    (other / "thesis.tex").write_text("keep me")
+    r = nmrf("conform-check", mpath, cpath, "--out", other)
+    assert r.returncode == 2 and (other / "thesis.tex").exists()
+
+
+def test_paper_model_on_its_own_kind_only(tmp_path):
+    doc = json.loads(modelfile.load("paper").dumps())
+    assert "constrained" in doc
+    cases = synthetic_cases("constrained", 4, 0.05, seed=2, params={"d_h": 719.3, "k_h": 29900.0}, noise=0.5,
+                            W=Box.point([-0.498, 5.459]))
+    cpath = _write_cases(tmp_path / "c.parquet", cases)
+    r = nmrf("conform-check", "paper", cpath, "--out", tmp_path / "rep", "--no-plots")
+    # data made by the paper's own model, within its V, conform
+    assert r.returncode == 0, r.stdout + r.stderr
