@@ -21,6 +21,7 @@ from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
+from nmrf.cli.verify_trajectory import verify_trajectory
 from nmrf.errors import InputError
 
 app = typer.Typer(
@@ -52,6 +53,7 @@ app.command("simulate")(simulate)
 app.command("ingest")(ingest)
 app.command("identify")(identify)
 app.command("conform-check")(conform_check)
+app.command("verify-trajectory")(verify_trajectory)
 
 
 def _fail(message: str) -> None:

@@ -12,12 +12,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from nmrf.cli.options import atomic_outputs, check_writable
 from nmrf.errors import InputError
 
-KINDS = ("unconstrained", "constrained")
+KINDS = ("unconstrained", "constrained", "trajectory")
 
 
 def simulate(
-    kind: str = typer.Option(..., "--kind", metavar="KIND", help="Experiment series: 'unconstrained' (free hand hit by, or hitting, the impactor) or 'constrained' (hand clamped on a table)."),
-    cases: int = typer.Option(..., "--cases", metavar="N", help="Number of collisions in the recording (>= 1)."),
+    kind: str = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
+    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Random seed; the same seed gives the same bytes."),
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
@@ -33,7 +33,11 @@ def simulate(
     from nmrf.pipeline.simulate import simulate_session
 
     if kind not in KINDS:
-        raise InputError(f"--kind: unknown kind {kind!r} (expected {' or '.join(KINDS)})")
+        raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
+    if kind == "trajectory":
+        return _trajectory(seed, out, truth)
+    if cases is None:
+        raise InputError("--cases: required for --kind unconstrained or constrained")
     if cases < 1:
         raise InputError(f"--cases: need at least 1 collision, got {cases}")
     if cases > 10000:
@@ -58,3 +62,18 @@ def simulate(
     n_msgs = sum(s.stamp_ns.size for s in session.streams)
     print(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
           f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+
+
+def _trajectory(seed: int, out: Path, truth) -> None:
+    from nmrf.pipeline.mcaplog import write_streams
+    from nmrf.pipeline.simulate_traj import simulate_trajectory
+    check_writable(out, "--out")
+    if truth is not None:
+        check_writable(truth, "--truth")
+    ses = simulate_trajectory(seed)
+    with atomic_outputs(out, truth) as (tmp, tmp_truth):
+        write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
+        if tmp_truth is not None:
+            tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
+    print(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
+          f"{sum(s.stamp_ns.size for s in ses.streams)} messages")

@@ -114,3 +114,46 @@ def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int 
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)
+
+
+def plot_verification(df, summary: dict, path: Path) -> None:
+    """Like the paper's Fig. 4: predicted forces against the limits; speed and hand distance below."""
+    lim = summary["limits"]
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9.0, 6.0), dpi=110, sharex=True,
+                                   gridspec_kw={"height_ratios": [1.3, 1.0]})
+    t = df.t.to_numpy(dtype=float)
+    ax1.plot(t, df.f_tra_pred, color="tab:green", lw=1.0, label="predicted transient force f_tra")
+    ax1.plot(t, df.f_qs_pred, color="tab:blue", lw=1.0, label="predicted quasi-static force f_qs")
+    ax1.axhline(lim["f_tra_lim_N"], color="tab:green", ls="--", lw=1.0, label=f"transient limit {lim['f_tra_lim_N']:g} N")
+    ax1.axhline(lim["f_qs_lim_N"], color="tab:blue", ls="--", lw=1.0, label=f"quasi-static limit {lim['f_qs_lim_N']:g} N")
+    bad = ~df.verified.to_numpy(dtype=bool)
+    if bad.any():
+        ax1.plot(t[bad], np.full(bad.sum(), 0.0), "|", color="tab:red", ms=8, label="cycle not verified")
+    top = np.nanmax([np.nanmax(df.f_tra_pred.to_numpy(dtype=float)) if len(df) else 0.0, lim["f_tra_lim_N"]])
+    ax1.set_ylim(0, 1.15 * top if np.isfinite(top) and top > 0 else 1.0)
+    ax1.set_ylabel("force [N]")
+    ax1.legend(fontsize=7, loc="upper right", ncol=2)
+    ax1.grid(True, alpha=0.3)
+    mode = "impact-force-limiting controller" if summary["mode"] == "limit-speed" else "check as recorded"
+    ax1.set_title(f"{mode}, {'with' if summary['tracking'] else 'without'} hand tracking — "
+                  + (f"completed in {summary['completion_s']:.1f} s (nominal {summary['nominal_s']:.1f} s)"
+                     if summary.get("completion_s") else "did not complete"), fontsize=10)
+    ax2.plot(t, df.speed_mps, color="black", lw=1.0, label="flange speed")
+    iso = summary["iso_ts_15066"]["v_max_mps"]
+    ax2.axhline(iso, color="gray", ls=":", lw=1.2, label=f"ISO/TS 15066 PFL speed {iso:.2f} m/s")
+    ax2.set_ylabel("speed [m/s]")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(True, alpha=0.3)
+    if df.hand_distance_m.notna().any():
+        ax3 = ax2.twinx()
+        ax3.plot(t, df.hand_distance_m, color="tab:orange", lw=1.0, label="hand–robot distance")
+        ax3.set_ylabel("hand distance [m]", color="tab:orange")
+        ax3.tick_params(axis="y", colors="tab:orange")
+        h1, l1 = ax2.get_legend_handles_labels()
+        h2, l2 = ax3.get_legend_handles_labels()
+        ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
+    else:
+        ax2.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    plt.close(fig)

@@ -456,3 +456,61 @@ class SupportKernel:
         if not math.isfinite(float(hi.sum()) - float(lo.sum())):
             raise VerificationError("reachable force bounds are not finite")
         return ForceBounds(self.t, lo_pts[::s], hi_pts[::s], lo, hi, self.dt, s)
+
+
+class SymmetricForceBound:
+    """f_tra and f_qs for initial sets and inputs symmetric about zero, as a max of affine maps.
+
+    Online verification (Alg. 1) always asks the same shape of question: z(0) has zero
+    positions and velocities in [-a_i, a_i], u in [-u_bar, u_bar]. Then every end point and
+    second-derivative bound in SupportKernel.evaluate is affine in x = [1, a_1.., u_bar], so
+    sup |f| over the horizon is the largest entry of R x for a matrix R fixed per model and
+    horizon. Same numbers as the general path; a query is one small matrix-vector product.
+    """
+
+    def __init__(self, kernel: "SupportKernel", V: Interval, uncertain: tuple[int, ...]):
+        k = kernel
+        idx = list(uncertain)
+        M = k.n_steps * k.substeps
+        p = len(idx)
+        ones = np.ones(M + 1)
+        # columns: [1, a_1..a_p, u_bar]
+        base_hi = k.w_mid + k.w_rad + V.hi
+        base_lo = k.w_mid - k.w_rad + V.lo
+        pad0 = _FP_PAD * (k.w_scale + abs(V.lo) + abs(V.hi)) + 1e-12
+        a_coef = k.absG[:, idx]                                   # (M+1, p)
+        u_coef = k.cum_Iabs_phi                                   # (M+1,)
+        hi = np.column_stack([base_hi + pad0, a_coef * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
+        lo_neg = np.column_stack([-(base_lo - pad0), a_coef * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
+        corr = (k.ell * k.ell / 8.0) * np.column_stack([k.m2_w, k.S2g[:, idx], k.S1phi])   # (M, p+2)
+        rows = np.concatenate([hi[:-1] + corr, hi[1:] + corr, lo_neg[:-1] + corr, lo_neg[1:] + corr])
+        last = np.zeros(M, dtype=bool)
+        last[-k.substeps:] = True
+        # a and u_bar are >= 0 and every non-constant coefficient is >= 0, so a row that is
+        # componentwise below another can never be the maximum: drop it (exactly the same max)
+        self.R = _undominated(rows)
+        self.R_last = _undominated(rows[np.tile(last, 4)])
+        self.n_uncertain = p
+        del ones
+
+    def __call__(self, a, u_bar: float) -> tuple[float, float]:
+        x = np.array([1.0, *a, u_bar], dtype=float)
+        if np.any(x[1:] < 0):
+            raise ValueError("SymmetricForceBound takes radii and u_bar >= 0")
+        f_tra = float((self.R @ x).max())
+        f_qs = float((self.R_last @ x).max())
+        if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
+            raise VerificationError("force bound is not finite")
+        return f_tra, f_qs
+
+
+def _undominated(rows: np.ndarray) -> np.ndarray:
+    """Rows not componentwise <= another row (ties keep one)."""
+    order = np.argsort(-rows.sum(axis=1), kind="stable")
+    kept: list[int] = []
+    for i in order:
+        r = rows[i]
+        if kept and np.any(np.all(rows[kept] >= r, axis=1)):
+            continue
+        kept.append(int(i))
+    return np.ascontiguousarray(rows[kept])

@@ -55,8 +55,12 @@ def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: 
                 schema_ids[s.datatype] = w.register_schema(s.datatype, "ros2msg", SCHEMAS[s.datatype].encode())
             ch = w.register_channel(s.topic, "cdr", schema_ids[s.datatype],
                                     metadata={"offered_qos_profiles": ""})
-            lay = FixedLayout.build(s.datatype, s.frame_id, s.child_frame_id)
-            blobs.extend(lay.encode(s.stamp_ns, s.values))
+            pre = getattr(s, "payloads", None)
+            if pre is not None:              # variable-layout messages arrive encoded
+                blobs.extend(pre)
+            else:
+                lay = FixedLayout.build(s.datatype, s.frame_id, s.child_frame_id)
+                blobs.extend(lay.encode(s.stamp_ns, s.values))
             logs.append(np.asarray(s.log_ns, dtype=np.int64))
             chans.append(np.full(s.stamp_ns.size, ch, dtype=np.int64))
             seqs.append(np.arange(s.stamp_ns.size, dtype=np.int64))

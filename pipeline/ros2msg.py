@@ -153,3 +153,40 @@ def layout_of(datatype: str, data: bytes) -> FixedLayout | None:
     except UnicodeDecodeError:
         return None
     return lay if lay.matches(data) else None
+
+
+def encode_joint_state(stamp_ns: int, frame_id: str, names: list[str], position, velocity=(), effort=()) -> bytes:
+    """CDR (little-endian) of one sensor_msgs/msg/JointState (variable layout: strings, arrays)."""
+    buf = bytearray(CDR_LE)
+
+    def align(n):
+        while (len(buf) - 4) % n:
+            buf.append(0)
+
+    def u32(v):
+        align(4)
+        buf.extend(int(v).to_bytes(4, "little", signed=False))
+
+    def string(s):
+        b = s.encode() + b"\0"
+        u32(len(b))
+        buf.extend(b)
+
+    def doubles(xs):
+        xs = np.asarray(xs, dtype="<f8")
+        u32(xs.size)
+        if xs.size:
+            align(8)
+            buf.extend(xs.tobytes())
+
+    align(4)
+    buf.extend(int(stamp_ns // 1_000_000_000).to_bytes(4, "little", signed=True))
+    buf.extend(int(stamp_ns % 1_000_000_000).to_bytes(4, "little"))
+    string(frame_id)
+    u32(len(names))
+    for n in names:
+        string(n)
+    doubles(position)
+    doubles(velocity)
+    doubles(effort)
+    return bytes(buf)

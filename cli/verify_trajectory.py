@@ -1,0 +1,146 @@
+"""``nmrf verify-trajectory``: online verification of LWA 4P motions (paper Sec. IV, Alg. 1, Fig. 4)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import pandas as pd
+import typer
+from rich.console import Console
+
+from nmrf.errors import InputError
+
+OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
+COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified"]
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        a, b = (float(p) for p in parts)
+    except ValueError:
+        raise InputError(f"{option}: expected two numbers M,M/S, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)) or a < 0 or b < 0:
+        raise InputError(f"{option}: values must be finite and non-negative, got {text!r}")
+    return a, b
+
+
+def verify_trajectory(
+    traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
+    out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
+    model: str = typer.Option("paper", "--model", metavar="MODEL", help="nmrf-model/1 file with both collision models, or 'paper'."),
+    human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
+    no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
+    limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
+    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
+    f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
+    joint_topic: str = typer.Option("/joint_states", "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
+    hand_topic: str = typer.Option("/vicon/hand/hand", "--hand-topic", metavar="T", help="Hand pose topic."),
+    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
+    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+) -> None:
+    """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
+    within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
+    not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
+    when the motion completes."""
+    from nmrf.models import modelfile
+    from nmrf.models.iso import body_region as region_of
+    from nmrf.models.lwa4p import LWA4P
+    from nmrf.pipeline.mcapscan import scan
+    from nmrf.pipeline.trajectory import read_hand, read_trajectory
+    from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
+
+    if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
+        raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
+    if not (math.isfinite(v_hand_max) and v_hand_max >= 0):
+        raise InputError(f"--v-hand-max: must be a non-negative speed in m/s, got {v_hand_max:g}")
+    e_pos, e_vel = _pair(tracking_error, "--tracking-error")
+    region = region_of(body_region)
+    lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
+    lim_qs = region.f_qs_lim if f_qs_lim is None else f_qs_lim
+    for v, opt in ((lim_tra, "--f-tra-lim"), (lim_qs, "--f-qs-lim")):
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{opt}: must be a non-negative force in N, got {v:g}")
+    mf = modelfile.load(model)
+    if mf.unconstrained is None or mf.constrained is None:
+        raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
+    if not traj.is_file():
+        raise InputError(f"{traj}: no such file")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {out} exists and is not a directory")
+    if out.is_dir() and any(p.name not in OUR_FILES for p in out.iterdir()):
+        raise InputError(f"--out: {out} holds other files; choose an empty or earlier verify-trajectory directory")
+    if not out.resolve().parent.is_dir():
+        raise InputError(f"--out: directory {out.resolve().parent} does not exist")
+
+    sc = scan(traj) if traj.suffix.lower() != ".csv" else None
+    trajectory = read_trajectory(traj, joint_topic, sc=sc)
+    hand = None
+    if not no_tracking:
+        if human is not None:
+            hand = read_hand(human, hand_topic)
+        elif sc is not None:
+            hand = read_hand(traj, hand_topic, sc=sc, required=False)
+    tracking = hand is not None
+    settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
+                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
+    arm = LWA4P()
+    path = PathKinematics(trajectory.t, trajectory.q, arm)
+    verifier = Verifier(path, mf, settings, hand)
+    result = run(path, verifier, settings)
+    df = pd.DataFrame(result.rows, columns=COLUMNS)
+    iso = region.pfl_speed()
+    dist = df.hand_distance_m.to_numpy(dtype=float)
+    summary = {
+        "completion_s": result.completion_s if result.completed else None,
+        "completed": result.completed,
+        "nominal_s": path.T,
+        "min_hand_distance_m": float(np.nanmin(dist)) if np.any(np.isfinite(dist)) else None,
+        "max_f_tra_pred": float(np.nanmax(df.f_tra_pred)) if df.f_tra_pred.notna().any() else None,
+        "max_f_qs_pred": float(np.nanmax(df.f_qs_pred)) if df.f_qs_pred.notna().any() else None,
+        "failsafe_activations": result.failsafe_activations,
+        "verified_share": float(df.verified.mean()) if len(df) else 0.0,
+        "mode": "limit-speed" if limit_speed else "check",
+        "tracking": tracking,
+        "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
+                   "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
+        "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
+        "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
+                          "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
+        "iso_ts_15066": iso,
+    }
+    tmp = out.with_name(f".{out.name}.part")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        df.to_csv(tmp / "verification.csv", index=False)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        from nmrf.plotting import plot_verification
+        plot_verification(df, summary, tmp / "verification.png")
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    console = Console(highlight=False)
+    what = "controller" if limit_speed else "check"
+    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+                  f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
+                  f"{result.failsafe_activations} fail-safe activations, "
+                  + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
+                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s")
+    console.print(f"report: {out}")
+    if limit_speed:
+        if not result.completed:
+            raise typer.Exit(1)
+    elif not df.verified.all():
+        raise typer.Exit(1)
