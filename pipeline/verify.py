@@ -65,6 +65,7 @@ class PathKinematics:
         sig = t - t[0]
         self.T = float(sig[-1])
         spline = CubicSpline(sig, q, axis=0, bc_type="clamped")
+        self.spline = spline
         n = int(math.ceil(self.T / GRID_S)) + 1
         self.sg = np.linspace(0.0, self.T, n)
         self.h = self.sg[1] - self.sg[0] if n > 1 else 1.0
@@ -136,10 +137,11 @@ class PathKinematics:
             sd2 = np.maximum(sdot * sdot - 2 * beta * ds, 0.0)[:, None]
             d1, d2 = self.dq[i:j], self.ddq[i:j] * sd2
             a = self.qdd_max
+            # braking σ'' = -β: -a <= -β d1 + d2 <= a, i.e. β <= (a + sign(d1) d2) / |d1|; at σ' -> 0: β <= a / |d1|
             with np.errstate(divide="ignore", invalid="ignore"):
-                need = np.where(np.abs(d1) > 1e-9, np.minimum(np.abs((a - np.sign(d1) * d2) / d1),
-                                                               np.abs(a / d1)), np.inf)
-            b_new = float(np.min(need))
+                need = np.where(np.abs(d1) > 1e-9, np.minimum((a + np.sign(d1) * d2) / np.abs(d1),
+                                                               a / np.abs(d1)), np.inf)
+            b_new = max(float(np.min(need)), 0.0)
             if b_new >= beta * (1 - 1e-9):
                 break
             beta = b_new
@@ -204,9 +206,12 @@ class Maneuver:
 def _segment_distance(p, a, b):
     """Distance from points p (..., 3) to segments [a, b] (..., 3), broadcast."""
     ab = b - a
-    L2 = np.sum(ab * ab, axis=-1)
-    s = np.where(L2 > 1e-18, np.clip(np.sum((p - a) * ab, axis=-1) / np.where(L2 > 1e-18, L2, 1.0), 0.0, 1.0), 0.0)
-    return np.linalg.norm(a + s[..., None] * ab - p, axis=-1)
+    ap = p - a
+    L2 = np.einsum("...i,...i->...", ab, ab)
+    t = np.einsum("...i,...i->...", ap, ab)
+    t = np.clip(np.divide(t, L2, out=np.zeros_like(t), where=L2 > 1e-18), 0.0, 1.0)
+    diff = ap - t[..., None] * ab
+    return np.sqrt(np.einsum("...i,...i->...", diff, diff))
 
 
 @dataclass

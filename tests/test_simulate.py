@@ -116,13 +116,17 @@ def test_sample_truth_is_consistent_with_the_log(kind):
 def test_physics_of_one_constrained_case_settles():
     case = simulate_case(np.random.default_rng(3), "constrained", np.array([0.5, 0.0, 0.3]))
     f = np.linalg.norm(case.fext, axis=1)
-    tail = f[-3000:]                                     # last 0.3 s of the hold
+    # the hold ends 0.5 s before the window does (0.35 s lift-off, then 0.15 s in the air)
+    hold = slice(f.size - 8000, f.size - 5000)           # the last 0.3 s of the hold
+    tail = f[hold]
     assert tail.min() > 1.0                              # still clamped
     assert tail.max() - tail.min() < 0.05 * tail.mean() + 0.2   # settled (quasi-static)
     # quasi-static force ≈ k_r * (how far x_d lies beyond the robot), the robot spring dominates
     n = -np.asarray(case.truth["normal"])
-    overshoot = float((case.xd[-1] - case.xr[-1]) @ -n)
+    k = f.size - 5001
+    overshoot = float((case.xd[k] - case.xr[k]) @ -n)
     assert tail.mean() == pytest.approx(150.0 * overshoot, rel=0.15)
+    assert f[-100:].max() == 0.0                         # and it lifts off the hand at the end
 
 
 def test_unconstrained_case_can_bounce():

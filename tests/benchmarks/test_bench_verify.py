@@ -1,0 +1,40 @@
+"""One verification cycle (occupancy + both reachable sets) and the whole sample run in
+--limit-speed mode (run with ``./dev bench``). Targets: 200 µs median, 1 ms p99; 10 s."""
+
+from pathlib import Path
+
+import numpy as np
+
+from nmrf.models import modelfile
+from nmrf.models.lwa4p import LWA4P
+from nmrf.pipeline.trajectory import read_hand, read_trajectory
+from nmrf.pipeline.verify import Maneuver, PathKinematics, Verifier, VerifySettings, run
+
+RUNS = Path(__file__).resolve().parents[2] / "datasets" / "sample" / "lwa4p_runs.mcap"
+
+
+def _setup(tracking=True, limit=False):
+    tr, hand = read_trajectory(RUNS), read_hand(RUNS)
+    path = PathKinematics(tr.t, tr.q, LWA4P())
+    s = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, tracking=tracking, limit_speed=limit)
+    return path, Verifier(path, modelfile.load("paper"), s, hand), s
+
+
+def test_one_cycle_with_tracking(benchmark):
+    path, v, _ = _setup()
+    rng = np.random.default_rng(0)
+    mans = []
+    for _ in range(200):
+        sig = float(rng.uniform(0.5, path.T - 0.5))
+        mans.append(Maneuver(sig, sig, 1.0, 1.0, 0.01, path.brake_rate(sig + 0.01, 1.0), path.rest_sigma(sig + 0.01)))
+    it = iter(range(10**9))
+    benchmark(lambda: v.check(mans[next(it) % len(mans)]))
+
+
+def test_sample_run_limit_speed(benchmark):
+    path, v, s = _setup(limit=True)
+    r = benchmark.pedantic(lambda: run(path, v, s), rounds=1, iterations=1)
+    c = np.array(r.cycle_seconds) * 1e6
+    benchmark.extra_info["cycle_median_us"] = float(np.median(c))
+    benchmark.extra_info["cycle_p99_us"] = float(np.percentile(c, 99))
+    benchmark.extra_info["completion_s"] = r.completion_s
