@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import List
 
 import typer
 from rich.console import Console
 
+from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
 
 OUR_FILES = {"conformance.csv", "summary.png", "report.html", "plots"}
@@ -35,30 +35,15 @@ def conform_check(
             raise InputError(f"{model}: robot impedance {mf.robot.m_r:g},{mf.robot.d_r:g},{mf.robot.k_r:g} differs "
                              f"from the {kind} cases' {cs.robot.m_r:g},{cs.robot.d_r:g},{cs.robot.k_r:g}")
         results.append((cs, conformance.check(m, cs)))
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {out} exists and is not a directory")
-    if out.is_dir() and any(p.name not in OUR_FILES for p in out.iterdir()):
-        raise InputError(f"--out: {out} holds other files; choose an empty or earlier conform-check directory")
-    if not out.resolve().parent.is_dir():
-        raise InputError(f"--out: directory {out.resolve().parent} does not exist")
+    check_output_dir(out, OUR_FILES, "conform-check")
 
     df = conform_report.table(results)
-    tmp = out.with_name(f".{out.name}.part")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
+    with atomic_directory(out) as tmp:
         df.to_csv(tmp / "conformance.csv", index=False)
         if not no_plots:
             conform_report.plot_cases(results, tmp / "plots")
             conform_report.plot_summary(results, tmp / "summary.png")
         conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
 
     console = Console(highlight=False)
     for kind, g in df.groupby("kind", sort=False):

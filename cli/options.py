@@ -64,3 +64,31 @@ def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
     for t, p in zip(tmps, paths):
         if t is not None:
             t.replace(p)
+
+
+def check_output_dir(out: Path, ours: set[str], command: str) -> None:
+    """An output directory may be new, empty, or an earlier result of the same command."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {out} exists and is not a directory")
+    if out.is_dir() and any(p.name not in ours for p in out.iterdir()):
+        raise InputError(f"--out: {out} holds other files; choose an empty or earlier {command} directory")
+    if not out.resolve().parent.is_dir():
+        raise InputError(f"--out: directory {out.resolve().parent} does not exist")
+
+
+@contextmanager
+def atomic_directory(out: Path) -> Iterator[Path]:
+    """Yield a hidden sibling directory to fill; it replaces ``out`` only if the block succeeds."""
+    import shutil
+    tmp = out.with_name(f".{out.name}.part")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)

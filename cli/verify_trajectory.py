@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -13,6 +12,7 @@ import pandas as pd
 import typer
 from rich.console import Console
 
+from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -73,12 +73,7 @@ def verify_trajectory(
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
         raise InputError(f"{traj}: no such file")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {out} exists and is not a directory")
-    if out.is_dir() and any(p.name not in OUR_FILES for p in out.iterdir()):
-        raise InputError(f"--out: {out} holds other files; choose an empty or earlier verify-trajectory directory")
-    if not out.resolve().parent.is_dir():
-        raise InputError(f"--out: directory {out.resolve().parent} does not exist")
+    check_output_dir(out, OUR_FILES, "verify-trajectory")
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
     trajectory = read_trajectory(traj, joint_topic, sc=sc)
@@ -116,21 +111,11 @@ def verify_trajectory(
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
         "iso_ts_15066": iso,
     }
-    tmp = out.with_name(f".{out.name}.part")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
+    with atomic_directory(out) as tmp:
         df.to_csv(tmp / "verification.csv", index=False)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
     console = Console(highlight=False)
     what = "controller" if limit_speed else "check"
     console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
