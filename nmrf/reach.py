@@ -286,7 +286,7 @@ class PointKernel:
     For a point (or box) initial state and an input known per time step (InputBounds),
     the bounds at t_k are ``mid_k ± rad_k`` plus the W and V terms, with
     ``Gamma_k = ∫_0^{t_k} g`` and ``Lambda_k ≥ ∫_0^{t_k} |g|`` multiplying W's centre and radius.
-    identify and conform-check both go through ``response`` and ``bounds``.
+    identify and conform-check both go through ``many`` and ``many_bounds``.
     """
 
     def __init__(self, tables: SubstepTables, dt: float, n_steps: int):
@@ -348,14 +348,6 @@ class PointKernel:
         w_rad = self.Lambda @ W.radius
         pad = _FP_PAD * (np.abs(mid) + rad + (np.abs(self.Gamma) @ np.abs(W.center) + w_rad)[None, :]
                          + abs(V.lo) + abs(V.hi)) + 1e-12
-        return mid + w_mid - rad - w_rad + V.lo - pad, mid + w_mid + rad + w_rad + V.hi + pad
-
-    def bounds(self, Z0: Box, U: Interval | InputBounds, W: Box, V: Interval) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi) at t_0..t_N [N], padded for rounding like the interval bounds."""
-        mid, rad, mag = self.response(Z0, U)
-        w_mid = self.Gamma @ W.center
-        w_rad = self.Lambda @ W.radius
-        pad = _FP_PAD * (mag + np.abs(self.Gamma) @ np.abs(W.center) + w_rad + abs(V.lo) + abs(V.hi)) + 1e-12
         return mid + w_mid - rad - w_rad + V.lo - pad, mid + w_mid + rad + w_rad + V.hi + pad
 
 
@@ -473,7 +465,6 @@ class SymmetricForceBound:
         idx = list(uncertain)
         M = k.n_steps * k.substeps
         p = len(idx)
-        ones = np.ones(M + 1)
         # columns: [1, a_1..a_p, u_bar]
         base_hi = k.w_mid + k.w_rad + V.hi
         base_lo = k.w_mid - k.w_rad + V.lo
@@ -491,7 +482,6 @@ class SymmetricForceBound:
         self.R = _undominated(rows)
         self.R_last = _undominated(rows[np.tile(last, 4)])
         self.n_uncertain = p
-        del ones
 
     def __call__(self, a, u_bar: float) -> tuple[float, float]:
         x = np.array([1.0, *a, u_bar], dtype=float)

@@ -107,3 +107,19 @@ def test_harmonic_oscillator_peak_between_grid_points():
     assert res.hi[k] >= 1 / w
     assert res.hi[k] - 1 / w < 0.01 * (2 / w)
     assert res.point_hi.max() < 1 / w      # the grid instants alone miss the peak
+
+
+def test_point_kernel_equals_the_interval_engine_at_grid_instants():
+    """identify/conform-check's time-point sets are the reach engine's own grid-instant bounds."""
+    from nmrf.reach import ExactBoxSupport, InputBounds, PointKernel
+    m = PAPER.constrained
+    rng = np.random.default_rng(4)
+    u = np.cumsum(rng.normal(0, 0.5, 201))
+    z = np.array([[0.0, 0.3]])
+    pk = PointKernel.build(m.system(), 1e-3, 200)
+    lo, hi = pk.many_bounds(z, u[None, :], m.W, m.V)
+    ref = ExactBoxSupport().solve(ReachProblem(m.system(), Box.point(z[0]), InputBounds.linear_hull(u),
+                                               m.W, m.V, 0.2, 1e-3))
+    pad = 1e-8 * float(np.abs(ref.point_hi).max())      # both pad by 1e-9 of slightly different sums
+    np.testing.assert_allclose(hi[0], ref.point_hi, rtol=0, atol=pad)
+    np.testing.assert_allclose(lo[0], ref.point_lo, rtol=0, atol=pad)
