@@ -266,9 +266,14 @@ class Verifier:
         meas = self._hand_at(t_abs0) if self.hand is not None else None
         hand_dist = math.nan
         i_c = 0
+        gi, gw = path._idx(sig)                   # one grid lookup serves every interpolated table
+
+        def at(arr):
+            w = gw.reshape(gw.shape + (1,) * (arr.ndim - 1))
+            return arr[gi] * (1 - w) + arr[gi + 1] * w
         if meas is not None:
             t_m, p_m = meas
-            P = path.interp(path.P, sig)[:, 1:, :]               # (n, 7, 3): frames 1..6 and the tool
+            P = at(path.P)[:, 1:, :]                              # (n, 7, 3): frames 1..6 and the tool
             d = _segment_distance(p_m, P[:, :-1], P[:, 1:]) - self.radii[None, :]   # (n, 6)
             hand_dist = float(d[0].min() - s.hand_radius)
             move = np.linalg.norm(np.diff(P, axis=0), axis=2)    # (n-1, 7) how far each point moves
@@ -281,10 +286,12 @@ class Verifier:
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist)
             i_c = int(touch[0])
         # forces over [t_c, t_b]
-        spd = path.interp(path.point_speed, sig[i_c:]) * sd[i_c:]
-        acc = path.interp(path.point_acc, sig[i_c:]) * sd[i_c:] ** 2 + path.interp(path.point_speed, sig[i_c:]) * np.abs(sdd[i_c:])
+        speed = at(path.point_speed)[i_c:]
+        spd = speed * sd[i_c:]
+        acc = at(path.point_acc)[i_c:] * sd[i_c:] ** 2 + speed * np.abs(sdd[i_c:])
         v_r = float(spd.max()) * 1.01 + s.e_vel
-        left = float(path.interp(path.path_len, sig[-1]) - path.interp(path.path_len, sig[i_c]))
+        plen = at(path.path_len)
+        left = float(plen[-1] - plen[i_c])
         r = self.robot
         u_bar = float(acc.max()) * 1.01 + r.d_r / r.m_r * float(spd.max()) * 1.01 + r.k_r / r.m_r * (left + s.e_pos)
         f1, _ = self.fb1((v_r, s.v_hand_max), u_bar)
