@@ -87,7 +87,8 @@ class FixedLayout:
                        "itemsize": 4 + size})
         return cls(datatype, frame_id, child_frame_id, size, foff, dt)
 
-    def _template(self) -> bytes:
+    def template(self) -> bytes:
+        """The bytes every message of this layout shares (stamps and floats zero)."""
         buf = bytearray(4 + self.size)
         buf[0:4] = CDR_LE
         fid = self.frame_id.encode() + b"\0"
@@ -104,7 +105,7 @@ class FixedLayout:
         """Messages for stamps [ns] and values (K, n_floats), all with this layout's strings."""
         stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
         k = stamp_ns.size
-        template = np.frombuffer(self._template(), dtype=np.uint8)
+        template = np.frombuffer(self.template(), dtype=np.uint8)
         raw = np.tile(template, k).reshape(k, -1)
         arr = raw.view(self.dtype).reshape(k)
         arr["sec"] = stamp_ns // 1_000_000_000
@@ -120,7 +121,7 @@ class FixedLayout:
         """True when a message has exactly this layout (same length and frame strings)."""
         n = 4 + self.size
         return len(data) == n and data[:4] == CDR_LE and data[12:self.float_offset + 4] == \
-            self._template()[12:self.float_offset + 4]
+            self.template()[12:self.float_offset + 4]
 
     def decode(self, blobs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
         """(stamp_ns, values) for messages that all match this layout."""

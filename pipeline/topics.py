@@ -62,7 +62,7 @@ def decode(scan: McapScan, ch: Channel) -> tuple[np.ndarray, np.ndarray, int]:
         if lay is None:
             continue
         raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(len(idx), n)
-        template = np.frombuffer(lay._template(), dtype=np.uint8)
+        template = np.frombuffer(lay.template(), dtype=np.uint8)
         head = slice(12, lay.float_offset + 4)
         ok = np.all(raw[:, head] == template[head], axis=1) & np.all(raw[:, :4] == template[:4], axis=1)
         sel = np.asarray(idx)[ok]
@@ -74,7 +74,7 @@ def decode(scan: McapScan, ch: Channel) -> tuple[np.ndarray, np.ndarray, int]:
     bad = 0
     rest = np.flatnonzero(~done)
     if rest.size:
-        dec = _generic_decoder(ch)
+        dec = generic_decoder(ch)
         for i in rest.tolist():
             try:
                 msg = dec(payloads[i])
@@ -85,7 +85,7 @@ def decode(scan: McapScan, ch: Channel) -> tuple[np.ndarray, np.ndarray, int]:
     return stamps[done], values[done], bad
 
 
-def _generic_decoder(ch: Channel):
+def generic_decoder(ch: Channel):
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
     schema = Schema(id=1, name=normalise_type(ch.schema_name), encoding=ch.schema_encoding, data=ch.schema_data)

@@ -11,7 +11,7 @@ import pandas as pd
 from nmrf.errors import InputError
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.mcapscan import McapScan, scan
-from nmrf.pipeline.topics import POSE, clean, decode, find_channel, normalise_type
+from nmrf.pipeline.topics import POSE, clean, decode, find_channel, generic_decoder, normalise_type
 
 
 @dataclass
@@ -78,8 +78,7 @@ def read_trajectory(path: Path, joint_topic: str = "/joint_states", arm: LWA4P |
         if normalise_type(ch.schema_name) != "sensor_msgs/msg/JointState" or ch.message_encoding != "cdr":
             raise InputError(f"{path}: joint topic {joint_topic!r} carries {ch.schema_name or 'schemaless'}, "
                              "expected sensor_msgs/msg/JointState")
-        from nmrf.pipeline.topics import _generic_decoder
-        dec = _generic_decoder(ch)
+        dec = generic_decoder(ch)
         ts, qs = [], []
         for _, log_ns, data in sc.iter_messages([joint_topic]):
             try:
