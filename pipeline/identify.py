@@ -13,9 +13,10 @@ so the containment constraints of all cases at one instant collapse into two:
     Gamma_k c - Lambda_k r + v_lo <= E-_k = min_i (f_ik - mid_ik + rad_ik)
 
 and the summed width of eq. 12a is m * sum_k w_k (2 Lambda_k r + v_hi - v_lo) plus a constant
-(trapezoidal weights w_k, N·s). The LP has 2n + 2 variables and 2(N+1) rows whatever the
-number of cases. Its arrays are assembled once per kind and refilled for each outer
-evaluation; HiGHS (through scipy.optimize.linprog) solves it, by cutting planes (InnerLP).
+(trapezoidal weights w_k, N·s). The LP has 3n + 2 variables (W's centre split into two
+non-negative parts for a tie-break, see InnerLP) and at most 2(N+1) rows, whatever the
+number of cases. HiGHS (through scipy.optimize.linprog) solves it by cutting planes: a small
+working set of rows that carries over from one outer evaluation to the next.
 
 Outer problem — the human parameters — is searched in log space within physical bounds:
 differential evolution (global, seeded, deterministic), then Nelder–Mead from its best
