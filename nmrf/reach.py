@@ -361,7 +361,6 @@ class SupportKernel:
         G, Ig, Iabs_g, Iphi, Iabs_phi = tab.G, tab.Ig, tab.Iabs_g, tab.Iphi, tab.Iabs_phi
         S2g, S1g, S1phi = tab.S2g, tab.S1g, tab.S1phi
         s, ell = tab.substeps, tab.ell
-        self.points = PointKernel(tab, dt, n_steps)
 
         zero = np.zeros((1, n))
         self.cum_Ig = np.vstack([zero, np.cumsum(Ig, axis=0)])

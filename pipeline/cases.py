@@ -11,6 +11,7 @@ import pandas as pd
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
 from nmrf.pipeline.ingest import COLUMNS
+from nmrf.pipeline.tables import read_table
 from nmrf.sets import Box
 
 
@@ -60,16 +61,7 @@ class CaseSet:
 def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]:
     frames = []
     for p in paths:
-        try:
-            df = pd.read_parquet(p)
-        except FileNotFoundError:
-            raise InputError(f"{p}: no such file") from None
-        except Exception as exc:
-            raise InputError(f"{p}: not a readable Parquet file ({exc.__class__.__name__})") from None
-        missing = [c for c in COLUMNS if c not in df.columns]
-        if missing:
-            raise InputError(f"{p}: missing column(s) {', '.join(missing)} (not an nmrf ingest file?)")
-        df = df[COLUMNS].copy()
+        df = read_table(p, "Parquet", COLUMNS, "a cases file (as nmrf ingest writes it)")[COLUMNS].copy()
         df["_file"] = str(p)
         frames.append(df)
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)

@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
-
 from nmrf.errors import InputError
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.mcapscan import McapScan, scan
+from nmrf.pipeline.tables import read_table
 from nmrf.pipeline.topics import POSE, clean, decode, find_channel, generic_decoder, normalise_type
 
 
@@ -29,15 +28,7 @@ class HandTrack:
 
 
 def _csv(path: Path, columns: list[str], what: str) -> np.ndarray:
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable CSV file ({exc.__class__.__name__})") from None
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise InputError(f"{path}: {what} CSV needs columns {','.join(columns)}; missing {','.join(missing)}")
+    df = read_table(path, "CSV", columns, f"a {what} CSV")
     try:
         arr = df[columns].to_numpy(dtype=float)
     except ValueError:
@@ -55,12 +46,6 @@ def _sorted_unique(t, x, path, what):
     if t.size < 2:
         raise InputError(f"{path}: {what} has fewer than 2 usable samples")
     return t, x
-
-
-def _open(path: Path) -> McapScan | None:
-    if path.suffix.lower() == ".csv":
-        return None
-    return scan(path)
 
 
 def read_trajectory(path: Path, joint_topic: str = "/joint_states", arm: LWA4P | None = None,
