@@ -1,19 +1,18 @@
 """Entry point of the ``nmrf`` command.
 
-Every command raises ``InputError`` for problems the user can fix; ``main`` turns it, and
-click's usage errors, into one line on stderr and exit code 2, never a traceback.
+The error contract lives here, in one place. Library code raises ``InputError`` for problems the
+user can fix (naming the file or the setting, never a CLI flag); click's usage errors come from
+typer. ``main`` turns both into one line on stderr and exit code 2. Anything unexpected also ends
+in one line and exit code 2 (set ``NMRF_DEBUG=1`` to see the traceback): a user must never get a
+traceback, and a verification that failed in any way has not verified anything.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 import typer
-
-try:  # typer >= 0.25 vendors click; older releases depend on it
-    from typer._click import exceptions as click_exc
-except ImportError:  # pragma: no cover
-    from click import exceptions as click_exc
 
 from nmrf import __version__
 from nmrf.cli.conform_check import conform_check
@@ -55,10 +54,21 @@ app.command("identify")(identify)
 app.command("conform-check")(conform_check)
 app.command("verify-trajectory")(verify_trajectory)
 
+USAGE = "usage: nmrf [--version] COMMAND [ARGS]... (see 'nmrf --help')"
 
-def _fail(message: str) -> None:
+
+def _fail(message: str, code: int = 2) -> None:
     print(f"nmrf: error: {message}", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(code)
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe, point stdout at /dev/null so the interpreter's final flush is quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # pragma: no cover - stdout without a descriptor (tests)
+        pass
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,19 +76,32 @@ def main(argv: list[str] | None = None) -> None:
         rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
     except InputError as exc:
         _fail(str(exc))
-    except click_exc.UsageError as exc:
-        if type(exc).__name__ == "NoArgsIsHelpError":   # bare `nmrf`: show the help, not an error
-            print(exc.format_message(), file=sys.stderr)
-            sys.exit(2)
-        hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
-        _fail(exc.format_message().replace("\n", " ") + hint)
-    except (click_exc.Exit, typer.Exit) as exc:
+    except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except (click_exc.Abort, typer.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt):
         print("nmrf: aborted", file=sys.stderr)
         sys.exit(130)
     except BrokenPipeError:
+        _silence_stdout()
         sys.exit(1)
+    except typer.TyperException as exc:  # click's usage errors (typer >= 0.25 vendors click)
+        if type(exc).__name__ == "NoArgsIsHelpError":   # bare `nmrf`: one usage line
+            print(USAGE, file=sys.stderr)
+            sys.exit(2)
+        fmt = getattr(exc, "format_message", None)
+        message = fmt() if callable(fmt) else str(exc)
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        _fail(" ".join(message.split()) + hint)
+    except MemoryError:
+        _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
+              "number of steps)")
+    except Exception as exc:  # noqa: BLE001 - the error contract: one line, never a traceback
+        if os.environ.get("NMRF_DEBUG"):
+            raise
+        text = " ".join(str(exc).split()) or "no message"
+        _fail(f"internal error ({type(exc).__name__}: {text}); nothing was verified. "
+              "Set NMRF_DEBUG=1 for the traceback and please report it")
     sys.exit(rv if isinstance(rv, int) else 0)
 
 

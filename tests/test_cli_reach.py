@@ -1,9 +1,8 @@
-"""`nmrf reach` as a user runs it: a real subprocess, real files."""
+"""`nmrf reach` as a user runs it: the CLI (in-process, plus real-process smoke tests), real files."""
 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -13,11 +12,9 @@ import pytest
 from nmrf.models import modelfile
 from nmrf.reach import ReachProblem, solve
 from nmrf.sets import Interval
+from tests.clirun import nmrf
 
 
-def nmrf(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=120)
 
 
 def test_reach_writes_csv_plot_and_summary_line(tmp_path):
@@ -107,3 +104,26 @@ def test_help_explains_units():
         assert unit in r.stdout
     top = nmrf("--help")
     assert top.returncode == 0 and "reach" in top.stdout
+
+
+# ---------------------------------------------------------------- real processes (smoke tests)
+def test_smoke_real_process_entry_point_version_and_bare_usage():
+    from tests.clirun import nmrf_subprocess
+    r = nmrf_subprocess("--version")
+    assert r.returncode == 0 and r.stdout.startswith("nmrf ")
+    r = nmrf_subprocess()
+    assert r.returncode == 2 and r.stdout == ""
+    assert len(r.stderr.strip().splitlines()) == 1 and "usage: nmrf" in r.stderr
+
+
+def test_smoke_closed_stdout_is_no_traceback():
+    """`nmrf reach … | head -c 10`: the reader goes away early; no traceback on stderr."""
+    import subprocess
+    proc = subprocess.Popen([sys.executable, "-m", "nmrf.cli.main", "reach", "paper", "--collision",
+                             "constrained", "--robot-speed", "0:0.5", "--input=-2:2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.read(10)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=120)
+    assert "Traceback" not in err, err

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -17,11 +16,9 @@ from nmrf.pipeline import conformance
 from nmrf.pipeline.conform_report import CSV_COLUMNS
 from nmrf.sets import Box, Interval
 from tests.test_identify import ROBOT, _write_cases, synthetic_cases
+from tests.clirun import nmrf
 
 
-def nmrf(*args):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *map(str, args)], capture_output=True,
-                          text=True, timeout=600)
 
 
 @pytest.fixture()

@@ -4,7 +4,6 @@ parameters, conformance of the result, and bad input."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -19,6 +18,7 @@ from nmrf.pipeline.identify import ConformantIdentification, InnerLP, scenario_e
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.reach import InputBounds, PointKernel
 from nmrf.sets import Box, Interval
+from tests.clirun import nmrf
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
 
@@ -156,9 +156,6 @@ def _write_cases(path, cases: CaseSet, **overrides):
     return path
 
 
-def nmrf(*args):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *map(str, args)], capture_output=True,
-                          text=True, timeout=600)
 
 
 def test_cli_writes_a_model_that_conform_check_semantics_accept(tmp_path):

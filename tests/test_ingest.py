@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -19,15 +18,13 @@ from nmrf.pipeline.mcaplog import write_streams
 from nmrf.pipeline.mcapscan import scan
 from nmrf.pipeline.simulate import simulate_session
 from nmrf.pipeline.topics import decode, find_channel, POSE, WRENCH
+from tests.clirun import nmrf as run
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "datasets" / "sample"
 CORPUS = ROOT.parent / "shared" / "mcap-corpus"
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *map(str, args)], capture_output=True,
-                          text=True, timeout=300)
 
 
 def run_inprocess(capsys, *args) -> tuple[int, str, str]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import struct
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,15 +14,13 @@ from mcap_ros2.decoder import DecoderFactory
 
 from nmrf.pipeline.ros2msg import SCHEMAS
 from nmrf.pipeline.simulate import TOPICS, simulate_case
+from tests.clirun import nmrf
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = {"unconstrained": 43, "constrained": 41}
 TYPES = {t: d for t, d, _, _ in TOPICS.values()}
 
 
-def nmrf(*args):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *args], capture_output=True, text=True,
-                          timeout=300)
 
 
 @pytest.mark.parametrize("kind", list(SAMPLES))

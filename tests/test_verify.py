@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from nmrf.pipeline.trajectory import HandTrack
 from nmrf.pipeline.verify import Maneuver, PathKinematics, Verifier, VerifySettings, run
 from nmrf.reach import ExactBoxSupport, ReachProblem, SymmetricForceBound, solve
 from nmrf.sets import Box, Interval
+from tests.clirun import nmrf
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "datasets" / "sample" / "lwa4p_runs.mcap"
@@ -177,9 +177,6 @@ def test_controller_on_the_sample_runs_is_faster_with_tracking():
 
 
 # ---------------------------------------------------------------- CLI
-def nmrf(*args):
-    return subprocess.run([sys.executable, "-m", "nmrf.cli.main", *map(str, args)], capture_output=True,
-                          text=True, timeout=600)
 
 
 def test_cli_check_mode_and_outputs(tmp_path):
