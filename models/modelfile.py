@@ -10,6 +10,12 @@ Layout (SI units; either model section may be absent; unknown keys survive a rou
      "constrained":   {"d_h": ..., "k_h": ..., "W": {"lo": [2], "hi": [2]}, "V": {...}, "horizon_s": s},
      "fit": {...}}
 
+Each section may carry ``"validity"``: the domain of the training cases an identified model
+was fitted on, ``{"n_cases": N, "v_r0_mps": [lo, hi], "v_h0_mps": [lo, hi], "u_mps2": [lo, hi]}``
+(robot speed and hand speed at the onset, input over the horizon; ``v_h0_mps`` only for the
+unconstrained kind). A model asked about conditions outside it is extrapolating, and the
+commands that use it say so. The built-in ``paper`` model has none (Table I states none).
+
 The built-in model ``paper`` is Table I of Liu & Althoff. Table I lists one number per
 state for W; it is read as a constant disturbance (W.lo = W.hi), the shape an optimal
 identification produces (a point W and a wide V). The box hull [-|w|, |w|] would be the
@@ -35,6 +41,33 @@ FORMAT = "nmrf-model/1"
 BUILTIN = {"paper": "paper.json"}
 
 
+@dataclass(frozen=True)
+class Validity:
+    """Ranges of the training cases an identified model section was fitted on (SI units)."""
+
+    n_cases: int
+    v_r0_mps: tuple[float, float]
+    u_mps2: tuple[float, float]
+    v_h0_mps: tuple[float, float] | None = None     # unconstrained only
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"n_cases": self.n_cases, "v_r0_mps": list(self.v_r0_mps)}
+        if self.v_h0_mps is not None:
+            d["v_h0_mps"] = list(self.v_h0_mps)
+        d["u_mps2"] = list(self.u_mps2)
+        return d
+
+    def outside(self, v_r0_mps: tuple[float, float], u_mps2: tuple[float, float],
+                v_h0_mps: tuple[float, float] | None = None) -> list[str]:
+        """Which of the asked ranges leave the training domain (names of the quantities)."""
+        out = []
+        for name, asked, have in (("v_r0_mps", v_r0_mps, self.v_r0_mps), ("u_mps2", u_mps2, self.u_mps2),
+                                  ("v_h0_mps", v_h0_mps, self.v_h0_mps)):
+            if asked is not None and have is not None and (asked[0] < have[0] or asked[1] > have[1]):
+                out.append(name)
+        return out
+
+
 @dataclass
 class ModelFile:
     robot: RobotImpedance
@@ -43,6 +76,7 @@ class ModelFile:
     fit: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)   # the raw document, for keys nmrf does not know
     source: str = "<memory>"
+    validity: dict[str, Validity] = field(default_factory=dict)   # per kind, where known
 
     def section(self, kind: str):
         model = {"unconstrained": self.unconstrained, "constrained": self.constrained}.get(kind)
@@ -69,6 +103,10 @@ class ModelFile:
                         "W": {**(sec.get("W") or {}), "lo": model.W.lo.tolist(), "hi": model.W.hi.tolist()},
                         "V": {**(sec.get("V") or {}), "lo": model.V.lo, "hi": model.V.hi},
                         "horizon_s": model.horizon_s})
+            if kind in self.validity:
+                sec["validity"] = self.validity[kind].to_dict()
+            else:
+                sec.pop("validity", None)
             doc[kind] = sec
         doc["fit"] = self.fit
         return doc
@@ -114,6 +152,25 @@ def _sets(sec: dict, n: int, where: str) -> tuple[Box, Interval]:
     return box, interval
 
 
+def _pair(d: dict, key: str, where: str) -> tuple[float, float]:
+    lo, hi = _vector(d, key, 2, where)
+    if lo > hi:
+        raise InputError(f"{where}: {key!r} has lo {lo:g} > hi {hi:g}")
+    return lo, hi
+
+
+def _validity(sec: dict, kind: str, where: str) -> Validity | None:
+    v = sec.get("validity")
+    if v is None:
+        return None
+    where = f"{where}.validity"
+    n = _get(v, "n_cases", where)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise InputError(f"{where}: 'n_cases' must be a whole number >= 0, got {n!r}")
+    return Validity(n, _pair(v, "v_r0_mps", where), _pair(v, "u_mps2", where),
+                    _pair(v, "v_h0_mps", where) if kind == "unconstrained" else None)
+
+
 def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
     if not isinstance(doc, dict):
         raise InputError(f"{source}: expected a JSON object")
@@ -125,6 +182,7 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
         robot = RobotImpedance(_num(r, "m_r", f"{source}: robot"), _num(r, "d_r", f"{source}: robot"),
                                _num(r, "k_r", f"{source}: robot"))
         unc = con = None
+        validity: dict[str, Validity] = {}
         if doc.get("unconstrained") is not None:
             where = f"{source}: unconstrained"
             s = doc["unconstrained"]
@@ -132,19 +190,23 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
             unc = UnconstrainedCollision(robot, _num(s, "m_h", where), _num(s, "d_h", where),
                                          _num(s, "k_h", where), W, V,
                                          _num(s, "horizon_s", where) if "horizon_s" in s else 0.06)
+            if (val := _validity(s, "unconstrained", where)) is not None:
+                validity["unconstrained"] = val
         if doc.get("constrained") is not None:
             where = f"{source}: constrained"
             s = doc["constrained"]
             W, V = _sets(s, 2, where)
             con = ConstrainedCollision(robot, _num(s, "d_h", where), _num(s, "k_h", where), W, V,
                                        _num(s, "horizon_s", where) if "horizon_s" in s else 0.5)
+            if (val := _validity(s, "constrained", where)) is not None:
+                validity["constrained"] = val
     except InputError as exc:
         msg = str(exc)
         raise InputError(msg if msg.startswith(source) else f"{source}: {msg}") from None
     if unc is None and con is None:
         raise InputError(f"{source}: neither an 'unconstrained' nor a 'constrained' section")
     fit = doc.get("fit") if isinstance(doc.get("fit"), dict) else {}
-    return ModelFile(robot, unc, con, fit, copy.deepcopy(doc), source)
+    return ModelFile(robot, unc, con, fit, copy.deepcopy(doc), source, validity)
 
 
 def load(name_or_path: str | Path) -> ModelFile:

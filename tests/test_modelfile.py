@@ -93,3 +93,22 @@ def test_malformed_json_and_missing_file(tmp_path):
         modelfile.load(p)
     with pytest.raises(InputError, match="no such model file"):
         modelfile.load(tmp_path / "absent.json")
+
+
+def test_validity_domain_round_trips_and_flags_extrapolation():
+    doc = json.loads(modelfile.load("paper").dumps())
+    doc["unconstrained"]["validity"] = {"n_cases": 12, "v_r0_mps": [0.1, 0.4], "v_h0_mps": [-0.5, 0.2],
+                                        "u_mps2": [-3.0, 3.0]}
+    doc["constrained"]["validity"] = {"n_cases": 9, "v_r0_mps": [0.05, 0.3], "u_mps2": [-1.0, 2.0]}
+    m = modelfile.from_dict(doc)
+    v = m.validity["unconstrained"]
+    assert v.n_cases == 12 and v.v_h0_mps == (-0.5, 0.2)
+    assert m.validity["constrained"].v_h0_mps is None
+    again = modelfile.from_dict(json.loads(m.dumps()))
+    assert again.validity == m.validity
+    assert v.outside((0.1, 0.4), (-3.0, 3.0), (-0.5, 0.2)) == []
+    assert v.outside((0.0, 0.4), (-3.0, 3.0), (-2.0, 2.0)) == ["v_r0_mps", "v_h0_mps"]
+    bad = json.loads(json.dumps(doc))
+    bad["constrained"]["validity"]["v_r0_mps"] = [0.3, 0.1]
+    with pytest.raises(InputError, match="validity"):
+        modelfile.from_dict(bad, source="m.json")
