@@ -12,6 +12,7 @@ import pandas as pd
 import typer
 from rich.console import Console
 
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
 
@@ -41,8 +42,8 @@ def verify_trajectory(
     body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
-    joint_topic: str = typer.Option("/joint_states", "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
-    hand_topic: str = typer.Option("/vicon/hand/hand", "--hand-topic", metavar="T", help="Hand pose topic."),
+    joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
+    hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
     v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
     tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:

@@ -33,6 +33,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from nmrf.conventions import HORIZON_DEFAULT_S
 from nmrf.errors import InputError
 from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
 from nmrf.sets import Box, Interval
@@ -189,7 +190,7 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
             W, V = _sets(s, 4, where)
             unc = UnconstrainedCollision(robot, _num(s, "m_h", where), _num(s, "d_h", where),
                                          _num(s, "k_h", where), W, V,
-                                         _num(s, "horizon_s", where) if "horizon_s" in s else 0.06)
+                                         _num(s, "horizon_s", where) if "horizon_s" in s else HORIZON_DEFAULT_S["unconstrained"])
             if (val := _validity(s, "unconstrained", where)) is not None:
                 validity["unconstrained"] = val
         if doc.get("constrained") is not None:
@@ -197,7 +198,7 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
             s = doc["constrained"]
             W, V = _sets(s, 2, where)
             con = ConstrainedCollision(robot, _num(s, "d_h", where), _num(s, "k_h", where), W, V,
-                                       _num(s, "horizon_s", where) if "horizon_s" in s else 0.5)
+                                       _num(s, "horizon_s", where) if "horizon_s" in s else HORIZON_DEFAULT_S["constrained"])
             if (val := _validity(s, "constrained", where)) is not None:
                 validity["constrained"] = val
     except InputError as exc:

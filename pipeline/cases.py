@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
 from nmrf.pipeline.ingest import COLUMNS
@@ -43,7 +44,7 @@ class CaseSet:
 
     def initial_states(self) -> np.ndarray:
         """(m, n): positions 0, velocities from the cases."""
-        z = np.zeros((self.m, 4 if self.kind == "unconstrained" else 2))
+        z = np.zeros((self.m, STATE_DIM[self.kind]))
         z[:, 1] = self.v_r0
         if self.kind == "unconstrained":
             z[:, 3] = self.v_h0

@@ -41,6 +41,7 @@ import numpy as np
 import scipy.optimize
 import scipy.stats
 
+from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError, VerificationError
 from nmrf.models.collision import ConstrainedCollision, UnconstrainedCollision
 from nmrf.pipeline import conformance
@@ -86,7 +87,7 @@ class InnerLP:
     def __init__(self, cases: CaseSet):
         self.cases = cases
         N = cases.n_steps
-        self.n = 4 if cases.kind == "unconstrained" else 2
+        self.n = STATE_DIM[cases.kind]
         w = np.full(N + 1, cases.dt)
         w[0] = w[-1] = 0.5 * cases.dt
         self.w = w
@@ -271,7 +272,7 @@ class ConformantIdentification:
                 worst = max(worst, float(chk.max_violation_N.max()))
             self.cv_conformant_share_ = held / cases.m
             self.cv_worst_violation_N_ = worst
-        d = 2 * (4 if self.kind == "unconstrained" else 2) + 2
+        d = 2 * STATE_DIM[self.kind] + 2
         self.scenario_d_ = d
         self.scenario_epsilon_ = scenario_epsilon(cases.m, d, self.beta)
         self.seconds_ = time.perf_counter() - t0

@@ -61,6 +61,8 @@ import numpy as np
 import pandas as pd
 import scipy.signal
 
+from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND,
+                              TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
 from nmrf.pipeline.mcapscan import McapScan
@@ -72,11 +74,8 @@ BASELINE_S = (0.30, 0.03)
 VEL_WINDOW_S = 0.06
 MAX_VICON_GAP_S = 0.015
 MIN_VICON_FRAMES = 6
-HORIZON_DEFAULT_S = {"unconstrained": 0.06, "constrained": 0.5}
 COLUMNS = ["case_id", "kind", "source", "onset_ns", "t", "f", "u", "v_r0", "v_h0", "m_r", "d_r", "k_r"]
-DEFAULT_TOPICS = {"wrench": "/ft_sensor/wrench", "hand": "/vicon/hand/hand",
-                  "robot": "/vicon/impactor/impactor", "desired": "/impedance_controller/desired_pose"}
-EXPERIMENT_METADATA = "nmrf.experiment"
+DEFAULT_TOPICS = {"wrench": TOPIC_WRENCH, "hand": TOPIC_HAND, "robot": TOPIC_ROBOT, "desired": TOPIC_DESIRED}
 
 
 @dataclass

@@ -15,11 +15,11 @@ import numpy as np
 import zstandard
 from mcap.writer import CompressionType, Writer
 
+from nmrf.conventions import EXPERIMENT_METADATA
 from nmrf import __version__
 from nmrf.pipeline.ros2msg import SCHEMAS, FixedLayout
 
 LIBRARY = f"nmrf {__version__}"
-EXPERIMENT_METADATA = "nmrf.experiment"
 
 
 class _Zstd19:

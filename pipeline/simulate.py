@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.signal
 
+from nmrf.conventions import HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND, TOPIC_ROBOT, TOPIC_WRENCH
 from nmrf.models.collision import RobotImpedance
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
@@ -53,7 +54,7 @@ TORQUE_LSB = 2.0 ** -9      # N·m
 VICON_PERIOD_MS = 5
 VICON_PHASE_MS = 1.3
 DESIRED_PERIOD_MS = 2
-HORIZON_S = {"unconstrained": 0.06, "constrained": 0.5}
+HORIZON_S = HORIZON_DEFAULT_S
 
 
 # ---------------------------------------------------------------- small geometry helpers
@@ -457,10 +458,10 @@ class Session:
 
 
 TOPICS = {
-    "wrench": ("/ft_sensor/wrench", "geometry_msgs/msg/WrenchStamped", "ft_sensor", None),
-    "hand": ("/vicon/hand/hand", "geometry_msgs/msg/TransformStamped", "world", "hand"),
-    "robot": ("/vicon/impactor/impactor", "geometry_msgs/msg/TransformStamped", "world", "impactor"),
-    "desired": ("/impedance_controller/desired_pose", "geometry_msgs/msg/PoseStamped", "world", None),
+    "wrench": (TOPIC_WRENCH, "geometry_msgs/msg/WrenchStamped", "ft_sensor", None),
+    "hand": (TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand"),
+    "robot": (TOPIC_ROBOT, "geometry_msgs/msg/TransformStamped", "world", "impactor"),
+    "desired": (TOPIC_DESIRED, "geometry_msgs/msg/PoseStamped", "world", None),
 }
 
 

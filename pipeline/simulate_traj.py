@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.ros2msg import encode_joint_state
 from nmrf.pipeline.simulate import EPOCH_NS, Stream
@@ -84,7 +85,7 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
         q[sel], qd[sel] = qq, np.where((tj[sel] - t0 <= T)[:, None], vv, 0.0)
     stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
     payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
-    joints = Stream("/joint_states", "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
+    joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
     joints.payloads = payloads
 
     # the hand: far (run 1), beside the path (run 2), on the path (run 3); base frame, metres
@@ -108,7 +109,7 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
     p = p + rng.normal(0.0, 0.00025, p.shape)
     vals = np.column_stack([p, np.tile([0.0, 0.0, 0.0, 1.0], (th.size, 1))])
     hs = EPOCH_NS + np.round(th * 1e9).astype(np.int64)
-    hand = Stream("/vicon/hand/hand", "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
+    hand = Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
                   hs + (2e6 + rng.exponential(1.5e6, hs.size)).astype(np.int64))
     truth = {"format": "nmrf-trajectory-truth/1", "moves_start_s": starts, "duration_s": t_end,
              "q1": Q1.tolist(), "q2": Q2.tolist(), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.mcapscan import McapScan, scan
@@ -48,7 +49,7 @@ def _sorted_unique(t, x, path, what):
     return t, x
 
 
-def read_trajectory(path: Path, joint_topic: str = "/joint_states", arm: LWA4P | None = None,
+def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | None = None,
                     sc: McapScan | None = None) -> Trajectory:
     arm = arm or LWA4P()
     if path.suffix.lower() == ".csv":
@@ -92,7 +93,7 @@ def read_trajectory(path: Path, joint_topic: str = "/joint_states", arm: LWA4P |
     return Trajectory(t, q, path.name)
 
 
-def read_hand(path: Path, topic: str = "/vicon/hand/hand", sc: McapScan | None = None,
+def read_hand(path: Path, topic: str = TOPIC_HAND, sc: McapScan | None = None,
               required: bool = True) -> HandTrack | None:
     if path.suffix.lower() == ".csv":
         arr = _csv(path, ["t", "x", "y", "z"], "hand track")

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from nmrf.conventions import STEP_S
 from nmrf.models.lwa4p import LWA4P
 from nmrf.reach import ExactBoxSupport, SymmetricForceBound
 
@@ -234,8 +235,8 @@ class Verifier:
             raise InputError("verify-trajectory needs a model with both an unconstrained and a constrained section")
         alg = ExactBoxSupport()
         self.robot = model_file.robot
-        k1 = alg.kernel(un.system(), un.W, 1e-3, int(round(un.horizon_s / 1e-3)))
-        k2 = alg.kernel(con.system(), con.W, 1e-3, int(round(con.horizon_s / 1e-3)))
+        k1 = alg.kernel(un.system(), un.W, STEP_S, int(round(un.horizon_s / STEP_S)))
+        k2 = alg.kernel(con.system(), con.W, STEP_S, int(round(con.horizon_s / STEP_S)))
         self.fb1 = SymmetricForceBound(k1, un.V, (1, 3))
         self.fb2 = SymmetricForceBound(k2, con.V, (1,))
         self.radii = np.asarray(path.arm.radii)[1:]          # 6 moving capsules; the base column stays

@@ -1,0 +1,33 @@
+"""Facts that several commands share, each stated once.
+
+Collision kinds, their state sizes and default horizons; the time step of the reach engine;
+the ROS topic names and the metadata record that ``nmrf simulate`` writes and ``nmrf ingest``
+reads. Anything that must agree between writer and reader lives here and nowhere else.
+"""
+
+from __future__ import annotations
+
+KINDS = ("unconstrained", "constrained")
+
+#: length of the state of each collision model: [x_r, v_r, x_h, v_h] and [x_r, v_r]
+STATE_DIM = {"unconstrained": 4, "constrained": 2}
+
+#: default case length / reachability horizon after the contact onset [s] (paper Sec. V-A)
+HORIZON_DEFAULT_S = {"unconstrained": 0.06, "constrained": 0.5}
+
+#: time step of the reach engine and of the identification grid [s]
+STEP_S = 1e-3
+
+#: default ROS 2 topics of a collision experiment and of a trajectory recording
+TOPIC_WRENCH = "/ft_sensor/wrench"
+TOPIC_HAND = "/vicon/hand/hand"
+TOPIC_ROBOT = "/vicon/impactor/impactor"
+TOPIC_DESIRED = "/impedance_controller/desired_pose"
+TOPIC_JOINTS = "/joint_states"
+
+#: name of the MCAP metadata record with the experiment's robot impedance and kind
+EXPERIMENT_METADATA = "nmrf.experiment"
+
+
+def state_dim(kind: str) -> int:
+    return STATE_DIM[kind]
