@@ -306,8 +306,9 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=
     return CaseResult(tt, xr, vr, ar, xh, fext, xd, R_tool, truth)
 
 
-def _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh0, normal):
-    """Semi-implicit Euler over the case window in plain floats (this loop is the hot path)."""
+def _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh0, normal, vr0=(0.0, 0.0, 0.0)):
+    """Semi-implicit Euler over the case window in plain floats (this loop is the hot path).
+    ``vr0``: impactor velocity at the window start (a robot already moving along x_d)."""
     mr, dr, kr = ROBOT.m_r, ROBOT.d_r, ROBOT.k_r
     Ma = arm["apparent_mass_kg"]
     Mh = Ma * (1.0 + arm["mass_estimate_error"])
@@ -334,7 +335,7 @@ def _integrate(kind, K, xr0, xd, vd, ad, arm, tissue, hand, xh0, vh0, normal):
     xh = np.empty((K, 3))
     fe = np.empty((K, 3))
     x, y, z = xr0.tolist()
-    u, v, w = 0.0, 0.0, 0.0
+    u, v, w = (float(c) for c in vr0)
     hx, hy, hz = xh0.tolist()
     hu, hv, hw = vh0.tolist()
     anc = [hx, hy, hz]

@@ -1,29 +1,61 @@
 """The paper's Sec. V-B scenario as a recording: the LWA 4P moving q1 → q2 → q1 three times.
 
-/joint_states (sensor_msgs/msg/JointState, 100 Hz) at nominal speed: each move a joint-space
-trapezoid at the LWA 4P's velocity and acceleration limits (only axis 1 moves, by 135°).
+Why a simulator: the verification must be checked against measured collisions (Fig. 4, third
+run: "The collision force never exceeds the estimated maximum transient"), so the recording
+needs contact forces that come from physics, not from the model being verified.
+
+/joint_states (sensor_msgs/msg/JointState, 100 Hz): each move a joint-space trapezoid at the
+LWA 4P's velocity and acceleration limits (only axis 1 moves, by 135°), plus the deflection of
+the impedance-controlled arm where the hand strikes it (mapped to the joints through the
+pseudo-inverse of the impactor's translational Jacobian).
 /vicon/hand/hand (TransformStamped, 200 Hz, robot base frame, 0.25 mm noise): run 1 the hand
-rests about 1 m from the path; run 2 it is held just beside the path without touching;
-run 3 it is placed on the path, so the arm hits it. The track goes on for 40 s after the
-last move, so that slower (verified) executions still see the hand.
+rests about 1 m from the path; run 2 it is held just beside the path without touching; run 3
+it strikes the tool from there a few times (``strikes``, default 3) while the arm moves, then rests beside
+the path. The track goes on for 40 s after the last move, so that slower (verified)
+executions still see the hand.
+/ft_sensor/wrench (WrenchStamped, 1 kHz, sensor frame = flange frame, while the arm's log
+runs): the impactor's weight and inertia, and in run 3 the contact forces.
+
+The strikes reuse the collision simulator's truth physics (``pipeline.simulate``): the same
+Hunt–Crossley tissue with its parameter ranges, the same hand on a forearm spring that
+retreats after a reaction time, the same impedance-controlled arm of apparent mass M_a around
+the recorded path, the same F/T sensor (low-pass, noise, bias, quantisation, range). Only
+what differs is new: the impactor moves along the arm's path (a sphere of 20 mm radius whose
+centre is ``TOOL_OFFSET_M`` beyond the flange along its axis), and the hand strikes its face
+(the contact normal within 25° of the flange axis) at a hand speed of 0.3–1.2 m/s: the range of
+deliberate human reaching and tapping movements, below the 2 m/s of ISO 13855. The hand's
+velocity is chosen so that, relative to the moving tool, it closes along the face normal;
+strikes that could not close at 0.15 m/s or more (the tool running away from a slow hand)
+are drawn again.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.signal
 
 from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
+from nmrf.errors import InputError
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.ros2msg import encode_joint_state
-from nmrf.pipeline.simulate import EPOCH_NS, Stream
+from nmrf.pipeline.simulate import (EPOCH_NS, FT_LSB, FT_RANGE, G, H, IMPACTOR_RADIUS, TORQUE_LSB, TOOL_MASS,
+                                    Stream, _arm_params, _integrate, _stream, _tilt, _tissue_params)
 
 Q1 = np.array([np.pi / 2, np.pi / 6, -np.pi / 2, -np.pi / 2, np.pi / 2, 0.0])
 Q2 = np.array([-np.pi / 4, np.pi / 6, -np.pi / 2, -np.pi / 2, np.pi / 2, 0.0])
 PAUSE_S = 0.6
 JOINT_RATE_HZ = 100
 HAND_RATE_HZ = 200
+WRENCH_RATE_HZ = 1000
+TOOL_OFFSET_M = 0.06            # impactor centre beyond the flange, along the flange axis
+STRIKE_PRE_S = 0.15             # simulated window before the planned contact
+STRIKE_POST_S = 0.45            # and after it (the arm's impedance settles, the hand retreats)
+STRIKE_SPACING_S = 1.2          # between planned contacts: the hand must get back at < 2 m/s
+HAND_STRIKE_SPEED_MPS = (0.3, 1.2)
+MAX_STRIKES = 3
 
 
 def trapezoid(q_a, q_b, arm: LWA4P):
@@ -63,11 +95,122 @@ class TrajectorySession:
     streams: list
     metadata: dict
     truth: dict
+    strikes: list            # per strike: dict of 10 kHz arrays (t, fext, xr, xd, xh) for plots
 
 
-def simulate_trajectory(seed: int = 0) -> TrajectorySession:
+def _hermite(t, t0, t1, p0, v0, p1, v1):
+    """Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t1, for times t (K,) -> (K, 3)."""
+    T = t1 - t0
+    s = np.clip((t - t0) / T, 0.0, 1.0)[:, None]
+    return ((2 * s ** 3 - 3 * s ** 2 + 1) * p0 + (s ** 3 - 2 * s ** 2 + s) * T * v0
+            + (-2 * s ** 3 + 3 * s ** 2) * p1 + (s ** 3 - s ** 2) * T * v1)
+
+
+class _Nominal:
+    """The planned joint motion q(t), q'(t) [rad, rad/s] for any times t [s]."""
+
+    def __init__(self, pieces):
+        self.pieces = pieces
+
+    def __call__(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        q = np.tile(Q1, (t.size, 1))
+        qd = np.zeros_like(q)
+        for t0, T, f, _qa, _qb in self.pieces:
+            sel = t >= t0
+            if np.any(sel):
+                qq, vv = f(t[sel] - t0)
+                q[sel], qd[sel] = qq, np.where((t[sel] - t0 <= T)[:, None], vv, 0.0)
+        return q, qd
+
+
+def _plan_strikes(rng, n, moves, impactor, nominal, after_s):
+    """(t_contact, face normal, hand velocity, closing speed) for n strikes during the given moves,
+    in time order, each at least STRIKE_SPACING_S after the one before, while the tool moves."""
+    spans = [(t0 + 0.15 * T, t0 + 0.85 * T) for t0, T in moves]
+    plans, t_min = [], max(after_s + STRIKE_PRE_S, spans[0][0])
+    for _ in range(n):
+        t_s = t_min + float(rng.uniform(0.0, 0.2))
+        for attempt in range(200):
+            span = next((sp for sp in spans if t_s <= sp[1]), None)
+            if span is None:
+                raise InputError(f"trajectory simulation: could not place {n} strikes "
+                                 f"{STRIKE_SPACING_S:g} s apart while the arm moves in run 3")
+            t_s = max(t_s, span[0])
+            n_face = _tilt(_flange_axis(nominal, t_s), math.radians(25.0), rng)
+            v_h = float(rng.uniform(*HAND_STRIKE_SPEED_MPS))
+            v_tool = _impactor_velocity(impactor, nominal, t_s)
+            vn = float(v_tool @ n_face)
+            disc = vn * vn - float(v_tool @ v_tool) + v_h * v_h
+            closing = vn + math.sqrt(disc) if disc >= 0 else -1.0
+            if closing >= 0.15:
+                break
+            if attempt % 10 == 9:
+                t_s += 0.02                # the tool keeps running away from the hand: a little later
+        plans.append((t_s, n_face, v_tool - closing * n_face, closing))
+        t_min = t_s + STRIKE_SPACING_S
+    return plans
+
+
+def _flange_axis(nominal, t):
+    q, _ = nominal(t)
+    return LWA4P().frames(q[0])[6, :3, 2]
+
+
+def _impactor_velocity(impactor, nominal, t, h=1e-4):
+    qa, _ = nominal(t - h)
+    qb, _ = nominal(t + h)
+    return (impactor.tool_point(qb[0]) - impactor.tool_point(qa[0])) / (2 * h)
+
+
+def _simulate_strike(rng, plan, nominal, impactor: LWA4P):
+    """One strike with the collision simulator's physics, on the window around its planned contact."""
+    t_s, n_face, vel_h, closing = plan
+    arm = _arm_params(rng)
+    tissue = _tissue_params(rng, "unconstrained")
+    v_tool = _impactor_velocity(impactor, nominal, t_s)
+    hand = {"mass_kg": float(rng.uniform(0.3, 0.6)), "radius_m": float(rng.uniform(0.035, 0.05)),
+            "arm_stiffness_N_per_m": float(rng.uniform(20, 200)), "arm_damping_Ns_per_m": float(rng.uniform(4, 12)),
+            "reaction_time_s": float(rng.uniform(0.1, 0.25)),
+            "retreat_speed_mps": max(0.0, float(v_tool @ n_face)) + float(rng.uniform(0.15, 0.4))}
+    K = int(round((STRIKE_PRE_S + STRIKE_POST_S) / H)) + 1
+    w0 = t_s - STRIKE_PRE_S
+    tt = w0 + np.arange(K) * H
+    q, _ = nominal(tt)
+    xd = impactor.tool_point(q)
+    vd = np.gradient(xd, H, axis=0)
+    ad = np.gradient(vd, H, axis=0)
+    R = IMPACTOR_RADIUS + hand["radius_m"]
+    xh_contact = xd[int(round(STRIKE_PRE_S / H))] + R * n_face
+    xh0 = xh_contact - vel_h * STRIKE_PRE_S
+    xr, vr, ar, xh, vh, fext, onset, contacts = _integrate(
+        "unconstrained", K, xd[0].copy(), xd, vd, ad, arm, tissue, hand, xh0, vel_h, n_face, vr0=vd[0])
+    fmag = np.linalg.norm(fext, axis=1)
+    truth = {"t_planned_s": t_s, "hand_speed_mps": float(np.linalg.norm(vel_h)), "closing_speed_mps": closing,
+             "face_normal": n_face.tolist(), "contact": onset is not None, "n_contacts": len(contacts),
+             "max_deflection_m": float(np.linalg.norm(xr - xd, axis=1).max()),
+             "arm": arm, "tissue": tissue, "hand": hand}
+    if onset is not None:
+        n_on = (xh[onset] - xr[onset]) / np.linalg.norm(xh[onset] - xr[onset])
+        truth.update({"onset_s": float(tt[onset]), "peak_force_N": float(fmag.max()),
+                      "v_r0": float(vr[onset] @ n_on), "v_h0": float(vh[onset] @ n_on), "normal": n_on.tolist(),
+                      "contact_end_s": float(tt[contacts[-1][1]])})
+    return {"t": tt, "xr": xr, "vr": vr, "ar": ar, "xd": xd, "vd": vd, "xh": xh, "vh": vh, "fext": fext,
+            "q": q, "truth": truth}
+
+
+def _taper(t, w1):
+    """1 inside the window, falling smoothly to 0 over its last 0.15 s (the arm has settled by then)."""
+    x = np.clip((w1 - t) / 0.15, 0.0, 1.0)
+    return (1 - np.cos(np.pi * x)) / 2
+
+
+def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> TrajectorySession:
+    if not 0 <= strikes <= MAX_STRIKES:
+        raise InputError(f"trajectory simulation: {strikes} strikes requested, run 3 holds 0 to {MAX_STRIKES}")
     rng = np.random.default_rng(seed)
     arm = LWA4P()
+    impactor = LWA4P(tool=(0.0, 0.0, TOOL_OFFSET_M))
     moves = [(Q1, Q2), (Q2, Q1)] * 3
     t, pieces, starts = 0.5, [], []
     for qa, qb in moves:
@@ -76,43 +219,108 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
         starts.append(t)
         t += T + PAUSE_S
     t_end = t
-    tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
-    q = np.tile(Q1, (tj.size, 1))
-    qd = np.zeros_like(q)
-    for t0, T, f, qa, qb in pieces:
-        sel = tj >= t0
-        qq, vv = f(tj[sel] - t0)
-        q[sel], qd[sel] = qq, np.where((tj[sel] - t0 <= T)[:, None], vv, 0.0)
-    stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
-    payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
-    joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
-    joints.payloads = payloads
+    nominal = _Nominal(pieces)
 
-    # the hand: far (run 1), beside the path (run 2), on the path (run 3); base frame, metres
+    # the hand: far (run 1), beside the path (run 2), striking the tool (run 3); base frame, metres
     z = float(arm.tool_point(Q1)[2])
     r_path = float(np.linalg.norm(arm.tool_point(Q1)[:2]))
     phi = np.radians(30.0)
     far = np.array([-0.55, -0.85, 0.30])           # about 1 m from the swept path
     beside = np.array([np.cos(phi), np.sin(phi), 0.0]) * (r_path + 0.20) + np.array([0, 0, z])
-    on_path = np.array([np.cos(phi), np.sin(phi), 0.0]) * r_path + np.array([0, 0, z])
+    run2 = starts[2] - 0.3                           # the hand is beside the path from here
+    plans = _plan_strikes(rng, strikes, [(pieces[4][0], pieces[4][1]), (pieces[5][0], pieces[5][1])],
+                          impactor, nominal, after_s=starts[4])
+    sims = [_simulate_strike(rng, p, nominal, impactor) for p in plans]
+
+    # ---- joints: the plan plus the arm's deflection by the strikes
+    tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
+    q, qd = nominal(tj)
+    for s in sims:
+        w0, w1 = s["t"][0], s["t"][-1]
+        sel = np.flatnonzero((tj >= w0) & (tj <= w1))
+        idx = np.clip(np.round((tj[sel] - w0) / H).astype(int), 0, s["t"].size - 1)
+        e = (s["xr"] - s["xd"])[idx] * _taper(tj[sel], w1)[:, None]
+        de = (s["vr"] - s["vd"])[idx] * _taper(tj[sel], w1)[:, None]
+        for k, i in enumerate(sel):
+            Jp = np.linalg.pinv(impactor.jacobian(q[i]))
+            q[i] = q[i] + Jp @ e[k]
+            qd[i] = qd[i] + Jp @ de[k]
+    stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
+    payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
+    joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
+    joints.payloads = payloads
+
+    # ---- hand track
     th = np.arange(int(round((t_end + 40.0) * HAND_RATE_HZ)) + 1) / HAND_RATE_HZ
-    run2, run3 = starts[2] - 0.3, starts[4] - 0.3
     p = np.tile(far, (th.size, 1))
-    for t_go, target in ((run2, beside), (run3, on_path)):
-        x = np.clip((th - t_go) / 0.6, 0.0, 1.0)[:, None]
-        s = (1 - np.cos(np.pi * x)) / 2
-        p = np.where((th >= t_go)[:, None], p * (1 - s) + target * s, p)
-    # between runs 2 and 3 the hand goes back to rest far away
-    back = (th >= starts[4] - 1.4) & (th < run3)
-    x = np.clip((th[back] - (starts[4] - 1.4)) / 0.5, 0.0, 1.0)[:, None]
-    p[back] = beside * (1 - (1 - np.cos(np.pi * x)) / 2) + far * ((1 - np.cos(np.pi * x)) / 2)
+    # far -> beside for run 2, around the arm's reach, in two legs of at most ~1.5 m/s
+    wp = np.array([0.55, -0.75, 0.33])
+    for a, b, t0, t1 in ((far, wp, run2 - 2.4, run2 - 1.2), (wp, beside, run2 - 1.2, run2)):
+        sel = th >= t0
+        p[sel] = _hermite(th[sel], t0, t1, a, np.zeros(3), b, np.zeros(3))
+    prev_p, prev_v, prev_t = beside, np.zeros(3), run2
+    for s in sims:
+        w0, w1 = s["t"][0], s["t"][-1]
+        go = max(prev_t, w0 - 1.3)
+        sel = (th >= go) & (th < w0)
+        p[sel] = _hermite(th[sel], go, w0, prev_p, prev_v, s["xh"][0], s["vh"][0])
+        sel = (th >= w0) & (th <= w1)
+        p[sel] = s["xh"][np.clip(np.round((th[sel] - w0) / H).astype(int), 0, s["t"].size - 1)]
+        prev_p, prev_v, prev_t = s["xh"][-1], s["vh"][-1], w1
+    if sims:
+        sel = th > prev_t
+        p[sel] = _hermite(th[sel], prev_t, prev_t + 1.2, prev_p, prev_v, beside, np.zeros(3))
+    p_true = p.copy()
     p = p + rng.normal(0.0, 0.00025, p.shape)
     vals = np.column_stack([p, np.tile([0.0, 0.0, 0.0, 1.0], (th.size, 1))])
     hs = EPOCH_NS + np.round(th * 1e9).astype(np.int64)
     hand = Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
                   hs + (2e6 + rng.exponential(1.5e6, hs.size)).astype(np.int64))
-    truth = {"format": "nmrf-trajectory-truth/1", "moves_start_s": starts, "duration_s": t_end,
+
+    # ---- F/T sensor in the flange frame: weight and inertia of the tool beyond it, contact forces
+    sensor = {"bias_force_N": rng.uniform(-3, 3, 3).tolist(), "bias_torque_Nm": rng.uniform(-0.15, 0.15, 3).tolist(),
+              "noise_force_N": float(rng.uniform(0.05, 0.15)), "noise_torque_Nm": 0.003,
+              "bandwidth_Hz": float(rng.uniform(300, 600))}
+    tw = np.arange(int(round(t_end * WRENCH_RATE_HZ)) + 1) / WRENCH_RATE_HZ
+    qw, _ = nominal(tw)
+    Fr = arm.frames(qw)[:, 6, :3, :3]                                 # (K, 3, 3) flange frame
+    pw = impactor.tool_point(qw)
+    aw = np.gradient(np.gradient(pw, 1.0 / WRENCH_RATE_HZ, axis=0), 1.0 / WRENCH_RATE_HZ, axis=0)
+    f_world = TOOL_MASS * (G[None, :] - aw)
+    f_sens = np.einsum("kji,kj->ki", Fr, f_world)                    # R^T f
+    r_tool = TOOL_OFFSET_M * Fr[:, :, 2]
+    t_sens = np.einsum("kji,kj->ki", Fr, np.cross(r_tool, f_world))
+    filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
+    for s in sims:
+        qs = s["q"]
+        Rs = arm.frames(qs)[:, 6, :3, :3]
+        fw = s["fext"] + TOOL_MASS * (G[None, :] - s["ar"])
+        fs = np.einsum("kji,kj->ki", Rs, fw)
+        fn = np.linalg.norm(s["fext"], axis=1)
+        r = TOOL_OFFSET_M * Rs[:, :, 2]
+        on = fn > 0
+        r[on] -= s["fext"][on] / fn[on, None] * IMPACTOR_RADIUS
+        ts = np.einsum("kji,kj->ki", Rs, np.cross(r, fw))
+        b, a = filt
+        zi = scipy.signal.lfilter_zi(b, a)
+        fs = np.column_stack([scipy.signal.lfilter(b, a, fs[:, j], zi=zi * fs[0, j])[0] for j in range(3)])
+        ts = np.column_stack([scipy.signal.lfilter(b, a, ts[:, j], zi=zi * ts[0, j])[0] for j in range(3)])
+        w0, w1 = s["t"][0], s["t"][-1]
+        sel = (tw >= w0) & (tw <= w1)
+        idx = np.clip(np.round((tw[sel] - w0) / H).astype(int), 0, s["t"].size - 1)
+        f_sens[sel], t_sens[sel] = fs[idx], ts[idx]
+    w = np.column_stack([f_sens, t_sens])
+    w[:, :3] += np.asarray(sensor["bias_force_N"]) + rng.normal(0, sensor["noise_force_N"], (tw.size, 3))
+    w[:, 3:] += np.asarray(sensor["bias_torque_Nm"]) + rng.normal(0, sensor["noise_torque_Nm"], (tw.size, 3))
+    w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -FT_RANGE, FT_RANGE)
+    w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
+    wrench = _stream("wrench", tw, w, rng, latency_ms=(0.3, 0.7))
+
+    hand_speed = np.linalg.norm(np.diff(p_true, axis=0), axis=1) * HAND_RATE_HZ
+    truth = {"format": "nmrf-trajectory-truth/2", "moves_start_s": starts, "duration_s": t_end,
              "q1": Q1.tolist(), "q2": Q2.tolist(), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
-             "hand_on_path": on_path.tolist(), "run_2_hand_from_s": run2, "run_3_hand_from_s": run3}
+             "run_2_hand_from_s": run2, "tool_offset_m": TOOL_OFFSET_M, "impactor_radius_m": IMPACTOR_RADIUS,
+             "max_hand_speed_mps": float(hand_speed.max()), "sensor": sensor,
+             "strikes": [s["truth"] for s in sims]}
     meta = {"kind": "trajectory", "robot": "Schunk LWA 4P", "generator": "nmrf simulate", "seed": str(seed)}
-    return TrajectorySession([joints, hand], meta, truth)
+    return TrajectorySession([joints, hand, wrench], meta, truth, sims)
