@@ -17,11 +17,11 @@ KINDS = ("unconstrained", "constrained", "trajectory")
 
 def simulate(
     kind: str = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
-    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
+    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3)."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Random seed; the same seed gives the same bytes."),
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N], tool speed [m/s] and hand-impactor distance [m] over time [s]."),
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -35,7 +35,7 @@ def simulate(
     if kind not in KINDS:
         raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
     if kind == "trajectory":
-        return _trajectory(seed, out, truth)
+        return _trajectory(seed, out, truth, plot, cases)
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
     if cases < 1:
@@ -64,16 +64,26 @@ def simulate(
           f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
 
 
-def _trajectory(seed: int, out: Path, truth) -> None:
+def _trajectory(seed: int, out: Path, truth, plot, cases) -> None:
     from nmrf.pipeline.mcaplog import write_streams
-    from nmrf.pipeline.simulate_traj import simulate_trajectory
-    check_writable(out, "--out")
-    if truth is not None:
-        check_writable(truth, "--truth")
-    ses = simulate_trajectory(seed)
-    with atomic_outputs(out, truth) as (tmp, tmp_truth):
+    from nmrf.pipeline.simulate_traj import MAX_STRIKES, simulate_trajectory
+    strikes = MAX_STRIKES if cases is None else cases
+    if not 0 <= strikes <= MAX_STRIKES:
+        raise InputError(f"--cases: with --kind trajectory the number of strikes in run 3 is 0 to {MAX_STRIKES}, "
+                         f"got {cases}")
+    for path, opt in ((out, "--out"), (truth, "--truth"), (plot, "--plot")):
+        if path is not None:
+            check_writable(path, opt)
+    ses = simulate_trajectory(seed, strikes)
+    with atomic_outputs(out, truth, plot) as (tmp, tmp_truth, tmp_plot):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
+        if tmp_plot is not None:
+            from nmrf.plotting import plot_simulated_trajectory
+            plot_simulated_trajectory(ses, tmp_plot)
+    peaks = [s["peak_force_N"] for s in ses.truth["strikes"] if s["contact"]]
     print(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
-          f"{sum(s.stamp_ns.size for s in ses.streams)} messages")
+          f"{len(peaks)} hand strikes in run 3"
+          + (f" (peak contact forces {min(peaks):.1f}..{max(peaks):.1f} N)" if peaks else "")
+          + f", {sum(s.stamp_ns.size for s in ses.streams)} messages" + (f"; truth in {truth}" if truth else ""))

@@ -157,3 +157,61 @@ def plot_verification(df, summary: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)
+
+
+def plot_simulated_trajectory(session, path: Path) -> None:
+    """The simulated LWA 4P runs: logged force and hand–impactor distance over the whole recording,
+    then each strike of run 3 close up (true contact force against what the F/T sensor logged)."""
+    from nmrf.pipeline.simulate_traj import IMPACTOR_RADIUS
+    wrench = next(s for s in session.streams if s.topic.endswith("wrench"))
+    hand = next(s for s in session.streams if s.topic.endswith("hand"))
+    t0 = wrench.stamp_ns[0]
+    tw = (wrench.stamp_ns - t0) * 1e-9
+    fw = wrench.values[:, :3] - np.median(wrench.values[:200, :3], axis=0)
+    strikes = session.strikes
+    ncols = max(1, len(strikes))
+    fig = plt.figure(figsize=(max(9.0, 3.6 * ncols), 6.2), dpi=110)
+    gs = fig.add_gridspec(2, ncols, height_ratios=[1.0, 1.1])
+    ax = fig.add_subplot(gs[0, :])
+    ax.plot(tw, np.linalg.norm(fw, axis=1), color="black", lw=1.2, label="logged |F| (first 0.2 s removed)")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("force [N]")
+    ax.grid(True, alpha=0.3)
+    ax2 = ax.twinx()
+    th = (hand.stamp_ns - t0) * 1e-9
+    from nmrf.models.lwa4p import LWA4P
+    from nmrf.pipeline.simulate_traj import TOOL_OFFSET_M
+    joints = next(s for s in session.streams if s.topic.endswith("joint_states"))
+    tj = (joints.stamp_ns - t0) * 1e-9
+    p_imp = LWA4P(tool=(0.0, 0.0, TOOL_OFFSET_M)).tool_point(joints.values)
+    p_imp_h = np.column_stack([np.interp(th, tj, p_imp[:, j]) for j in range(3)])
+    inside = th <= tj[-1]
+    d = np.linalg.norm(hand.values[inside, :3] - p_imp_h[inside], axis=1)
+    ax2.plot(th[inside], d, color="tab:orange", lw=0.9, label="hand–impactor centre distance")
+    ax2.set_ylabel("distance [m]", color="tab:orange")
+    ax2.tick_params(axis="y", colors="tab:orange")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.22), ncol=2, frameon=False)
+    for k, st in enumerate(strikes):
+        axk = fig.add_subplot(gs[1, k])
+        tr = st["truth"]
+        on = tr.get("onset_s", tr["t_planned_s"])
+        ts = (st["t"] - on) * 1e3
+        sel = (ts >= -20) & (ts <= 250)
+        axk.plot(ts[sel], np.linalg.norm(st["fext"][sel], axis=1), color="tab:blue", lw=1.0, label="true contact force")
+        ws = (tw - on >= -0.02) & (tw - on <= 0.25)
+        axk.plot((tw[ws] - on) * 1e3, np.linalg.norm(fw[ws], axis=1), color="black", lw=1.0, label="logged |F|")
+        axk.set_title(f"strike {k + 1}: closing {tr['closing_speed_mps']:.2f} m/s, "
+                      f"peak {tr.get('peak_force_N', 0.0):.0f} N", fontsize=8)
+        axk.set_xlabel("time since onset [ms]", fontsize=8)
+        axk.set_ylabel("force [N]", fontsize=8)
+        axk.tick_params(labelsize=7)
+        axk.grid(True, alpha=0.3)
+        if k == 0:
+            axk.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"simulated LWA 4P runs (seed {session.metadata.get('seed')}), impactor radius "
+                 f"{IMPACTOR_RADIUS * 1e3:.0f} mm", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    plt.close(fig)

@@ -22,7 +22,8 @@ retreats after a reaction time, the same impedance-controlled arm of apparent ma
 the recorded path, the same F/T sensor (low-pass, noise, bias, quantisation, range). Only
 what differs is new: the impactor moves along the arm's path (a sphere of 20 mm radius whose
 centre is ``TOOL_OFFSET_M`` beyond the flange along its axis), and the hand strikes its face
-(the contact normal within 25° of the flange axis) at a hand speed of 0.3–1.2 m/s: the range of
+(the contact normal within 25° of the flange axis), or its outer side where the face trails the
+motion at a hand speed of 0.3–1.2 m/s: the range of
 deliberate human reaching and tapping movements, below the 2 m/s of ISO 13855. The hand's
 velocity is chosen so that, relative to the moving tool, it closes along the face normal;
 strikes that could not close at 0.15 m/s or more (the tool running away from a slow hand)
@@ -52,10 +53,13 @@ HAND_RATE_HZ = 200
 WRENCH_RATE_HZ = 1000
 TOOL_OFFSET_M = 0.06            # impactor centre beyond the flange, along the flange axis
 STRIKE_PRE_S = 0.15             # simulated window before the planned contact
-STRIKE_POST_S = 0.45            # and after it (the arm's impedance settles, the hand retreats)
-STRIKE_SPACING_S = 1.2          # between planned contacts: the hand must get back at < 2 m/s
+STRIKE_POST_S = 0.6             # and after it (the arm's impedance settles, the hand retreats)
+STRIKE_SPACING_S = 1.3          # between planned contacts: the hand must get back at < 2 m/s
 HAND_STRIKE_SPEED_MPS = (0.3, 1.2)
 MAX_STRIKES = 3
+V_HAND_LIMIT_MPS = 2.0          # ISO 13855, the occupancy's assumption
+HAND_RADIUS_MAX_M = 0.05        # largest hand sphere of the collision simulator
+PLAN_ATTEMPTS = 40
 
 
 def trapezoid(q_a, q_b, arm: LWA4P):
@@ -106,6 +110,21 @@ def _hermite(t, t0, t1, p0, v0, p1, v1):
             + (-2 * s ** 3 + 3 * s ** 2) * p1 + (s ** 3 - s ** 2) * T * v1)
 
 
+def _hermite_cyl(t, t0, t1, p0, v0, p1, v1):
+    """The same in cylinder coordinates about the base axis (angle, radius, height): a hand that
+    starts and ends outside the arm's swept circle goes round it, not through it."""
+    def cyl(p, v):
+        r = math.hypot(p[0], p[1])
+        phi = math.atan2(p[1], p[0])
+        e_r, e_t = np.array([math.cos(phi), math.sin(phi), 0.0]), np.array([-math.sin(phi), math.cos(phi), 0.0])
+        return np.array([phi, r, p[2]]), np.array([float(v @ e_t) / r, float(v @ e_r), v[2]])
+    c0, w0 = cyl(p0, v0)
+    c1, w1 = cyl(p1, v1)
+    c1[0] = c0[0] + (c1[0] - c0[0] + math.pi) % (2 * math.pi) - math.pi
+    c = _hermite(t, t0, t1, c0, w0, c1, w1)
+    return np.column_stack([c[:, 1] * np.cos(c[:, 0]), c[:, 1] * np.sin(c[:, 0]), c[:, 2]])
+
+
 class _Nominal:
     """The planned joint motion q(t), q'(t) [rad, rad/s] for any times t [s]."""
 
@@ -137,9 +156,9 @@ def _plan_strikes(rng, n, moves, impactor, nominal, after_s):
                 raise InputError(f"trajectory simulation: could not place {n} strikes "
                                  f"{STRIKE_SPACING_S:g} s apart while the arm moves in run 3")
             t_s = max(t_s, span[0])
-            n_face = _tilt(_flange_axis(nominal, t_s), math.radians(25.0), rng)
-            v_h = float(rng.uniform(*HAND_STRIKE_SPEED_MPS))
             v_tool = _impactor_velocity(impactor, nominal, t_s)
+            n_face = _strike_normal(impactor, nominal, t_s, v_tool, rng)
+            v_h = float(rng.uniform(*HAND_STRIKE_SPEED_MPS))
             vn = float(v_tool @ n_face)
             disc = vn * vn - float(v_tool @ v_tool) + v_h * v_h
             closing = vn + math.sqrt(disc) if disc >= 0 else -1.0
@@ -150,6 +169,18 @@ def _plan_strikes(rng, n, moves, impactor, nominal, after_s):
         plans.append((t_s, n_face, v_tool - closing * n_face, closing))
         t_min = t_s + STRIKE_SPACING_S
     return plans
+
+
+def _strike_normal(impactor, nominal, t, v_tool, rng):
+    """Where the hand hits the impactor (unit normal, robot -> hand): its face when the face leads
+    the motion; its outer side (away from the base, where no other link is) when the face trails,
+    so that the hand never has to reach through the arm. Tilted randomly by up to 25°."""
+    axis = _flange_axis(nominal, t)
+    if float(axis @ v_tool) < 0.0:
+        q, _ = nominal(t)
+        p = impactor.tool_point(q[0])
+        axis = np.array([p[0], p[1], 0.0]) / math.hypot(p[0], p[1])
+    return _tilt(axis, math.radians(25.0), rng)
 
 
 def _flange_axis(nominal, t):
@@ -172,7 +203,12 @@ def _simulate_strike(rng, plan, nominal, impactor: LWA4P):
     hand = {"mass_kg": float(rng.uniform(0.3, 0.6)), "radius_m": float(rng.uniform(0.035, 0.05)),
             "arm_stiffness_N_per_m": float(rng.uniform(20, 200)), "arm_damping_Ns_per_m": float(rng.uniform(4, 12)),
             "reaction_time_s": float(rng.uniform(0.1, 0.25)),
-            "retreat_speed_mps": max(0.0, float(v_tool @ n_face)) + float(rng.uniform(0.15, 0.4))}
+            "retreat_speed_rel_mps": float(rng.uniform(0.15, 0.4))}
+    # after the reaction time the forearm pulls the hand back off the tool: away along the normal,
+    # relative to the moving tool (the collision simulator's retreat, in the tool's frame)
+    v_ret = v_tool + hand["retreat_speed_rel_mps"] * n_face
+    hand["retreat_speed_mps"] = float(np.linalg.norm(v_ret))
+    retreat_dir = v_ret / np.linalg.norm(v_ret)
     K = int(round((STRIKE_PRE_S + STRIKE_POST_S) / H)) + 1
     w0 = t_s - STRIKE_PRE_S
     tt = w0 + np.arange(K) * H
@@ -184,11 +220,12 @@ def _simulate_strike(rng, plan, nominal, impactor: LWA4P):
     xh_contact = xd[int(round(STRIKE_PRE_S / H))] + R * n_face
     xh0 = xh_contact - vel_h * STRIKE_PRE_S
     xr, vr, ar, xh, vh, fext, onset, contacts = _integrate(
-        "unconstrained", K, xd[0].copy(), xd, vd, ad, arm, tissue, hand, xh0, vel_h, n_face, vr0=vd[0])
+        "unconstrained", K, xd[0].copy(), xd, vd, ad, arm, tissue, hand, xh0, vel_h, retreat_dir, vr0=vd[0])
     fmag = np.linalg.norm(fext, axis=1)
     truth = {"t_planned_s": t_s, "hand_speed_mps": float(np.linalg.norm(vel_h)), "closing_speed_mps": closing,
              "face_normal": n_face.tolist(), "contact": onset is not None, "n_contacts": len(contacts),
              "max_deflection_m": float(np.linalg.norm(xr - xd, axis=1).max()),
+             "gap_at_window_end_m": float(np.linalg.norm(xh[-1] - xr[-1]) - R),
              "arm": arm, "tissue": tissue, "hand": hand}
     if onset is not None:
         n_on = (xh[onset] - xr[onset]) / np.linalg.norm(xh[onset] - xr[onset])
@@ -203,6 +240,40 @@ def _taper(t, w1):
     """1 inside the window, falling smoothly to 0 over its last 0.15 s (the arm has settled by then)."""
     x = np.clip((w1 - t) / 0.15, 0.0, 1.0)
     return (1 - np.cos(np.pi * x)) / 2
+
+
+def _hand_track(th, sims, far, beside, run2):
+    """Hand centre [m] at times th: far, then beside the path for run 2, then each strike."""
+    p = np.tile(far, (th.size, 1))
+    # far -> beside for run 2, round the arm's reach, in two legs of at most ~1.5 m/s
+    wp = np.array([0.55, -0.75, 0.33])
+    for a, b, t0, t1 in ((far, wp, run2 - 2.4, run2 - 1.2), (wp, beside, run2 - 1.2, run2)):
+        sel = th >= t0
+        p[sel] = _hermite(th[sel], t0, t1, a, np.zeros(3), b, np.zeros(3))
+    prev_p, prev_v, prev_t = beside, np.zeros(3), run2
+    for s in sims:
+        w0, w1 = s["t"][0], s["t"][-1]
+        sel = (th >= prev_t) & (th < w0)
+        p[sel] = _hermite_cyl(th[sel], prev_t, w0, prev_p, prev_v, s["xh"][0], s["vh"][0])
+        sel = (th >= w0) & (th <= w1)
+        p[sel] = s["xh"][np.clip(np.round((th[sel] - w0) / H).astype(int), 0, s["t"].size - 1)]
+        prev_p, prev_v, prev_t = s["xh"][-1], s["vh"][-1], w1
+    if sims:                          # back to rest beside the path
+        sel = th > prev_t
+        p[sel] = _hermite_cyl(th[sel], prev_t, prev_t + 1.2, prev_p, prev_v, beside, np.zeros(3))
+    return p
+
+
+def _hand_checks(th, p, sims, nominal, impactor, t_end):
+    """(largest hand speed [m/s], smallest hand-centre distance to the impactor's surface [m]
+    outside the strike windows, while the arm's log runs)."""
+    speed = float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) * HAND_RATE_HZ)
+    free = th <= t_end
+    for s in sims:
+        free &= ~((th >= s["t"][0]) & (th <= s["t"][-1]))
+    qh, _ = nominal(th[free])
+    clearance = float(np.min(np.linalg.norm(p[free] - impactor.tool_point(qh), axis=1))) - IMPACTOR_RADIUS
+    return speed, clearance
 
 
 def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> TrajectorySession:
@@ -228,9 +299,20 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     far = np.array([-0.55, -0.85, 0.30])           # about 1 m from the swept path
     beside = np.array([np.cos(phi), np.sin(phi), 0.0]) * (r_path + 0.20) + np.array([0, 0, z])
     run2 = starts[2] - 0.3                           # the hand is beside the path from here
-    plans = _plan_strikes(rng, strikes, [(pieces[4][0], pieces[4][1]), (pieces[5][0], pieces[5][1])],
-                          impactor, nominal, after_s=starts[4])
-    sims = [_simulate_strike(rng, p, nominal, impactor) for p in plans]
+    # whole strike plans are drawn until the hand keeps to the occupancy's assumptions: never faster
+    # than the 2 m/s of ISO 13855 and never through the impactor between strikes (no contact there)
+    th = np.arange(int(round((t_end + 40.0) * HAND_RATE_HZ)) + 1) / HAND_RATE_HZ
+    for attempt in range(PLAN_ATTEMPTS):
+        plans = _plan_strikes(rng, strikes, [(pieces[4][0], pieces[4][1]), (pieces[5][0], pieces[5][1])],
+                              impactor, nominal, after_s=starts[4])
+        sims = [_simulate_strike(rng, p, nominal, impactor) for p in plans]
+        p_true = _hand_track(th, sims, far, beside, run2)
+        speed, clearance = _hand_checks(th, p_true, sims, nominal, impactor, t_end)
+        if speed <= V_HAND_LIMIT_MPS and clearance >= HAND_RADIUS_MAX_M + 0.005:
+            break
+    else:
+        raise InputError(f"trajectory simulation: seed {seed}: no strike plan in {PLAN_ATTEMPTS} draws keeps the hand "
+                         f"below {V_HAND_LIMIT_MPS:g} m/s and clear of the tool between strikes")
 
     # ---- joints: the plan plus the arm's deflection by the strikes
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
@@ -251,27 +333,7 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     joints.payloads = payloads
 
     # ---- hand track
-    th = np.arange(int(round((t_end + 40.0) * HAND_RATE_HZ)) + 1) / HAND_RATE_HZ
-    p = np.tile(far, (th.size, 1))
-    # far -> beside for run 2, around the arm's reach, in two legs of at most ~1.5 m/s
-    wp = np.array([0.55, -0.75, 0.33])
-    for a, b, t0, t1 in ((far, wp, run2 - 2.4, run2 - 1.2), (wp, beside, run2 - 1.2, run2)):
-        sel = th >= t0
-        p[sel] = _hermite(th[sel], t0, t1, a, np.zeros(3), b, np.zeros(3))
-    prev_p, prev_v, prev_t = beside, np.zeros(3), run2
-    for s in sims:
-        w0, w1 = s["t"][0], s["t"][-1]
-        go = max(prev_t, w0 - 1.3)
-        sel = (th >= go) & (th < w0)
-        p[sel] = _hermite(th[sel], go, w0, prev_p, prev_v, s["xh"][0], s["vh"][0])
-        sel = (th >= w0) & (th <= w1)
-        p[sel] = s["xh"][np.clip(np.round((th[sel] - w0) / H).astype(int), 0, s["t"].size - 1)]
-        prev_p, prev_v, prev_t = s["xh"][-1], s["vh"][-1], w1
-    if sims:
-        sel = th > prev_t
-        p[sel] = _hermite(th[sel], prev_t, prev_t + 1.2, prev_p, prev_v, beside, np.zeros(3))
-    p_true = p.copy()
-    p = p + rng.normal(0.0, 0.00025, p.shape)
+    p = p_true + rng.normal(0.0, 0.00025, p_true.shape)
     vals = np.column_stack([p, np.tile([0.0, 0.0, 0.0, 1.0], (th.size, 1))])
     hs = EPOCH_NS + np.round(th * 1e9).astype(np.int64)
     hand = Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
@@ -316,11 +378,11 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
     wrench = _stream("wrench", tw, w, rng, latency_ms=(0.3, 0.7))
 
-    hand_speed = np.linalg.norm(np.diff(p_true, axis=0), axis=1) * HAND_RATE_HZ
     truth = {"format": "nmrf-trajectory-truth/2", "moves_start_s": starts, "duration_s": t_end,
              "q1": Q1.tolist(), "q2": Q2.tolist(), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
-             "run_2_hand_from_s": run2, "tool_offset_m": TOOL_OFFSET_M, "impactor_radius_m": IMPACTOR_RADIUS,
-             "max_hand_speed_mps": float(hand_speed.max()), "sensor": sensor,
+             "run_2_hand_from_s": run2, "strike_windows_s": [[float(x["t"][0]), float(x["t"][-1])] for x in sims], "tool_offset_m": TOOL_OFFSET_M, "impactor_radius_m": IMPACTOR_RADIUS,
+             "max_hand_speed_mps": speed, "sensor": sensor, "plan_draws": attempt + 1,
+             "min_hand_clearance_between_strikes_m": clearance,
              "strikes": [s["truth"] for s in sims]}
     meta = {"kind": "trajectory", "robot": "Schunk LWA 4P", "generator": "nmrf simulate", "seed": str(seed)}
     return TrajectorySession([joints, hand, wrench], meta, truth, sims)
