@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -12,7 +13,7 @@ import pandas as pd
 import typer
 from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS, TOPIC_WRENCH
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
 
@@ -31,6 +32,28 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return a, b
 
 
+def _hand_impact(text: str | None, v_hand_max: float) -> tuple[tuple[float, float], float]:
+    """(asked interval [m/s], half-width of the symmetric interval the force bound uses)."""
+    if text is None:
+        return (-v_hand_max, v_hand_max), v_hand_max
+    parts = text.split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 2) or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"--hand-impact-speed: expected LO:HI or one speed V in m/s, got {text!r}")
+    if len(vals) == 1:
+        if vals[0] < 0:
+            raise InputError(f"--hand-impact-speed: a single speed must be >= 0 (it means -V:V), got {text!r}")
+        lo, hi = -vals[0], vals[0]
+    else:
+        lo, hi = vals
+        if lo > hi:
+            raise InputError(f"--hand-impact-speed: LO {lo:g} > HI {hi:g}")
+    return (lo, hi), max(abs(lo), abs(hi))
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -44,7 +67,9 @@ def verify_trajectory(
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
+    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0)."),
+    hand_impact_speed: Optional[str] = typer.Option(None, "--hand-impact-speed", metavar="LO:HI|V", help="Hand speeds [m/s] at the impact in the unconstrained force model (its initial hand speed v_h0; V means -V:V; the bound is computed over the symmetric interval [-max|LO|,|HI|, max], which contains LO:HI). Default: -v:v with v = --v-hand-max, as in the paper. ISO/TS 15066 Annex A instead takes the body region at rest (0) and the robot's speed as the relative speed. Write negative ranges as --hand-impact-speed=-1:1."),
+    wrench_topic: str = typer.Option(TOPIC_WRENCH, "--wrench-topic", metavar="T", help="WrenchStamped topic of the F/T sensor in TRAJ; in check mode the collisions found on it are compared with the transient bound of the cycle in which each began (none listed if TRAJ has no such topic)."),
     tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
@@ -57,12 +82,14 @@ def verify_trajectory(
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
     from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
+    from nmrf.pipeline.verify_domain import domain_line, domain_report
 
     if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
         raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
     if not (math.isfinite(v_hand_max) and v_hand_max >= 0):
         raise InputError(f"--v-hand-max: must be a non-negative speed in m/s, got {v_hand_max:g}")
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
+    impact_asked, v_impact = _hand_impact(hand_impact_speed, v_hand_max)
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
     lim_qs = region.f_qs_lim if f_qs_lim is None else f_qs_lim
@@ -86,13 +113,15 @@ def verify_trajectory(
             hand = read_hand(traj, hand_topic, sc=sc, required=False)
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
-                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
+                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed, v_hand_impact=v_impact)
     arm = LWA4P()
     path = PathKinematics(trajectory.t, trajectory.q, arm)
     verifier = Verifier(path, mf, settings, hand)
     result = run(path, verifier, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
-    iso = region.pfl_speed()
+    iso = dataclasses.replace(region, f_tra_lim=lim_tra, f_qs_lim=lim_qs).pfl_speed()   # the run's limits
+    collisions, measured, coll_note = _collisions(traj, sc, wrench_topic, limit_speed, df, float(trajectory.t[0]))
+    domain = domain_report(mf, result.rows, v_impact)
     dist = df.hand_distance_m.to_numpy(dtype=float)
     summary = {
         "completion_s": result.completion_s if result.completed else None,
@@ -106,27 +135,65 @@ def verify_trajectory(
         "mode": "limit-speed" if limit_speed else "check",
         "tracking": tracking,
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
-                   "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
+                   "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle,
+                   "hand_impact_speed_mps": list(impact_asked),
+                   "hand_impact_speed_used_mps": [-v_impact, v_impact]},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
         "iso_ts_15066": iso,
+        "collisions": collisions,
+        "collisions_note": coll_note,
+        "model_domain": domain,
     }
     with atomic_directory(out) as tmp:
         df.to_csv(tmp / "verification.csv", index=False)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
-        plot_verification(df, summary, tmp / "verification.png")
+        plot_verification(df, summary, tmp / "verification.png", measured=measured, t0_s=float(trajectory.t[0]))
     console = Console(highlight=False)
     what = "controller" if limit_speed else "check"
     console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
-                  f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
+                  f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified against "
+                  f"{lim_tra:g} N transient / {lim_qs:g} N quasi-static ({region.key}), "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
-                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s")
+                     else "did not complete") + f"; ISO/TS 15066 speed for {iso['F_N']:g} N: {iso['v_max_mps']:.2f} m/s")
+    console.print(f"force model: hand speed at impact {-v_impact:g}..{v_impact:g} m/s"
+                  + (" (= --v-hand-max, as in the paper)" if hand_impact_speed is None else "")
+                  + f"; occupancy: hand up to {v_hand_max:g} m/s")
+    console.print(_collision_line(collisions, coll_note))
+    console.print(domain_line(domain))
     console.print(f"report: {out}")
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)
     elif not df.verified.all():
         raise typer.Exit(1)
+
+
+def _collisions(traj: Path, sc, topic: str, limit_speed: bool, df: pd.DataFrame, t0_s: float):
+    """(collisions for summary.json, measured force for the plot or None, note)."""
+    from nmrf.pipeline.verify_collisions import compare, find_collisions, read_wrench
+    if sc is None:
+        return [], None, f"{traj.name} is a CSV trajectory: no force measurements"
+    w = read_wrench(traj, topic, sc)
+    if w is None:
+        return [], None, f"{traj.name} has no wrench topic {topic!r}: no collisions measured"
+    cols, measured = find_collisions(w[0], w[1], traj.name, topic)
+    if limit_speed:
+        return [], measured, (f"{len(cols)} collisions on {topic!r} belong to the recorded timing, not to the "
+                              "controller's: compared in check mode only")
+    return compare(cols, df, t0_s), measured, f"{len(cols)} collisions found on {topic!r} (ingest detector)"
+
+
+def _collision_line(collisions: list[dict], note: str) -> str:
+    if not collisions:
+        return f"measured collisions: none compared ({note})"
+    inside = [c for c in collisions if c["within_bound"]]
+    margins = [c["margin_N"] for c in collisions if c["margin_N"] is not None]
+    txt = (f"measured collisions: {len(collisions)}, {len(inside)} within the transient bound of the cycle "
+           f"in which they began")
+    if margins:
+        txt += f" (margins {min(margins):.1f}..{max(margins):.1f} N)"
+    return txt

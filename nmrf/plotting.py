@@ -116,44 +116,79 @@ def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int 
     plt.close(fig)
 
 
-def plot_verification(df, summary: dict, path: Path) -> None:
-    """Like the paper's Fig. 4: predicted forces against the limits; speed and hand distance below."""
+def plot_verification(df, summary: dict, path: Path, measured=None, t0_s: float = 0.0) -> None:
+    """Like the paper's Fig. 4: predicted forces against the limits, measured force in bold and
+    collisions in red; robot speed and hand distance below. Legends sit outside the axes, so
+    they cover neither data nor limit lines."""
     lim = summary["limits"]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9.0, 6.0), dpi=110, sharex=True,
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(12.5, 6.8), dpi=110, sharex=True,
                                    gridspec_kw={"height_ratios": [1.3, 1.0]})
     t = df.t.to_numpy(dtype=float)
-    ax1.plot(t, df.f_tra_pred, color="tab:green", lw=1.0, label="predicted transient force f_tra")
+    f_tra = df.f_tra_pred.to_numpy(dtype=float)
+    ax1.plot(t, f_tra, color="tab:green", lw=1.0, label="predicted transient force f_tra")
     ax1.plot(t, df.f_qs_pred, color="tab:blue", lw=1.0, label="predicted quasi-static force f_qs")
     ax1.axhline(lim["f_tra_lim_N"], color="tab:green", ls="--", lw=1.0, label=f"transient limit {lim['f_tra_lim_N']:g} N")
     ax1.axhline(lim["f_qs_lim_N"], color="tab:blue", ls="--", lw=1.0, label=f"quasi-static limit {lim['f_qs_lim_N']:g} N")
+    tops = [lim["f_tra_lim_N"], lim["f_qs_lim_N"]]
+    if np.any(np.isfinite(f_tra)):
+        tops.append(float(np.nanmax(f_tra)))
+    check = summary["mode"] == "check"
+    if measured is not None and check:
+        tm = measured.t - t0_s
+        sel = (tm >= t[0] - 0.5) & (tm <= t[-1] + 0.5) if t.size else np.ones(tm.size, dtype=bool)
+        ax1.plot(tm[sel], measured.f[sel], color="black", lw=2.0, label="measured force (F/T sensor)")
+        if np.any(np.isfinite(measured.f[sel])):
+            tops.append(float(np.nanmax(measured.f[sel])))
+    for n, c in enumerate(summary.get("collisions") or []):
+        t_on = c["t_s"]
+        ax1.axvspan(t_on, t_on + max(c.get("duration_s") or 0.0, 0.05), color="tab:red", alpha=0.25, lw=0,
+                    label="collision" if n == 0 else None)
+        ax1.plot([t_on], [c["f_meas_peak_N"]], "v", color="tab:red", ms=7,
+                 label="collision peak (bound of its cycle: ○)" if n == 0 else None)
+        if c.get("f_tra_pred_N") is not None:
+            ax1.plot([t_on], [c["f_tra_pred_N"]], "o", mfc="none", mec="tab:red", ms=7)
+    top = max(tops) if tops else 1.0
+    ax1.set_ylim(0, 1.12 * top if np.isfinite(top) and top > 0 else 1.0)
     bad = ~df.verified.to_numpy(dtype=bool)
     if bad.any():
-        ax1.plot(t[bad], np.full(bad.sum(), 0.0), "|", color="tab:red", ms=8, label="cycle not verified")
-    top = np.nanmax([np.nanmax(df.f_tra_pred.to_numpy(dtype=float)) if len(df) else 0.0, lim["f_tra_lim_N"]])
-    ax1.set_ylim(0, 1.15 * top if np.isfinite(top) and top > 0 else 1.0)
+        ax1.plot(t[bad], np.full(bad.sum(), 0.015 * top), "|", color="tab:purple", ms=6, alpha=0.6,
+                 label="cycle not verified")
+    if "hand_fault" in df.columns:
+        fault = df.hand_fault.astype(str).str.len().to_numpy() > 0
+        fault &= ~df.hand_fault.isna().to_numpy() & (df.hand_fault.astype(str) != "False")
+        fault &= (df.hand_fault.astype(str) != "") & (df.hand_fault.astype(str) != "0")
+        if fault.any():
+            ax1.plot(t[fault], np.full(fault.sum(), 1.06 * top), "x", color="tab:brown", ms=4,
+                     label="hand-track fault")
     ax1.set_ylabel("force [N]")
-    ax1.legend(fontsize=7, loc="upper right", ncol=2)
+    ax1.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.08, 1.0), borderaxespad=0.0)
     ax1.grid(True, alpha=0.3)
     mode = "impact-force-limiting controller" if summary["mode"] == "limit-speed" else "check as recorded"
     ax1.set_title(f"{mode}, {'with' if summary['tracking'] else 'without'} hand tracking — "
                   + (f"completed in {summary['completion_s']:.1f} s (nominal {summary['nominal_s']:.1f} s)"
-                     if summary.get("completion_s") else "did not complete"), fontsize=10)
+                     if summary.get("completion_s") else "did not complete")
+                  + f"; limits {lim['f_tra_lim_N']:g} N / {lim['f_qs_lim_N']:g} N", fontsize=10)
     ax2.plot(t, df.speed_mps, color="black", lw=1.0, label="flange speed")
-    iso = summary["iso_ts_15066"]["v_max_mps"]
-    ax2.axhline(iso, color="gray", ls=":", lw=1.2, label=f"ISO/TS 15066 PFL speed {iso:.2f} m/s")
+    iso = summary["iso_ts_15066"]
+    ax2.axhline(iso["v_max_mps"], color="gray", ls=":", lw=1.2,
+                label=f"ISO/TS 15066 PFL speed for {iso['F_N']:g} N: {iso['v_max_mps']:.2f} m/s")
     ax2.set_ylabel("speed [m/s]")
     ax2.set_xlabel("time [s]")
     ax2.grid(True, alpha=0.3)
+    ax2.set_ylim(0, 1.15 * max(float(np.nanmax(df.speed_mps)) if len(df) else 0.0, iso["v_max_mps"], 0.1))
     if df.hand_distance_m.notna().any():
         ax3 = ax2.twinx()
-        ax3.plot(t, df.hand_distance_m, color="tab:orange", lw=1.0, label="hand–robot distance")
-        ax3.set_ylabel("hand distance [m]", color="tab:orange")
+        d = df.hand_distance_m.to_numpy(dtype=float)
+        ax3.plot(t, np.clip(d, 0.0, None), color="tab:orange", lw=1.0,
+                 label="hand–robot clearance\n(clipped at 0: the hand ball\ntouches the robot occupancy)")
+        ax3.set_ylabel("hand clearance [m]", color="tab:orange")
+        ax3.set_ylim(0, 1.1 * max(float(np.nanmax(d)), 0.1))
         ax3.tick_params(axis="y", colors="tab:orange")
         h1, l1 = ax2.get_legend_handles_labels()
         h2, l2 = ax3.get_legend_handles_labels()
-        ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
+        ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left", bbox_to_anchor=(1.08, 1.0), borderaxespad=0.0)
     else:
-        ax2.legend(fontsize=7, loc="upper right")
+        ax2.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.08, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path, format="png")
     plt.close(fig)

@@ -7,7 +7,8 @@ needs contact forces that come from physics, not from the model being verified.
 /joint_states (sensor_msgs/msg/JointState, 100 Hz): each move a joint-space trapezoid at the
 LWA 4P's velocity and acceleration limits (only axis 1 moves, by 135°), plus the deflection of
 the impedance-controlled arm where the hand strikes it (mapped to the joints through the
-pseudo-inverse of the impactor's translational Jacobian).
+pseudo-inverse of the impactor's translational Jacobian), and its return to the path under the
+target impedance after each strike.
 /vicon/hand/hand (TransformStamped, 200 Hz, robot base frame, 0.25 mm noise): run 1 the hand
 rests about 1 m from the path; run 2 it is held just beside the path without touching; run 3
 it strikes the tool from there a few times (``strikes``, default 3) while the arm moves, then rests beside
@@ -42,7 +43,7 @@ from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
 from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
 from nmrf.pipeline.ros2msg import encode_joint_state
-from nmrf.pipeline.simulate import (EPOCH_NS, FT_LSB, FT_RANGE, G, H, IMPACTOR_RADIUS, TORQUE_LSB, TOOL_MASS,
+from nmrf.pipeline.simulate import (EPOCH_NS, FT_LSB, FT_RANGE, G, H, IMPACTOR_RADIUS, ROBOT, TORQUE_LSB, TOOL_MASS,
                                     Stream, _arm_params, _integrate, _stream, _tilt, _tissue_params)
 
 Q1 = np.array([np.pi / 2, np.pi / 6, -np.pi / 2, -np.pi / 2, np.pi / 2, 0.0])
@@ -60,6 +61,7 @@ MAX_STRIKES = 3
 V_HAND_LIMIT_MPS = 2.0          # ISO 13855, the occupancy's assumption
 HAND_RADIUS_MAX_M = 0.05        # largest hand sphere of the collision simulator
 PLAN_ATTEMPTS = 40
+SETTLE_S = 3.0                  # after a strike window, the arm's return to the path is followed this long
 
 
 def trapezoid(q_a, q_b, arm: LWA4P):
@@ -236,10 +238,29 @@ def _simulate_strike(rng, plan, nominal, impactor: LWA4P):
             "q": q, "truth": truth}
 
 
-def _taper(t, w1):
-    """1 inside the window, falling smoothly to 0 over its last 0.15 s (the arm has settled by then)."""
-    x = np.clip((w1 - t) / 0.15, 0.0, 1.0)
-    return (1 - np.cos(np.pi * x)) / 2
+def _deflection(t, sims):
+    """The impactor's deviation from the planned path [m] and its rate [m/s] at times t (K,): the
+    collision simulation inside each strike window; after it, the target impedance (eq. 6 with no
+    contact force, m_r e'' + d_r e' + k_r e = 0) brings the arm back onto the path."""
+    e = np.zeros((t.size, 3))
+    de = np.zeros((t.size, 3))
+    for s in sims:
+        w0, w1 = s["t"][0], s["t"][-1]
+        inside = (t >= w0) & (t <= w1)
+        idx = np.clip(np.round((t[inside] - w0) / H).astype(int), 0, s["t"].size - 1)
+        e[inside] += (s["xr"] - s["xd"])[idx]
+        de[inside] += (s["vr"] - s["vd"])[idx]
+        after = (t > w1) & (t <= w1 + SETTLE_S)
+        if np.any(after):
+            A = np.array([[0.0, 1.0], [-ROBOT.k_r / ROBOT.m_r, -ROBOT.d_r / ROBOT.m_r]])
+            lam, V = np.linalg.eig(A)
+            z0 = np.stack([s["xr"][-1] - s["xd"][-1], s["vr"][-1] - s["vd"][-1]])      # (2, 3)
+            c = np.linalg.solve(V, z0.astype(complex))                                # (2, 3)
+            ex = np.exp(np.outer(t[after] - w1, lam))                                 # (k, 2)
+            z = np.einsum("ij,kj,jd->kid", V, ex, c).real                             # (k, 2, 3)
+            e[after] += z[:, 0]
+            de[after] += z[:, 1]
+    return e, de
 
 
 def _hand_track(th, sims, far, beside, run2):
@@ -272,7 +293,8 @@ def _hand_checks(th, p, sims, nominal, impactor, t_end):
     for s in sims:
         free &= ~((th >= s["t"][0]) & (th <= s["t"][-1]))
     qh, _ = nominal(th[free])
-    clearance = float(np.min(np.linalg.norm(p[free] - impactor.tool_point(qh), axis=1))) - IMPACTOR_RADIUS
+    tool = impactor.tool_point(qh) + _deflection(th[free], sims)[0]
+    clearance = float(np.min(np.linalg.norm(p[free] - tool, axis=1))) - IMPACTOR_RADIUS
     return speed, clearance
 
 
@@ -317,16 +339,11 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     # ---- joints: the plan plus the arm's deflection by the strikes
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
     q, qd = nominal(tj)
-    for s in sims:
-        w0, w1 = s["t"][0], s["t"][-1]
-        sel = np.flatnonzero((tj >= w0) & (tj <= w1))
-        idx = np.clip(np.round((tj[sel] - w0) / H).astype(int), 0, s["t"].size - 1)
-        e = (s["xr"] - s["xd"])[idx] * _taper(tj[sel], w1)[:, None]
-        de = (s["vr"] - s["vd"])[idx] * _taper(tj[sel], w1)[:, None]
-        for k, i in enumerate(sel):
-            Jp = np.linalg.pinv(impactor.jacobian(q[i]))
-            q[i] = q[i] + Jp @ e[k]
-            qd[i] = qd[i] + Jp @ de[k]
+    e, de = _deflection(tj, sims)
+    for i in np.flatnonzero(np.any(e != 0.0, axis=1)):
+        Jp = np.linalg.pinv(impactor.jacobian(q[i]))
+        q[i] = q[i] + Jp @ e[i]
+        qd[i] = qd[i] + Jp @ de[i]
     stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
     payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
     joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)

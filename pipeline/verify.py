@@ -18,7 +18,8 @@ Each control cycle [t_k, t_k+1]:
 3. Forces (Alg. 1, lines 3–13): robot collision speeds proj(ẋ_r([t_c, t_b])) = the largest
    speed of any robot point on [t_c, t_b] plus the velocity tracking error; inputs
    U = proj(u([t_c, t_b])) with |u| <= |ẍ_d| + (d_r/m_r)|ẋ_d| + (k_r/m_r)(path length left
-   after t_c + position tracking error); hand speeds [-v_max, v_max]; reachable forces of both
+   after t_c + position tracking error); hand speeds [-v_h, v_h] (v_h = v_max as in the paper, or
+   the separate hand impact speed); reachable forces of both
    models over their horizons; verified iff f_tra <= f_tra,lim and f_qs <= f_qs,lim.
    Any numerical failure (NaN, an exception) counts as not verified.
 4. Execute the candidate when verified. Otherwise the previously verified fail-safe
@@ -56,6 +57,7 @@ class VerifySettings:
     f_tra_lim: float = 280.0         # N
     f_qs_lim: float = 140.0          # N
     limit_speed: bool = False
+    v_hand_impact: float | None = None   # m/s, hand speeds [-v, v] in the force model; None: v_hand_max (the paper)
 
 
 class PathKinematics:
@@ -115,7 +117,7 @@ class PathKinematics:
         lo, hi = -np.inf, np.inf
         moving = np.abs(d1) > 1e-9
         if np.any(moving):
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a
                 c1, c2 = (-a - d2) / d1, (a - d2) / d1
                 c3, c4 = -a / d1, a / d1
@@ -139,7 +141,7 @@ class PathKinematics:
             d1, d2 = self.dq[i:j], self.ddq[i:j] * sd2
             a = self.qdd_max
             # braking σ'' = -β: -a <= -β d1 + d2 <= a, i.e. β <= (a + sign(d1) d2) / |d1|; at σ' -> 0: β <= a / |d1|
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 need = np.where(np.abs(d1) > 1e-9, np.minimum((a + np.sign(d1) * d2) / np.abs(d1),
                                                                a / np.abs(d1)), np.inf)
             b_new = max(float(np.min(need)), 0.0)
@@ -222,6 +224,8 @@ class CycleResult:
     f_qs: float
     t_c: float            # s since start, NaN: no contact possible
     hand_distance: float  # m, NaN without tracking
+    v_r: float = math.nan     # m/s, robot speed bound the force models were asked about (NaN: not asked)
+    u_bar: float = math.nan   # m/s², input bound asked
 
 
 class Verifier:
@@ -295,13 +299,14 @@ class Verifier:
         left = float(plen[-1] - plen[i_c])
         r = self.robot
         u_bar = float(acc.max()) * 1.01 + r.d_r / r.m_r * float(spd.max()) * 1.01 + r.k_r / r.m_r * (left + s.e_pos)
-        f1, _ = self.fb1((v_r, s.v_hand_max), u_bar)
+        v_h = s.v_hand_max if s.v_hand_impact is None else s.v_hand_impact
+        f1, _ = self.fb1((v_r, v_h), u_bar)
         f2, f_qs = self.fb2((v_r,), u_bar)
         f_tra = max(f1, f2)
         ok = f_tra <= s.f_tra_lim and f_qs <= s.f_qs_lim
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             ok = False
-        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist)
+        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, v_r, u_bar)
 
 
 @dataclass
@@ -383,5 +388,5 @@ def _row(t, mode, path, sig, sd, res: CycleResult) -> dict:
     return {"t": round(t, 9), "mode": mode, "path_s": float(path.interp(path.path_len, sig)),
             "speed_mps": float(path.interp(path.tool_speed, sig) * sd), "f_tra_pred": res.f_tra,
             "f_qs_pred": res.f_qs, "t_c": res.t_c, "hand_distance_m": res.hand_distance,
-            "verified": bool(res.verified)}
+            "verified": bool(res.verified), "v_r_asked": res.v_r, "u_asked": res.u_bar}
 

@@ -1,0 +1,73 @@
+"""Did the online verification ask the force models about conditions they were never fitted on?
+
+An identified model is reachset conformant on its training cases, nothing more: a bound for a
+robot speed, hand speed or input beyond the ranges it was fitted on is an extrapolation, and a
+verdict resting on it must say so. The model file records that domain per collision kind
+(``Validity``: the ranges of v_r0, v_h0 and u over the training cases); Table I of the paper
+records none, so for the built-in ``paper`` model the answer is "unknown", not "inside".
+
+What a cycle asks: the force bound of Alg. 1 is the reachable set from the box of initial
+states z(0) with robot speeds in [-v_r, v_r] and hand speeds in [-v_h, v_h], under inputs in
+[-u, u] (``SymmetricForceBound``), so those whole intervals are compared with the domain.
+A robot speed of either sign belongs to it: the robot may move towards the hand or away from a
+hand that strikes it. Cycles in which no contact is possible (no force bound was needed) ask
+nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+from nmrf.conventions import KINDS
+
+UNKNOWN = "unknown"
+
+
+def domain_report(model_file, rows: list[dict], v_hand: float) -> dict:
+    """Per collision kind: the training domain and how many cycles asked the model outside it.
+
+    ``rows`` are verification rows carrying ``v_r_asked`` [m/s] and ``u_asked`` [m/s²] (NaN when
+    the cycle asked no force bound); ``v_hand`` [m/s] the hand speed of the force model."""
+    asked = [(r["v_r_asked"], r["u_asked"]) for r in rows
+             if math.isfinite(r.get("v_r_asked", math.nan)) and math.isfinite(r.get("u_asked", math.nan))]
+    out: dict = {}
+    for kind in KINDS:
+        val = model_file.validity.get(kind)
+        if val is None:
+            out[kind] = UNKNOWN
+            continue
+        by_q: dict[str, int] = {}
+        n_out = 0
+        for v_r, u in asked:
+            names = val.outside((-v_r, v_r), (-u, u), (-v_hand, v_hand) if kind == "unconstrained" else None)
+            if names:
+                n_out += 1
+                for n in names:
+                    by_q[n] = by_q.get(n, 0) + 1
+        envelope = {"v_r0_mps": [-max((a[0] for a in asked), default=0.0), max((a[0] for a in asked), default=0.0)],
+                    "u_mps2": [-max((a[1] for a in asked), default=0.0), max((a[1] for a in asked), default=0.0)]}
+        if kind == "unconstrained":
+            envelope["v_h0_mps"] = [-v_hand, v_hand]
+        out[kind] = {"trained": val.to_dict(), "asked_envelope": envelope if asked else None,
+                     "cycles_asked": len(asked), "cycles_outside": n_out, "outside_by_quantity": by_q}
+    return out
+
+
+def domain_line(report: dict) -> str:
+    """One line for the console: where the model was extrapolating."""
+    parts = []
+    for kind in KINDS:
+        r = report.get(kind)
+        if r == UNKNOWN or r is None:
+            parts.append(f"{kind} unknown (no training domain in the model file)")
+        elif r["cycles_asked"] == 0:
+            parts.append(f"{kind}: no cycle asked the model")
+        else:
+            names = ", ".join(sorted(r["outside_by_quantity"]))
+            env = r["asked_envelope"]
+            tr = r["trained"]
+            detail = "; ".join(f"{q} asked {env[q][0]:.2f}..{env[q][1]:.2f}, trained {tr[q][0]:.2f}..{tr[q][1]:.2f}"
+                               for q in sorted(r["outside_by_quantity"]) if q in env and q in tr)
+            parts.append(f"{kind}: {r['cycles_outside']} of {r['cycles_asked']} cycles outside"
+                         + (f" ({names}: {detail})" if names else ""))
+    return "model domain: " + "; ".join(parts)
