@@ -174,16 +174,18 @@ def verify_trajectory(
 
 def _collisions(traj: Path, sc, topic: str, limit_speed: bool, df: pd.DataFrame, t0_s: float):
     """(collisions for summary.json, measured force for the plot or None, note)."""
-    from nmrf.pipeline.verify_collisions import compare, find_collisions, read_wrench
     if sc is None:
         return [], None, f"{traj.name} is a CSV trajectory: no force measurements"
+    if topic not in {c.topic for c in sc.channels.values()}:
+        return [], None, f"{traj.name} has no wrench topic {topic!r}: no collisions measured"
+    if limit_speed:
+        return [], None, (f"forces on {topic!r} belong to the recorded timing, not to the controller's: "
+                          "collisions are compared in check mode only")
+    from nmrf.pipeline.verify_collisions import compare, find_collisions, read_wrench
     w = read_wrench(traj, topic, sc)
     if w is None:
-        return [], None, f"{traj.name} has no wrench topic {topic!r}: no collisions measured"
+        return [], None, f"{traj.name}: wrench topic {topic!r} has fewer than 10 usable messages: no collisions measured"
     cols, measured = find_collisions(w[0], w[1], traj.name, topic)
-    if limit_speed:
-        return [], measured, (f"{len(cols)} collisions on {topic!r} belong to the recorded timing, not to the "
-                              "controller's: compared in check mode only")
     return compare(cols, df, t0_s), measured, f"{len(cols)} collisions found on {topic!r} (ingest detector)"
 
 

@@ -321,8 +321,9 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     far = np.array([-0.55, -0.85, 0.30])           # about 1 m from the swept path
     beside = np.array([np.cos(phi), np.sin(phi), 0.0]) * (r_path + 0.20) + np.array([0, 0, z])
     run2 = starts[2] - 0.3                           # the hand is beside the path from here
-    # whole strike plans are drawn until the hand keeps to the occupancy's assumptions: never faster
-    # than the 2 m/s of ISO 13855 and never through the impactor between strikes (no contact there)
+    # whole strike plans are drawn until the hand keeps to the occupancy's assumptions (never faster
+    # than the 2 m/s of ISO 13855) and to the simulated windows: each contact is over 0.1 s before its
+    # window ends, and the hand never passes through the impactor between strikes (no contact there)
     th = np.arange(int(round((t_end + 40.0) * HAND_RATE_HZ)) + 1) / HAND_RATE_HZ
     for attempt in range(PLAN_ATTEMPTS):
         plans = _plan_strikes(rng, strikes, [(pieces[4][0], pieces[4][1]), (pieces[5][0], pieces[5][1])],
@@ -330,11 +331,12 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
         sims = [_simulate_strike(rng, p, nominal, impactor) for p in plans]
         p_true = _hand_track(th, sims, far, beside, run2)
         speed, clearance = _hand_checks(th, p_true, sims, nominal, impactor, t_end)
-        if speed <= V_HAND_LIMIT_MPS and clearance >= HAND_RADIUS_MAX_M + 0.005:
+        parted = all(x["truth"]["contact"] and x["truth"]["contact_end_s"] < x["t"][-1] - 0.1 for x in sims)
+        if speed <= V_HAND_LIMIT_MPS and clearance >= HAND_RADIUS_MAX_M + 0.005 and parted:
             break
     else:
         raise InputError(f"trajectory simulation: seed {seed}: no strike plan in {PLAN_ATTEMPTS} draws keeps the hand "
-                         f"below {V_HAND_LIMIT_MPS:g} m/s and clear of the tool between strikes")
+                         f"below {V_HAND_LIMIT_MPS:g} m/s, off the tool by the end of each strike window and clear of it between strikes")
 
     # ---- joints: the plan plus the arm's deflection by the strikes
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
@@ -365,6 +367,7 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     Fr = arm.frames(qw)[:, 6, :3, :3]                                 # (K, 3, 3) flange frame
     pw = impactor.tool_point(qw)
     aw = np.gradient(np.gradient(pw, 1.0 / WRENCH_RATE_HZ, axis=0), 1.0 / WRENCH_RATE_HZ, axis=0)
+    aw += np.gradient(_deflection(tw, sims)[1], 1.0 / WRENCH_RATE_HZ, axis=0)      # the return to the path
     f_world = TOOL_MASS * (G[None, :] - aw)
     f_sens = np.einsum("kji,kj->ki", Fr, f_world)                    # R^T f
     r_tool = TOOL_OFFSET_M * Fr[:, :, 2]
