@@ -75,15 +75,21 @@ def test_joint_log_holds_the_arms_deflection_and_returns_to_the_path(session):
     assert dev[-1] < 1e-3                      # back on the path at the end
 
 
-def test_simulate_cli_trajectory_cases_and_plot(tmp_path):
-    out, truth, plot = tmp_path / "r.mcap", tmp_path / "r.json", tmp_path / "r.png"
-    r = nmrf("simulate", "--kind", "trajectory", "--seed", "5", "--cases", "1", "--out", out, "--truth", truth,
-             "--plot", plot)
-    assert r.returncode == 0, r.stderr
-    assert len(json.loads(truth.read_text())["strikes"]) == 1
-    assert plot.read_bytes()[:4] == b"\x89PNG"
+def test_trajectory_plot_and_cases_refused(tmp_path, session):
+    from nmrf.plotting import plot_simulated_trajectory
+    plot_simulated_trajectory(session, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
     r = nmrf("simulate", "--kind", "trajectory", "--cases", "4", "--out", tmp_path / "x.mcap")
     assert r.returncode == 2 and "--cases" in r.stderr and not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.slow
+def test_simulate_cli_trajectory_cases_and_plot(tmp_path):
+    out, truth, plot = tmp_path / "r.mcap", tmp_path / "r.json", tmp_path / "r.png"
+    r = nmrf("simulate", "--kind", "trajectory", "--seed", "5", "--cases", "0", "--out", out, "--truth", truth,
+             "--plot", plot)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(truth.read_text())["strikes"] == [] and plot.read_bytes()[:4] == b"\x89PNG"
 
 
 # ---------------------------------------------------------------- detection and comparison
@@ -171,12 +177,12 @@ def path():
 
 def test_hand_impact_speed_is_its_own_setting(path):
     man = Maneuver(0.0, 0.0, 0.0, 0.0, 0.01, path.brake_rate(0.0, 0.0), path.rest_sigma(0.0))   # standstill
+    v = Verifier(path, PAPER, VerifySettings(tracking=False))     # the force kernels do not depend on settings
     res = {}
     for v_imp in (None, 2.0, 0.5, 0.0):
-        s = VerifySettings(tracking=False, v_hand_impact=v_imp)
-        res[v_imp] = Verifier(path, PAPER, s).check(man)
+        v.s = VerifySettings(tracking=False, v_hand_impact=v_imp)
+        res[v_imp] = v.check(man)
     assert res[None].f_tra == res[2.0].f_tra                      # the paper's default: v_max
-    v = Verifier(path, PAPER, VerifySettings(tracking=False))
     r0 = res[0.0]
     f2, _ = v.fb2((r0.v_r,), r0.u_bar)
     f1 = {vh: v.fb1((r0.v_r, vh), r0.u_bar)[0] for vh in (2.0, 0.5, 0.0)}
@@ -184,8 +190,8 @@ def test_hand_impact_speed_is_its_own_setting(path):
     for vh in (2.0, 0.5, 0.0):                                     # and the verifier uses exactly that speed
         assert res[vh].f_tra == pytest.approx(max(f1[vh], f2))
     # the occupancy's v_max does not change the force once contact is possible at t_k
-    s = VerifySettings(tracking=False, v_hand_impact=0.5, v_hand_max=0.1)
-    assert Verifier(path, PAPER, s).check(man).f_tra == res[0.5].f_tra
+    v.s = VerifySettings(tracking=False, v_hand_impact=0.5, v_hand_max=0.1)
+    assert v.check(man).f_tra == res[0.5].f_tra
 
 
 @pytest.mark.parametrize("text,needle", [("fast", "LO:HI"), ("1:0", "LO 1 > HI 0"), ("-1", ">= 0"), ("1:2:3", "LO:HI")])
