@@ -159,7 +159,7 @@ def verify_trajectory(
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
                      else "did not complete") + f"; ISO/TS 15066 speed for {iso['F_N']:g} N: {iso['v_max_mps']:.2f} m/s")
-    console.print(f"force model: hand speed at impact {-v_impact:g}..{v_impact:g} m/s"
+    console.print(f"force model: hand speed at impact {-v_impact if v_impact else 0.0:g}..{v_impact:g} m/s"
                   + (" (= --v-hand-max, as in the paper)" if hand_impact_speed is None else "")
                   + f"; occupancy: hand up to {v_hand_max:g} m/s")
     console.print(_collision_line(collisions, coll_note))
