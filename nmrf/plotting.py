@@ -116,6 +116,18 @@ def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int 
     plt.close(fig)
 
 
+def _flags(col) -> np.ndarray:
+    """True where a per-cycle flag column is set: a true bool, a non-zero number, or a non-empty
+    reason other than 0/false/none."""
+    def one(v) -> bool:
+        if v is None or (isinstance(v, float) and np.isnan(v)):
+            return False
+        if isinstance(v, (bool, np.bool_, int, float, np.integer, np.floating)):
+            return bool(v)
+        return str(v).strip().lower() not in ("", "0", "false", "none", "nan")
+    return np.array([one(v) for v in col], dtype=bool)
+
+
 def plot_verification(df, summary: dict, path: Path, measured=None, t0_s: float = 0.0) -> None:
     """Like the paper's Fig. 4: predicted forces against the limits, measured force in bold and
     collisions in red; robot speed and hand distance below. Legends sit outside the axes, so
@@ -154,9 +166,7 @@ def plot_verification(df, summary: dict, path: Path, measured=None, t0_s: float 
         ax1.plot(t[bad], np.full(bad.sum(), 0.015 * top), "|", color="tab:purple", ms=6, alpha=0.6,
                  label="cycle not verified")
     if "hand_fault" in df.columns:
-        fault = df.hand_fault.astype(str).str.len().to_numpy() > 0
-        fault &= ~df.hand_fault.isna().to_numpy() & (df.hand_fault.astype(str) != "False")
-        fault &= (df.hand_fault.astype(str) != "") & (df.hand_fault.astype(str) != "0")
+        fault = _flags(df.hand_fault)
         if fault.any():
             ax1.plot(t[fault], np.full(fault.sum(), 1.06 * top), "x", color="tab:brown", ms=4,
                      label="hand-track fault")

@@ -266,3 +266,14 @@ def test_absent_wrench_topic_lists_no_collisions_and_says_so(tmp_path):
     assert s["collisions"] == [] and "/nope" in s["collisions_note"] and "/nope" in r.stdout
     assert s["limits"]["hand_impact_speed_mps"] == [-0.5, 0.25]
     assert s["limits"]["hand_impact_speed_used_mps"] == [-0.5, 0.5]   # the symmetric hull the bound uses
+
+
+def test_plot_marks_hand_faults_of_any_flag_type(tmp_path, sample_check):
+    from nmrf.plotting import _flags, plot_verification
+    assert _flags(pd.Series([True, False, np.nan, "jump", "", "0", 1, 0, None])).tolist() == \
+        [True, False, False, True, False, False, True, False, False]
+    _, out, s = sample_check
+    df = pd.read_csv(out / "verification.csv")
+    df["hand_fault"] = np.where(np.arange(len(df)) % 97 == 0, "jump", "")
+    plot_verification(df, s, tmp_path / "f.png")
+    assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
