@@ -128,6 +128,7 @@ def verify_trajectory(
         "completed": result.completed,
         "nominal_s": path.T,
         "min_hand_distance_m": float(np.nanmin(dist)) if np.any(np.isfinite(dist)) else None,
+        "hand_distance_note": "hand ball to the robot's capsules at t_k; negative: they overlap (touching)",
         "max_f_tra_pred": float(np.nanmax(df.f_tra_pred)) if df.f_tra_pred.notna().any() else None,
         "max_f_qs_pred": float(np.nanmax(df.f_qs_pred)) if df.f_qs_pred.notna().any() else None,
         "failsafe_activations": result.failsafe_activations,
