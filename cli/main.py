@@ -21,7 +21,8 @@ from nmrf.cli.ingest import ingest
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
-from nmrf.errors import InputError
+from nmrf.cli.options import release_outputs
+from nmrf.errors import InputError, VerificationError
 
 app = typer.Typer(
     name="nmrf",
@@ -73,6 +74,13 @@ def _silence_stdout() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     try:
+        _main(argv)
+    finally:
+        release_outputs()
+
+
+def _main(argv: list[str] | None) -> None:
+    try:
         rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
     except InputError as exc:
         _fail(str(exc))
@@ -93,6 +101,10 @@ def main(argv: list[str] | None = None) -> None:
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         _fail(" ".join(message.split()) + hint)
+    except VerificationError as exc:
+        _fail(f"numerical failure: {' '.join(str(exc).split())}; nothing was verified")
+    except (OverflowError, FloatingPointError) as exc:
+        _fail(f"numerical overflow ({' '.join(str(exc).split())}): an input is too large; nothing was verified")
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
               "number of steps)")

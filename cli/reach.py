@@ -12,10 +12,11 @@ from rich.console import Console
 from rich.table import Table
 
 from nmrf.cli.options import atomic_outputs, check_writable, parse_range, positive_seconds
-from nmrf.errors import InputError
+from nmrf.errors import InputError, VerificationError
+from nmrf.limits import MAX_INPUT_MPS2, MAX_SPEED_MPS, check_horizon, check_magnitude
 from nmrf.models import modelfile
 from nmrf.models.collision import KINDS
-from nmrf.reach import ReachProblem, solve, steps_for
+from nmrf.reach import ReachProblem, check_substep_budget, solve, steps_for
 
 
 def reach(
@@ -46,18 +47,28 @@ def reach(
     m = mf.section(collision)
     if collision == "constrained" and (vh.lo != 0.0 or vh.hi != 0.0):
         raise InputError("--hand-speed: the constrained model has no hand velocity (the hand rests on a table)")
+    for rng, opt, limit, unit in ((vr, "--robot-speed", MAX_SPEED_MPS, "m/s"), (vh, "--hand-speed", MAX_SPEED_MPS, "m/s"),
+                                  (u, "--input", MAX_INPUT_MPS2, "m/s^2")):
+        for x in (rng.lo, rng.hi):
+            check_magnitude(opt, x, limit, unit)
     horizon = horizon if horizon is not None else m.horizon_s
     try:
-        steps_for(horizon, dt)
+        check_horizon(horizon, name="horizon")
+        n_steps = steps_for(horizon, dt)
+        check_substep_budget(m.system(), dt, n_steps)
     except InputError as exc:
         raise InputError(f"--horizon/--dt: {exc}") from None
     for path, opt in ((out, "--out"), (plot, "--plot")):
         if path is not None:
-            check_writable(path, opt)
+            check_writable(path, opt, inputs=[model])
 
     problem = ReachProblem(m.system(), m.initial_set(vr, vh if collision == "unconstrained" else None),
                            u, m.W, m.V, horizon, dt)
-    bounds = solve(problem)
+    try:
+        bounds = solve(problem)
+    except VerificationError as exc:
+        raise InputError(f"{model}: the {collision} model's reachable forces overflow for these ranges ({exc}); "
+                         "nothing was computed") from None
     f_qs = bounds.f_qs if collision == "constrained" else math.nan
 
     with atomic_outputs(out, plot) as (tmp_csv, tmp_png):

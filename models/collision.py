@@ -41,24 +41,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nmrf.models.statespace import StateSpace
+from nmrf.conventions import STEP_S
 from nmrf.errors import InputError
+from nmrf.limits import check_horizon, check_parameter
 from nmrf.sets import Box, Interval
 
 KINDS = ("unconstrained", "constrained")
 
 
-def _positive(name: str, value: float, unit: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise InputError(f"{name} must be a positive number of {unit}, got {value}")
-    return value
-
-
-def _non_negative(name: str, value: float, unit: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < 0.0:
-        raise InputError(f"{name} must be a non-negative number of {unit}, got {value}")
-    return value
+def _param(name: str, value: float) -> float:
+    """A physical parameter within the plausible range of ``nmrf.limits`` (positive masses and
+    stiffnesses, non-negative dampings), else an InputError naming it."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name!r} must be a number, got {value!r}") from None
+    return check_parameter(name, value)
 
 
 @dataclass(frozen=True)
@@ -70,9 +68,9 @@ class RobotImpedance:
     k_r: float
 
     def __post_init__(self):
-        object.__setattr__(self, "m_r", _positive("m_r", self.m_r, "kg"))
-        object.__setattr__(self, "d_r", _non_negative("d_r", self.d_r, "N·s/m"))
-        object.__setattr__(self, "k_r", _positive("k_r", self.k_r, "N/m"))
+        object.__setattr__(self, "m_r", _param("m_r", self.m_r))
+        object.__setattr__(self, "d_r", _param("d_r", self.d_r))
+        object.__setattr__(self, "k_r", _param("k_r", self.k_r))
 
     def input(self, x_d, xd_dot, xd_ddot):
         """Eq. 9 along one direction: u [m/s^2] from x_d [m], its velocity and acceleration."""
@@ -95,10 +93,10 @@ class UnconstrainedCollision:
     kind: str = field(default="unconstrained", init=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "m_h", _positive("m_h", self.m_h, "kg"))
-        object.__setattr__(self, "d_h", _non_negative("d_h", self.d_h, "N·s/m"))
-        object.__setattr__(self, "k_h", _positive("k_h", self.k_h, "N/m"))
-        object.__setattr__(self, "horizon_s", _positive("horizon_s", self.horizon_s, "s"))
+        object.__setattr__(self, "m_h", _param("m_h", self.m_h))
+        object.__setattr__(self, "d_h", _param("d_h", self.d_h))
+        object.__setattr__(self, "k_h", _param("k_h", self.k_h))
+        object.__setattr__(self, "horizon_s", check_horizon(self.horizon_s, min_s=STEP_S))
         if self.W.dim != 4:
             raise InputError(f"unconstrained W must have 4 entries, got {self.W.dim}")
 
@@ -131,9 +129,9 @@ class ConstrainedCollision:
     kind: str = field(default="constrained", init=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "d_h", _non_negative("d_h", self.d_h, "N·s/m"))
-        object.__setattr__(self, "k_h", _positive("k_h", self.k_h, "N/m"))
-        object.__setattr__(self, "horizon_s", _positive("horizon_s", self.horizon_s, "s"))
+        object.__setattr__(self, "d_h", _param("d_h", self.d_h))
+        object.__setattr__(self, "k_h", _param("k_h", self.k_h))
+        object.__setattr__(self, "horizon_s", check_horizon(self.horizon_s, min_s=STEP_S))
         if self.W.dim != 2:
             raise InputError(f"constrained W must have 2 entries, got {self.W.dim}")
 

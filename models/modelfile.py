@@ -33,13 +33,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from nmrf.conventions import HORIZON_DEFAULT_S
+from nmrf import limits
+from nmrf.conventions import HORIZON_DEFAULT_S, STEP_S
 from nmrf.errors import InputError
 from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
+from nmrf.reach import check_substep_budget
 from nmrf.sets import Box, Interval
 
 FORMAT = "nmrf-model/1"
 BUILTIN = {"paper": "paper.json"}
+MAX_MODEL_CHARS = 10_000_000      # a model file is a few kB; more is not a model
 
 
 @dataclass(frozen=True)
@@ -148,9 +151,36 @@ def _vector(d: dict, key: str, n: int, where: str) -> list[float]:
 def _sets(sec: dict, n: int, where: str) -> tuple[Box, Interval]:
     W = _get(sec, "W", where)
     V = _get(sec, "V", where)
-    box = Box(_vector(W, "lo", n, f"{where}.W"), _vector(W, "hi", n, f"{where}.W"), what=f"{where}.W")
-    interval = Interval(_num(V, "lo", f"{where}.V"), _num(V, "hi", f"{where}.V"), what=f"{where}.V")
-    return box, interval
+    w_lo, w_hi = _vector(W, "lo", n, f"{where}.W"), _vector(W, "hi", n, f"{where}.W")
+    for end, values in (("lo", w_lo), ("hi", w_hi)):
+        for i, x in enumerate(values):
+            limits.check_magnitude(f"W.{end}[{i}]", x, limits.MAX_W, "m/s or m/s²", where)
+    v_lo, v_hi = _num(V, "lo", f"{where}.V"), _num(V, "hi", f"{where}.V")
+    for end, x in (("lo", v_lo), ("hi", v_hi)):
+        limits.check_magnitude(f"V.{end}", x, limits.MAX_FORCE_N, "N", where)
+    return Box(w_lo, w_hi, what=f"{where}.W"), Interval(v_lo, v_hi, what=f"{where}.V")
+
+
+def _param(sec: dict, key: str, where: str) -> float:
+    """A physical parameter, checked against ``nmrf.limits`` with the file, section and key named."""
+    return limits.check_parameter(key, _num(sec, key, where), where)
+
+
+def _horizon(sec: dict, kind: str, where: str) -> float:
+    if "horizon_s" not in sec:
+        return HORIZON_DEFAULT_S[kind]
+    return limits.check_horizon(_num(sec, "horizon_s", where), where, min_s=STEP_S)
+
+
+def _fits(model, where: str) -> None:
+    """Refuse a section whose reach tables (at the engine's step, over its own horizon) cannot
+    fit in memory, before any command starts computing with it."""
+    try:
+        check_substep_budget(model.system(), STEP_S, max(1, math.ceil(model.horizon_s / STEP_S - 1e-9)))
+    except InputError as exc:
+        keys = "m_h, d_h, k_h" if model.kind == "unconstrained" else "d_h, k_h"
+        raise InputError(f"{where}: too stiff for its horizon_s {model.horizon_s:g} s (robot m_r, d_r, k_r; "
+                         f"{keys}): {exc}") from None
 
 
 def _pair(d: dict, key: str, where: str) -> tuple[float, float]:
@@ -180,25 +210,26 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
         raise InputError(f"{source}: 'format' must be {FORMAT!r}, got {fmt!r}")
     try:
         r = _get(doc, "robot", source)
-        robot = RobotImpedance(_num(r, "m_r", f"{source}: robot"), _num(r, "d_r", f"{source}: robot"),
-                               _num(r, "k_r", f"{source}: robot"))
+        robot = RobotImpedance(_param(r, "m_r", f"{source}: robot"), _param(r, "d_r", f"{source}: robot"),
+                               _param(r, "k_r", f"{source}: robot"))
         unc = con = None
         validity: dict[str, Validity] = {}
         if doc.get("unconstrained") is not None:
             where = f"{source}: unconstrained"
             s = doc["unconstrained"]
             W, V = _sets(s, 4, where)
-            unc = UnconstrainedCollision(robot, _num(s, "m_h", where), _num(s, "d_h", where),
-                                         _num(s, "k_h", where), W, V,
-                                         _num(s, "horizon_s", where) if "horizon_s" in s else HORIZON_DEFAULT_S["unconstrained"])
+            unc = UnconstrainedCollision(robot, _param(s, "m_h", where), _param(s, "d_h", where),
+                                         _param(s, "k_h", where), W, V, _horizon(s, "unconstrained", where))
+            _fits(unc, where)
             if (val := _validity(s, "unconstrained", where)) is not None:
                 validity["unconstrained"] = val
         if doc.get("constrained") is not None:
             where = f"{source}: constrained"
             s = doc["constrained"]
             W, V = _sets(s, 2, where)
-            con = ConstrainedCollision(robot, _num(s, "d_h", where), _num(s, "k_h", where), W, V,
-                                       _num(s, "horizon_s", where) if "horizon_s" in s else HORIZON_DEFAULT_S["constrained"])
+            con = ConstrainedCollision(robot, _param(s, "d_h", where), _param(s, "k_h", where), W, V,
+                                       _horizon(s, "constrained", where))
+            _fits(con, where)
             if (val := _validity(s, "constrained", where)) is not None:
                 validity["constrained"] = val
     except InputError as exc:
@@ -218,13 +249,23 @@ def load(name_or_path: str | Path) -> ModelFile:
         return from_dict(json.loads(text), source=name)
     path = Path(name)
     try:
+        if path.exists() and not path.is_file():
+            raise InputError(f"{name}: not a regular file, cannot be a model file")
+        if path.exists() and path.stat().st_size > MAX_MODEL_CHARS:
+            raise InputError(f"{name}: {path.stat().st_size} bytes is far too large for a model file "
+                             f"(at most {MAX_MODEL_CHARS})")
         text = path.read_text()
     except FileNotFoundError:
         raise InputError(f"{name}: no such model file (or built-in model; known: {', '.join(BUILTIN)})") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{name}: cannot read model file ({exc.__class__.__name__})") from None
+    if len(text) > MAX_MODEL_CHARS:
+        raise InputError(f"{name}: {len(text)} characters is far too large for a model file "
+                         f"(at most {MAX_MODEL_CHARS})")
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{name}: malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise InputError(f"{name}: JSON nested too deeply to be a model file") from None
     return from_dict(doc, source=name)

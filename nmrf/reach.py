@@ -53,6 +53,7 @@ import scipy.linalg
 
 from nmrf.models.statespace import StateSpace
 from nmrf.errors import InputError, VerificationError
+from nmrf.limits import MAX_SUBSTEPS
 from nmrf.sets import Box, Interval
 
 _FP_PAD = 1e-9
@@ -112,7 +113,11 @@ def steps_for(horizon: float, dt: float) -> int:
         raise InputError(f"time step dt must be a positive number of seconds, got {dt}")
     if not (np.isfinite(horizon) and horizon > 0.0):
         raise InputError(f"horizon must be a positive number of seconds, got {horizon}")
-    n = int(round(horizon / dt))
+    ratio = horizon / dt
+    if not ratio < MAX_SUBSTEPS:
+        raise InputError(f"horizon {horizon:g} s at dt {dt:g} s is {ratio:.3g} steps; "
+                         f"at most {MAX_SUBSTEPS:.0e} fit in memory")
+    n = int(round(ratio))
     if n < 1 or abs(n * dt - horizon) > 1e-9 * max(horizon, dt):
         raise InputError(f"horizon {horizon} s is not a whole multiple of dt {dt} s")
     return n
@@ -216,6 +221,44 @@ def _abs_integral_bound(a: np.ndarray, b: np.ndarray, exact: np.ndarray,
     return np.where(certain, np.abs(exact), lin + ell * slack)
 
 
+def _substeps(system: StateSpace, dt: float, min_substeps: int = 4,
+              step_norm: float = 0.1) -> tuple[np.ndarray, float, int]:
+    """(balancing scale, ||T^{-1} A T||, sub-steps per output step) of ``system`` at ``dt``."""
+    A = system.A
+    if not np.all(np.isfinite(A)):
+        raise InputError("the system matrix is not finite (model parameters too extreme)")
+    _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    scale = np.asarray(scale, dtype=float)
+    a_norm = float(np.linalg.norm(A * scale[None, :] / scale[:, None], 2))
+    if not math.isfinite(a_norm):
+        raise InputError("the system matrix is too stiff to integrate (model parameters too extreme)")
+    want = a_norm * dt / step_norm
+    s = max(min_substeps, int(math.ceil(want)) if 0 < want < 1e15 else (1 if want == 0 else 10**15))
+    return scale, a_norm, s
+
+
+def substep_count(system: StateSpace, dt: float, n_steps: int, min_substeps: int = 4,
+                  step_norm: float = 0.1) -> int:
+    """How many sub-steps the tables of ``system`` over ``n_steps`` steps of ``dt`` hold."""
+    return int(n_steps) * _substeps(system, dt, min_substeps, step_norm)[2]
+
+
+def check_substep_budget(system: StateSpace, dt: float, n_steps: int, min_substeps: int = 4,
+                         step_norm: float = 0.1) -> int:
+    """The sub-step count, or an InputError when the tables could not fit in memory.
+
+    Checked before anything is allocated: a stiff model (large k_h/m_r) or a long horizon
+    otherwise grows the tables without end.
+    """
+    per_step = _substeps(system, dt, min_substeps, step_norm)[2]
+    total = int(n_steps) * per_step
+    if total > MAX_SUBSTEPS:
+        raise InputError(f"{int(n_steps)} steps of {dt:g} s with {per_step} sub-steps each (a system this stiff) "
+                         f"need {total:.3g} sub-steps; at most {MAX_SUBSTEPS:.0e} fit in memory "
+                         "(shorten the horizon, enlarge dt, or check the stiffness and masses)")
+    return total
+
+
 @dataclass
 class SubstepTables:
     """Impulse-response tables of (A, B, C) on a sub-step grid of step l = dt / substeps.
@@ -241,10 +284,8 @@ class SubstepTables:
               step_norm: float = 0.1) -> "SubstepTables":
         A, B, C = system.A, system.B, system.C
         n = system.nstates
-        _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
-        scale = np.asarray(scale, dtype=float)
-        a_norm = float(np.linalg.norm(A * scale[None, :] / scale[:, None], 2))
-        s = max(min_substeps, int(math.ceil(a_norm * dt / step_norm)) if a_norm > 0 else 1)
+        scale, a_norm, s = _substeps(system, dt, min_substeps, step_norm)
+        check_substep_budget(system, dt, n_steps, min_substeps, step_norm)
         ell = dt / s
         M = n_steps * s
         eta = math.expm1(a_norm * ell)

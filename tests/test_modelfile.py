@@ -69,8 +69,8 @@ def _broken(tmp_path, mutate):
 
 @pytest.mark.parametrize("mutate,match", [
     (lambda d: d["robot"].pop("k_r"), "missing key 'k_r'"),
-    (lambda d: d["unconstrained"].update(m_h=0.0), "m_h must be a positive"),
-    (lambda d: d["constrained"].update(k_h=-5.0), "k_h must be a positive"),
+    (lambda d: d["unconstrained"].update(m_h=0.0), "'m_h' = 0 kg is outside"),
+    (lambda d: d["constrained"].update(k_h=-5.0), "'k_h' = -5 N/m is outside"),
     (lambda d: d["unconstrained"]["W"].update(lo=[1, 2, 3]), "list of 4 numbers"),
     (lambda d: d["unconstrained"]["V"].update(lo=100.0), "exceeds upper bound"),
     (lambda d: d["constrained"]["V"].update(hi="a lot"), "must be a number"),

@@ -1,0 +1,86 @@
+"""Plausibility limits: the one place that says what values nmrf accepts at all.
+
+Why a separate module: a model file with ``k_h = 1e300`` or ``m_r = 1e-300`` is not a stiff
+hand or a light robot, it is a typing error or a broken file, and computing with it either
+overflows (non-finite bounds, RuntimeWarnings) or allocates without end (the reach engine's
+sub-step count grows with the stiffness, its tables with the horizon). Every reader of user
+input (model files, cases, command options) checks against these numbers, so the commands
+agree on what is absurd, and the message can name the file and the key before any work starts.
+
+The ranges are deliberately wide — far outside anything measured on people or cobots — so
+they never reject a real model: they are not fitting bounds. ``nmrf identify`` searches a
+narrower box (``pipeline.identify.BOUNDS``); ``tests/test_bad_input.py`` checks that the box
+lies inside these ranges, so every identified model loads again.
+
+Units are SI throughout (kg, N·s/m, N/m, s, m/s, m/s², N, Hz).
+"""
+
+from __future__ import annotations
+
+import math
+
+from nmrf.errors import InputError
+
+#: (lowest, highest, unit) of each physical parameter of a collision model. ISO/TS 15066 lists
+#: effective human masses of 0.6..40 kg and spring constants up to 150 N/mm (1.5e5 N/m); a
+#: cobot's target impedance lies well within the robot ranges.
+PARAMETERS = {
+    "m_r": (1e-3, 1e4, "kg"),
+    "d_r": (0.0, 1e6, "N·s/m"),
+    "k_r": (1e-6, 1e8, "N/m"),
+    "m_h": (1e-3, 1e3, "kg"),
+    "d_h": (0.0, 1e6, "N·s/m"),
+    "k_h": (1e-6, 1e8, "N/m"),
+}
+
+#: largest magnitude of an entry of W (on dz/dt: m/s for position rows, m/s² for velocity rows)
+MAX_W = 1e5
+#: largest magnitude of a force [N]: of V's end points and of a measured force (ten times the
+#: range of the largest six-axis force/torque sensors)
+MAX_FORCE_N = 1e5
+#: largest magnitude of a robot or hand velocity [m/s]
+MAX_SPEED_MPS = 100.0
+#: largest magnitude of the input u of eq. 9 [m/s²]
+MAX_INPUT_MPS2 = 1e5
+#: longest reachability horizon or test case [s]; a collision is over within a second
+MAX_HORIZON_S = 10.0
+#: the reach engine's tables hold this many sub-steps at most (about 0.6 GB for the
+#: unconstrained model, measured): the horizon / dt times the sub-steps per step, which
+#: grow with the model's stiffness
+MAX_SUBSTEPS = 1_000_000
+#: sample rate of ingest's output grid [Hz]: slower than 50 Hz cannot resolve an impact of
+#: tens of ms, faster than 100 kHz is far beyond any force sensor
+RATE_HZ = (50.0, 1e5)
+#: seeds of the random generators (simulate, identify): what every generator accepts
+SEED_MAX = 2**32 - 1
+
+
+def check_parameter(name: str, value: float, where: str = "") -> float:
+    """``value`` if it lies in ``PARAMETERS[name]``, else an InputError naming ``where`` and the key."""
+    lo, hi, unit = PARAMETERS[name]
+    prefix = f"{where}: " if where else ""
+    value = float(value)
+    if not math.isfinite(value) or not (lo <= value <= hi):
+        raise InputError(f"{prefix}{name!r} = {value:g} {unit} is outside the plausible range "
+                         f"{lo:g}..{hi:g} {unit}")
+    return value
+
+
+def check_magnitude(name: str, value: float, limit: float, unit: str, where: str = "") -> float:
+    """``value`` if finite with ``|value| <= limit``."""
+    prefix = f"{where}: " if where else ""
+    value = float(value)
+    if not math.isfinite(value) or abs(value) > limit:
+        raise InputError(f"{prefix}{name} = {value:g} {unit} is implausible (at most {limit:g} {unit} in magnitude)")
+    return value
+
+
+def check_horizon(value: float, where: str = "", name: str = "horizon_s", min_s: float = 0.0) -> float:
+    """A horizon [s] in (min_s, MAX_HORIZON_S] (``min_s`` itself allowed when it is positive)."""
+    prefix = f"{where}: " if where else ""
+    value = float(value)
+    ok = math.isfinite(value) and value > 0.0 and value >= min_s and value <= MAX_HORIZON_S
+    if not ok:
+        low = f"{min_s:g}" if min_s > 0 else "more than 0"
+        raise InputError(f"{prefix}{name!r} = {value:g} s is outside the plausible range {low}..{MAX_HORIZON_S:g} s")
+    return value
