@@ -28,6 +28,7 @@ def conform_check(
 
     mf = modelfile.load(model)
     sets = read_cases(cases)
+    check_output_dir(out, OUR_FILES, "conform-check", inputs=[*cases, model])
     results = []
     for kind, cs in sets.items():
         m = mf.section(kind)
@@ -35,7 +36,6 @@ def conform_check(
             raise InputError(f"{model}: robot impedance {mf.robot.m_r:g},{mf.robot.d_r:g},{mf.robot.k_r:g} differs "
                              f"from the {kind} cases' {cs.robot.m_r:g},{cs.robot.d_r:g},{cs.robot.k_r:g}")
         results.append((cs, conformance.check(m, cs)))
-    check_output_dir(out, OUR_FILES, "conform-check")
 
     df = conform_report.table(results)
     with atomic_directory(out) as tmp:

@@ -10,8 +10,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import atomic_outputs, check_plot_dir, check_writable
 from nmrf.errors import InputError, VerificationError
+from nmrf.limits import SEED_MAX
 
 
 def identify(
@@ -20,7 +21,7 @@ def identify(
     kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
     folds: int = typer.Option(5, "--folds", metavar="K", help="Cross-validation folds (0 or 1: none)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
-    seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
+    seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
@@ -37,9 +38,9 @@ def identify(
         raise InputError(f"--folds: must be 0 or more, got {folds}")
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
-    check_writable(out, "--out")
-    if plot is not None and plot.exists() and not plot.is_dir():
-        raise InputError(f"--plot: {plot} exists and is not a directory")
+    check_writable(out, "--out", inputs=cases)
+    if plot is not None:
+        check_plot_dir(plot, "--plot", inputs=cases)
     sets = read_cases(cases, kind)
     robots = {(c.robot.m_r, c.robot.d_r, c.robot.k_r) for c in sets.values()}
     if len(robots) > 1:
@@ -66,11 +67,16 @@ def identify(
     if plot is not None:
         from nmrf.pipeline import conformance
         from nmrf.plotting import plot_case_grid
-        plot.mkdir(parents=True, exist_ok=True)
+        try:
+            plot.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--plot: cannot create {plot} ({exc.strerror or exc}); the model was written "
+                             f"to {out}") from None
         for k, (est, cs) in fitted.items():
             chk = conformance.check(est.model_, cs)
-            plot_case_grid(cs, chk, plot / f"identify_{k}.png",
-                           f"identified {k} model: reachable force sets (gray) and measurements (black)")
+            with atomic_outputs(plot / f"identify_{k}.png") as (tmp_png,):
+                plot_case_grid(cs, chk, tmp_png,
+                               f"identified {k} model: reachable force sets (gray) and measurements (black)")
     _summary(fitted, out)
 
 

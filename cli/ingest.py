@@ -13,7 +13,9 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeE
 from rich.table import Table
 
 from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.conventions import STEP_S
 from nmrf.errors import InputError
+from nmrf.limits import RATE_HZ, check_horizon
 from nmrf.models.collision import KINDS, RobotImpedance
 
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
@@ -43,6 +45,8 @@ def read_topics_file(path: Path) -> dict:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: no such topics file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the topics file ({exc.strerror or exc.__class__.__name__})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: malformed TOML ({exc})") from None
     unknown = set(doc) - TOML_KEYS
@@ -86,20 +90,21 @@ def ingest(
         imp = parse_impedance(impedance, "--impedance")
     elif "impedance" in conf:
         imp = parse_impedance(conf["impedance"], str(topics))
-    if horizon is not None and (not math.isfinite(horizon) or horizon <= 0):
-        raise InputError(f"--horizon: must be a positive number of seconds, got {horizon:g}")
-    if not math.isfinite(rate) or rate <= 0:
-        raise InputError(f"--rate: must be a positive number of Hz, got {rate:g}")
+    if horizon is not None:
+        check_horizon(horizon, "--horizon", name="horizon", min_s=STEP_S)
+    if not (math.isfinite(rate) and RATE_HZ[0] <= rate <= RATE_HZ[1]):
+        raise InputError(f"--rate: {rate:g} Hz is outside the plausible range {RATE_HZ[0]:g}..{RATE_HZ[1]:g} Hz")
     if horizon is not None and abs(round(horizon * rate) - horizon * rate) > 1e-6:
         raise InputError(f"--horizon: {horizon:g} s is not a whole number of samples at {rate:g} Hz")
     names = dict(DEFAULT_TOPICS)
     for key, flag in (("wrench", wrench_topic), ("hand", hand_topic), ("robot", robot_topic), ("desired", desired_topic)):
         names[key] = flag or conf.get(key) or names[key]
     settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
-    check_writable(out, "--out")
     for log in logs:
         if not log.is_file():
             raise InputError(f"{log}: no such file")
+    _refuse_repeated(logs)
+    check_writable(out, "--out", inputs=[*logs, topics])
 
     results = []
     stems: dict[str, int] = {}
@@ -118,6 +123,19 @@ def ingest(
     with atomic_outputs(out) as (tmp,):
         df.to_parquet(tmp, index=False)
     _summary(results, out, df)
+
+
+def _refuse_repeated(logs: List[Path]) -> None:
+    """The same recording twice would count its collisions twice as independent cases."""
+    seen: dict[tuple[int, int], Path] = {}
+    for log in logs:
+        st = log.stat()
+        key = (st.st_dev, st.st_ino)
+        if key in seen:
+            also = "" if str(seen[key]) == str(log) else f" (also as {seen[key]})"
+            raise InputError(f"{log}: given twice{also}; give each log once, or its collisions "
+                             "would count twice as independent cases")
+        seen[key] = log
 
 
 def _summary(results, out: Path, df) -> None:

@@ -90,6 +90,8 @@ def _check_not_input(target: Path, option: str, inputs, inside: bool = False) ->
     for inp in inputs or ():
         if inp is None or str(inp) in ("", "-"):
             continue
+        if not os.path.lexists(inp):      # a built-in name ('paper'): nothing to destroy
+            continue
         src = _target(Path(inp))
         if _same(src, target) or (inside and target in src.parents):
             what = "is" if not inside or _same(src, target) else "holds"

@@ -74,7 +74,7 @@ def verify_trajectory(
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
         raise InputError(f"{traj}: no such file")
-    check_output_dir(out, OUR_FILES, "verify-trajectory")
+    check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
     trajectory = read_trajectory(traj, joint_topic, sc=sc)

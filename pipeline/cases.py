@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pandas as pd
 
 from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError
+from nmrf.limits import MAX_FORCE_N, MAX_HORIZON_S, MAX_INPUT_MPS2, MAX_SPEED_MPS
 from nmrf.models.collision import KINDS, RobotImpedance
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.pipeline.tables import read_table
@@ -59,13 +61,59 @@ class CaseSet:
                        self.f[idx], self.u[idx], self.v_r0[idx], self.v_h0[idx], self.robot)
 
 
+#: columns that must hold numbers, with the plausible magnitude of each (nmrf.limits)
+NUMERIC = {"t": (MAX_HORIZON_S, "s"), "f": (MAX_FORCE_N, "N"), "u": (MAX_INPUT_MPS2, "m/s²"),
+           "v_r0": (MAX_SPEED_MPS, "m/s"), "v_h0": (MAX_SPEED_MPS, "m/s"), "onset_ns": (math.inf, "ns"),
+           "m_r": (math.inf, "kg"), "d_r": (math.inf, "N·s/m"), "k_r": (math.inf, "N/m")}
+
+
+def _validate_file(df: pd.DataFrame, p: Path) -> None:
+    """Types and plausibility of one cases file, before any case is assembled from it.
+
+    A column of strings that happen to parse as numbers is refused rather than converted: it
+    was not written by nmrf ingest, and what else in it is wrong cannot be known.
+    """
+    for col in ("case_id", "kind"):
+        if df[col].isna().any():
+            row = df[df[col].isna()].iloc[0]
+            raise InputError(f"{p}: a row{'' if col == 'case_id' else ' of case ' + str(row['case_id'])} "
+                             f"has no {col!r} (null)")
+    for col, (limit, unit) in NUMERIC.items():
+        if not (pd.api.types.is_numeric_dtype(df[col]) and not pd.api.types.is_bool_dtype(df[col])):
+            raise InputError(f"{p}: column {col!r} must hold numbers, it holds {df[col].dtype} values")
+        vals = df[col].to_numpy(dtype=float)
+        if col == "v_h0":
+            vals = vals[(df["kind"] == "unconstrained").to_numpy()]
+        big = np.isfinite(vals) & (np.abs(vals) > limit)
+        if big.any():
+            raise InputError(f"{p}: column {col!r} holds {vals[big][0]:g} {unit}, implausible (at most "
+                             f"{limit:g} {unit} in magnitude)")
+    dup = df.duplicated(["case_id", "t"])
+    if dup.any():
+        raise InputError(f"{p}: case {df[dup]['case_id'].iloc[0]} has two rows at t = {df[dup]['t'].iloc[0]:g} s")
+
+
 def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]:
     frames = []
+    seen: dict[tuple[int, int], Path] = {}
     for p in paths:
+        try:
+            st = Path(p).stat()
+        except OSError:
+            st = None
+        if st is not None:
+            if (st.st_dev, st.st_ino) in seen:
+                first = seen[(st.st_dev, st.st_ino)]
+                also = "" if str(first) == str(p) else f" (also as {first})"
+                raise InputError(f"{p}: given twice{also}; give each cases file once, or its cases would count "
+                                 "twice as independent")
+            seen[(st.st_dev, st.st_ino)] = Path(p)
         df = read_table(p, "Parquet", COLUMNS, "a cases file (as nmrf ingest writes it)")[COLUMNS].copy()
+        _validate_file(df, Path(p))
         df["_file"] = str(p)
         frames.append(df)
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+    _refuse_repeated_cases(df)
     if kind is not None:
         if kind not in KINDS:
             raise InputError(f"--kind: unknown kind {kind!r} (expected unconstrained or constrained)")
@@ -79,6 +127,20 @@ def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]
     for k, g in df.groupby("kind", sort=False):
         out[k] = _case_set(k, g)
     return out
+
+
+def _refuse_repeated_cases(df: pd.DataFrame) -> None:
+    """The same collision (recording and onset) in two files, e.g. a copied cases file."""
+    if df.empty:
+        return
+    first = df.drop_duplicates(["_file", "case_id"])
+    rep = first[first.duplicated(["source", "onset_ns"], keep=False)]
+    if len(rep):
+        a = rep.iloc[0]
+        b = rep[(rep.source == a.source) & (rep.onset_ns == a.onset_ns)].iloc[1]
+        raise InputError(f"{b['_file']}: case {b['case_id']} is the same collision as case {a['case_id']} of "
+                         f"{a['_file']} (recording {a['source']}, onset {int(a['onset_ns'])} ns); give each "
+                         "collision once, the scenario bound counts cases as independent")
 
 
 def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:

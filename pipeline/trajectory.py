@@ -30,6 +30,8 @@ class HandTrack:
 
 def _csv(path: Path, columns: list[str], what: str) -> np.ndarray:
     df = read_table(path, "CSV", columns, f"a {what} CSV")
+    if df.empty:
+        raise InputError(f"{path}: {what} CSV has a header but no rows")
     try:
         arr = df[columns].to_numpy(dtype=float)
     except ValueError:

@@ -1,0 +1,364 @@
+"""Bad input, faults and concurrency (issue 11): every bad input ends in one line, exit 2, nothing written.
+
+One table, one row per hostile input found in the issue, each run through the CLI in-process:
+exit code 2, exactly one line on stderr naming the file/option and the problem, no traceback,
+no generic "internal error" (each known cause has its own message), and no output — not even a
+temporary or a lock file — left behind. Then the classes a table cannot show: a memory cap on
+the absurd models (real process), output paths that are symlinks/FIFOs, and two real
+processes writing the same --out at once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from nmrf.limits import PARAMETERS
+from nmrf.models import modelfile
+from nmrf.pipeline.ingest import COLUMNS
+from tests.clirun import nmrf
+from tests.conftest import SAMPLE
+
+LOG = SAMPLE / "unconstrained.mcap"
+REACH = ["--collision", "constrained", "--robot-speed", "0:0.5", "--input=-1:1"]
+
+
+def write_cases(path: Path, n: int = 6, kind: str = "unconstrained", prefix: str = "c", onset0: int = 10**18,
+                mutate=None) -> Path:
+    """A small, well-formed cases file as nmrf ingest writes it (61 samples of 1 ms per case)."""
+    t = np.arange(61) * 1e-3
+    rows = []
+    for i in range(n):
+        f = 40.0 * np.sin(np.pi * t / 0.06) * (1 + 0.05 * i)
+        rows.append(pd.DataFrame({
+            "case_id": f"{prefix}-{i:03d}", "kind": kind, "source": f"{prefix}.mcap",
+            "onset_ns": onset0 + i * 10**9, "t": t, "f": f, "u": 0.0, "v_r0": 0.2 + 0.01 * i,
+            "v_h0": 0.0 if kind == "unconstrained" else np.nan, "m_r": 5.0, "d_r": 50.0, "k_r": 150.0}))
+    df = pd.concat(rows, ignore_index=True)[COLUMNS]
+    if mutate is not None:
+        df = mutate(df)
+    df.to_parquet(path, index=False)
+    return path
+
+
+def model_file(path: Path, mutate) -> Path:
+    doc = json.loads(modelfile.load("paper").dumps())
+    mutate(doc)
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _set(section, key, value):
+    def f(doc):
+        doc[section][key] = value
+    return f
+
+
+@pytest.fixture
+def env(tmp_path):
+    """Paths the table refers to by name, created on demand in a fresh directory."""
+    d = tmp_path
+    made = {
+        "MODEL": lambda p: p.write_text(modelfile.load("paper").dumps()),
+        "KH300": lambda p: model_file(p, _set("constrained", "k_h", 1e300)),
+        "KH300U": lambda p: model_file(p, _set("unconstrained", "k_h", 1e300)),
+        "MR300": lambda p: model_file(p, _set("robot", "m_r", 1e-300)),
+        "MH300": lambda p: model_file(p, _set("unconstrained", "m_h", 1e-300)),
+        "HOR6": lambda p: model_file(p, _set("constrained", "horizon_s", 1e6)),
+        "HORM6": lambda p: model_file(p, _set("constrained", "horizon_s", 1e-6)),
+        "V308": lambda p: model_file(p, _set("constrained", "V", {"lo": -1e308, "hi": 1e308})),
+        "W308": lambda p: model_file(p, _set("constrained", "W", {"lo": [-1e308, 0], "hi": [1e308, 0]})),
+        "STIFF": lambda p: model_file(p, lambda d: d["unconstrained"].update(d_h=1e6, m_h=1e-3)),
+        "NESTED": lambda p: p.write_text("[" * 100000 + "]" * 100000),
+        "CASES": lambda p: write_cases(p),
+        "CASES_COPY": lambda p: write_cases(p),
+        "KIND_NULL": lambda p: write_cases(p, mutate=lambda df: df.assign(kind=df["kind"].where(df.t > 0.01, None))),
+        "F_STR": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"].map(repr))),
+        "F_1E300": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"] * 1e298)),
+        "DUP_ROWS": lambda p: write_cases(p, mutate=lambda df: pd.concat([df, df.iloc[:3]], ignore_index=True)),
+        "TRAJ_HEADER": lambda p: p.write_text("t,q1,q2,q3,q4,q5,q6\n"),
+        "TOML_DIR": lambda p: p.mkdir(),
+        "DIR": lambda p: p.mkdir(),
+        "FILE": lambda p: p.write_text("x"),
+        "FIFO": lambda p: os.mkfifo(p),
+    }
+
+    def path(name: str) -> str:
+        base = name.split(".")[0]
+        p = d / (name.lower() if "." in name else name.lower() + {"TRAJ_HEADER": ".csv", "TOML_DIR": ""}.get(
+            base, ".json" if base in ("MODEL", "KH300", "KH300U", "MR300", "MH300", "HOR6", "HORM6", "V308",
+                                      "W308", "STIFF", "NESTED") else ".parquet" if base in (
+                "CASES", "CASES_COPY", "KIND_NULL", "F_STR", "F_1E300", "DUP_ROWS") else ""))
+        if base in made and not os.path.lexists(p):
+            made[base](p)
+        return str(p)
+
+    return d, path
+
+
+def _resolve(args, path):
+    out = []
+    for a in args:
+        if a.startswith("@"):
+            name, _, sub = a[1:].partition("/")
+            out.append(path(name) + ("/" + sub if sub else ""))
+        elif "@" in a:                       # an option=value pair or a path inside a named one
+            head, _, name = a.partition("@")
+            sub = ""
+            if "/" in name:
+                name, _, sub = name.partition("/")
+            out.append(head + path(name) + ("/" + sub if sub else ""))
+        else:
+            out.append(a)
+    return out
+
+
+# (id, argv with @NAME placeholders, words the one line must contain)
+TABLE = [
+    # resource exhaustion and overflow: physically absurd models, refused at load naming file and key
+    ("reach-k_h-1e300", ["reach", "@KH300", *REACH], ["kh300.json", "k_h", "plausible"]),
+    ("reach-k_h-1e300-unconstrained", ["reach", "@KH300U", "--collision", "unconstrained", "--robot-speed", "0:1",
+                                       "--input=-1:1"], ["kh300u.json", "unconstrained", "k_h"]),
+    ("reach-m_r-1e-300", ["reach", "@MR300", *REACH], ["mr300.json", "robot", "m_r"]),
+    ("reach-m_h-1e-300", ["reach", "@MH300", "--collision", "unconstrained", "--robot-speed", "0:1",
+                          "--input=-1:1"], ["mh300.json", "m_h"]),
+    ("reach-horizon_s-1e6", ["reach", "@HOR6", *REACH], ["hor6.json", "horizon_s"]),
+    ("reach-horizon_s-1e-6", ["reach", "@HORM6", *REACH], ["horm6.json", "horizon_s"]),
+    ("reach-V-1e308", ["reach", "@V308", *REACH], ["v308.json", "V.lo"]),
+    ("reach-W-1e308", ["reach", "@W308", *REACH], ["w308.json", "W.lo"]),
+    ("reach-stiff-model-too-many-substeps", ["reach", "@STIFF", "--collision", "unconstrained",
+                                             "--robot-speed", "0:1", "--input=-1:1"], ["stiff.json", "sub-steps"]),
+    ("reach-nested-json", ["reach", "@NESTED", *REACH], ["nested.json", "nested"]),
+    ("reach-model-is-directory", ["reach", "@DIR", *REACH], ["dir", "not a regular file"]),
+    ("reach-horizon-1e5", ["reach", "paper", *REACH, "--horizon", "1e5"], ["--horizon"]),
+    ("reach-steps-beyond-memory", ["reach", "paper", *REACH, "--horizon", "9", "--dt", "1e-5"],
+     ["--horizon/--dt", "sub-steps"]),
+    ("reach-robot-speed-1e308", ["reach", "paper", "--collision", "constrained", "--robot-speed", "0:1e308",
+                                 "--input=0:1"], ["--robot-speed", "implausible"]),
+    ("reach-input-1e308", ["reach", "paper", "--collision", "constrained", "--robot-speed", "0:1",
+                           "--input=-1e308:1e308"], ["--input", "implausible"]),
+    # destroyed inputs and unwritable outputs
+    ("reach-out-is-the-model", ["reach", "@MODEL", *REACH, "--out", "@MODEL"], ["--out", "also an input"]),
+    ("reach-out-same-as-plot", ["reach", "paper", *REACH, "--out", "@r.csv", "--plot", "@r.csv"],
+     ["--plot", "--out"]),
+    ("reach-out-fifo", ["reach", "paper", *REACH, "--out", "@FIFO"], ["--out", "FIFO"]),
+    ("reach-out-directory", ["reach", "paper", *REACH, "--out", "@DIR"], ["--out", "directory"]),
+    ("reach-out-missing-dir", ["reach", "paper", *REACH, "--out", "@no/such.csv"], ["--out", "does not exist"]),
+    ("reach-plot-under-a-file", ["reach", "paper", *REACH, "--plot", "@FILE/x.png"], ["--plot"]),
+    ("ingest-out-is-the-log", ["ingest", "@log.mcap", "--out", "@log.mcap"], ["--out", "also an input"]),
+    ("ingest-same-log-twice", ["ingest", "@log.mcap", "@log.mcap", "--out", "@c.parquet"], ["given twice"]),
+    ("ingest-rate-1e9", ["ingest", "@log.mcap", "--out", "@c.parquet", "--rate", "1e9"], ["--rate", "Hz"]),
+    ("ingest-rate-0.001", ["ingest", "@log.mcap", "--out", "@c.parquet", "--rate", "0.001"], ["--rate"]),
+    ("ingest-horizon-1e6", ["ingest", "@log.mcap", "--out", "@c.parquet", "--horizon", "1e6"], ["--horizon"]),
+    ("ingest-topics-is-a-directory", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@TOML_DIR"],
+     ["toml_dir", "directory"]),
+    ("identify-out-is-the-cases", ["identify", "@CASES", "--out", "@CASES"], ["--out", "also an input"]),
+    ("identify-seed-negative", ["identify", "@CASES", "--out", "@m.json", "--seed", "-1"], ["--seed"]),
+    ("identify-seed-2**70", ["identify", "@CASES", "--out", "@m.json", "--seed", str(2**70)], ["--seed"]),
+    ("identify-plot-dir-uncreatable", ["identify", "@CASES", "--out", "@m.json", "--plot", "@FILE/plots"],
+     ["--plot"]),
+    ("identify-same-cases-twice", ["identify", "@CASES", "@CASES", "--out", "@m.json"], ["cases.parquet", "twice"]),
+    ("identify-copied-cases-file", ["identify", "@CASES", "@CASES_COPY", "--out", "@m.json"],
+     ["cases_copy.parquet", "same collision"]),
+    ("identify-kind-null", ["identify", "@KIND_NULL", "--out", "@m.json"], ["kind_null.parquet", "'kind'"]),
+    ("identify-f-strings", ["identify", "@F_STR", "--out", "@m.json"], ["f_str.parquet", "'f'", "numbers"]),
+    ("simulate-seed-negative", ["simulate", "--kind", "unconstrained", "--cases", "1", "--seed", "-1",
+                                "--out", "@s.mcap"], ["--seed"]),
+    ("simulate-seed-2**70", ["simulate", "--kind", "constrained", "--cases", "1", "--seed", str(2**70),
+                             "--out", "@s.mcap"], ["--seed"]),
+    ("simulate-trajectory-seed-negative", ["simulate", "--kind", "trajectory", "--seed", "-1", "--out", "@s.mcap"],
+     ["--seed"]),
+    ("conform-check-f-strings", ["conform-check", "paper", "@F_STR", "--out", "@cc"], ["f_str.parquet", "'f'"]),
+    ("conform-check-kind-null", ["conform-check", "paper", "@KIND_NULL", "--out", "@cc"], ["'kind'"]),
+    ("conform-check-forces-1e300", ["conform-check", "paper", "@F_1E300", "--out", "@cc"],
+     ["f_1e300.parquet", "implausible"]),
+    ("conform-check-duplicate-rows", ["conform-check", "paper", "@DUP_ROWS", "--out", "@cc"],
+     ["dup_rows.parquet", "two rows"]),
+    ("conform-check-same-cases-twice", ["conform-check", "paper", "@CASES", "@CASES", "--out", "@cc"], ["twice"]),
+    ("conform-check-out-is-the-cases", ["conform-check", "paper", "@CASES", "--out", "@CASES"], ["--out"]),
+    ("verify-broken-model-horizon", ["verify-trajectory", "@traj.csv", "--model", "@HORM6", "--out", "@v"],
+     ["horm6.json", "horizon_s"]),
+    ("verify-header-only-csv", ["verify-trajectory", "@TRAJ_HEADER", "--out", "@v"], ["traj_header.csv"]),
+]
+
+
+@pytest.mark.parametrize("argv,words", [pytest.param(a, w, id=i) for i, a, w in TABLE])
+def test_bad_input_one_line_exit_2_nothing_written(env, argv, words):
+    d, path = env
+    if any("log.mcap" in a for a in argv):
+        os.symlink(LOG, d / "log.mcap")
+    if any("traj.csv" in a for a in argv):
+        (d / "traj.csv").write_text("t,q1,q2,q3,q4,q5,q6\n0,0,0,0,0,0,0\n1,0.1,0,0,0,0,0\n")
+    args = _resolve(argv, path)
+    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()}
+    r = nmrf(*args)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert len(lines) == 1 and lines[0].startswith("nmrf: error: "), r.stderr
+    assert "Traceback" not in r.stderr and "internal error" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    after = {p for p in d.rglob("*") if not p.is_dir() or p.name in ("cc", "v", "plots")}
+    new = sorted(str(p.relative_to(d)) for p in after if p not in before and not p.is_fifo())
+    assert new == [], new                      # no output, no temporary, no lock file
+    for p, sig in before.items():               # and every input untouched
+        assert (p.stat().st_size, p.stat().st_mtime_ns) == sig, p
+
+
+def test_the_table_covers_every_class_of_the_issue():
+    ids = {i for i, _, _ in TABLE}
+    assert len(ids) == len(TABLE) >= 45
+    for word in ("1e300", "1e-300", "1e308", "nested", "out-is", "twice", "seed", "fifo", "null", "strings"):
+        assert any(word in i for i in ids), word
+
+
+# ---------------------------------------------------------------- outputs that are not plain files
+def test_symlinked_output_is_written_through_and_stays_a_link(tmp_path):
+    real = tmp_path / "real.csv"
+    real.write_text("old\n")
+    link = tmp_path / "link.csv"
+    link.symlink_to(real)
+    r = nmrf("reach", "paper", *REACH, "--out", str(link))
+    assert r.returncode == 0, r.stderr
+    assert link.is_symlink() and real.read_text().startswith("t_start,t_end,f_lo,f_hi")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.csv", "real.csv"]
+
+
+def test_symlink_to_a_device_is_refused_and_the_device_is_untouched(tmp_path):
+    link = tmp_path / "full.csv"
+    link.symlink_to("/dev/full")
+    r = nmrf("reach", "paper", *REACH, "--out", str(link))
+    assert r.returncode == 2 and "device" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert link.is_symlink()
+    if os.path.exists("/dev/full"):
+        assert Path("/dev/full").is_char_device()
+
+
+def test_a_directory_where_the_old_temporary_went_is_no_obstacle(tmp_path):
+    out = tmp_path / "r.csv"
+    (tmp_path / ".r.csv.part").mkdir()
+    r = nmrf("reach", "paper", *REACH, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and (tmp_path / ".r.csv.part").is_dir()
+
+
+@pytest.mark.parametrize("where", ["/proc/nmrf-x.csv", "/sys/nmrf-x.csv"])
+def test_kernel_filesystems_are_a_clean_error(where):
+    if not Path(where).parent.is_dir():
+        pytest.skip(f"{Path(where).parent} absent")
+    r = nmrf("reach", "paper", *REACH, "--out", where)
+    assert r.returncode == 2 and "--out" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "internal error" not in r.stderr
+    assert not Path(where).exists()
+
+
+def test_input_without_equals_sign_parses_like_with_it():
+    """`--input -2:2` (no '=') must mean the same as `--input=-2:2`, not something else."""
+    a = nmrf("reach", "paper", "--collision", "constrained", "--robot-speed", "0:0.5", "--input", "-2:2")
+    b = nmrf("reach", "paper", "--collision", "constrained", "--robot-speed", "0:0.5", "--input=-2:2")
+    c = nmrf("reach", "paper", "--collision", "constrained", "--robot-speed", "0:0.5", "--input=2:2")
+    assert a.returncode == b.returncode == 0, a.stderr
+    assert a.stdout.splitlines()[-1] == b.stdout.splitlines()[-1] != c.stdout.splitlines()[-1]
+
+
+def test_identify_search_box_lies_inside_the_plausible_ranges():
+    """Every model identify can produce loads again: its search box is inside nmrf.limits."""
+    from nmrf.pipeline.identify import BOUNDS
+    for name, (lo, hi) in BOUNDS.items():
+        plo, phi, _ = PARAMETERS[name]
+        assert plo <= lo < hi <= phi, name
+
+
+def test_extreme_but_plausible_models_load_and_compute(tmp_path):
+    """The limits reject the absurd, not the unusual: the corners of identify's box still work."""
+    from nmrf.pipeline.identify import BOUNDS
+    p = model_file(tmp_path / "corner.json", lambda d: d["unconstrained"].update(
+        m_h=BOUNDS["m_h"][0], d_h=BOUNDS["d_h"][1], k_h=BOUNDS["k_h"][1]))
+    r = nmrf("reach", str(p), "--collision", "unconstrained", "--robot-speed", "0:1", "--input=-1:1")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""                         # no RuntimeWarning either
+    f_tra = float(r.stdout.strip().splitlines()[-1].split()[0].split("=")[1])
+    assert np.isfinite(f_tra)
+
+
+# ---------------------------------------------------------------- resource exhaustion, real process
+CAPPED = textwrap.dedent("""
+    import json, resource, sys, time
+    resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))     # 1 GB: absurd inputs must not need it
+    from tests.clirun import nmrf
+    out = []
+    for argv in json.loads(sys.argv[1]):
+        t = time.perf_counter()
+        r = nmrf(*argv)
+        out.append([r.returncode, r.stderr, time.perf_counter() - t])
+    print(json.dumps(out))
+""")
+
+
+def test_absurd_models_are_refused_quickly_under_a_memory_cap(env):
+    """k_h = 1e300 grew to 15 GB, horizon_s = 1e6 by 70 MB/s, m_r = 1e-300 hung: now refused at once."""
+    d, path = env
+    runs = [["reach", path(n), *REACH] for n in ("KH300", "MR300", "HOR6", "V308", "W308")]
+    runs += [["reach", path("MH300"), "--collision", "unconstrained", "--robot-speed", "0:1", "--input=-1:1"],
+             ["reach", path("STIFF"), "--collision", "unconstrained", "--robot-speed", "0:1", "--input=-1:1"],
+             ["reach", "paper", *REACH, "--horizon", "1e5"], ["reach", "paper", *REACH, "--horizon", "1e6"]]
+    p = subprocess.run([sys.executable, "-c", CAPPED, json.dumps(runs)], capture_output=True, text=True,
+                       timeout=120, cwd=Path(__file__).resolve().parents[1])
+    assert p.returncode == 0, p.stderr
+    for argv, (code, err, seconds) in zip(runs, json.loads(p.stdout)):
+        assert code == 2 and len(err.strip().splitlines()) == 1, (argv, err)
+        assert "out of memory" not in err and "internal error" not in err, (argv, err)
+        assert seconds < 10, (argv, seconds)       # a refusal, not a computation (generous on a busy box)
+
+
+# ---------------------------------------------------------------- two runs, one --out
+def test_output_held_by_another_run_is_one_line_exit_2(tmp_path):
+    """While another process holds the output, a real second run stops at once with one line."""
+    cases = write_cases(tmp_path / "a.parquet")
+    out = tmp_path / "cc"
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys, time
+        from nmrf.cli.options import check_output_dir
+        check_output_dir(__import__('pathlib').Path({str(out)!r}), set(), "conform-check")
+        print("held", flush=True)
+        sys.stdin.read()
+        """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        r = subprocess.run([sys.executable, "-m", "nmrf.cli.main", "conform-check", "paper", str(cases),
+                            "--out", str(out), "--no-plots"], capture_output=True, text=True, timeout=120)
+    finally:
+        holder.communicate("", timeout=30)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "another nmrf run" in r.stderr
+    assert not out.exists()
+
+
+def test_two_real_runs_on_one_out_leave_one_runs_whole_output(tmp_path):
+    a = write_cases(tmp_path / "a.parquet", n=3, prefix="a")
+    b = write_cases(tmp_path / "b.parquet", n=3, prefix="b", onset0=2 * 10**18)
+    out = tmp_path / "cc"
+    procs = [subprocess.Popen([sys.executable, "-m", "nmrf.cli.main", "conform-check", "paper", str(c),
+                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for c in (a, b)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    for code, err in results:
+        assert "Traceback" not in err
+        assert code in (0, 1) or (code == 2 and "another nmrf run" in err and len(err.strip().splitlines()) == 1), err
+    assert any(code in (0, 1) for code, _ in results)
+    df = pd.read_csv(out / "conformance.csv")
+    prefixes = {c.split("-")[0] for c in df.case_id}
+    assert len(prefixes) == 1 and len(df) == 3            # one run's cases, all of them
+    plots = {p.stem.split("-")[0] for p in (out / "plots").iterdir()}
+    assert plots == prefixes                               # and that same run's plots
+    html = (out / "report.html").read_text()
+    assert f"{prefixes.pop()}-000" in html
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.parquet", "b.parquet", "cc"]
