@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 import typer
 
@@ -81,7 +82,12 @@ def main(argv: list[str] | None = None) -> None:
 
 def _main(argv: list[str] | None) -> None:
     try:
-        rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
+        with warnings.catch_warnings():
+            # a floating-point overflow means a result built on inf: fail with the reason instead of
+            # printing a RuntimeWarning above an exit code 0 (the inputs that cause it are refused
+            # up front by nmrf.limits; this catches what slips through)
+            warnings.filterwarnings("error", message=r"overflow encountered", category=RuntimeWarning)
+            rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
     except InputError as exc:
         _fail(str(exc))
     except typer.Exit as exc:
@@ -103,7 +109,7 @@ def _main(argv: list[str] | None) -> None:
         _fail(" ".join(message.split()) + hint)
     except VerificationError as exc:
         _fail(f"numerical failure: {' '.join(str(exc).split())}; nothing was verified")
-    except (OverflowError, FloatingPointError) as exc:
+    except (OverflowError, FloatingPointError, RuntimeWarning) as exc:
         _fail(f"numerical overflow ({' '.join(str(exc).split())}): an input is too large; nothing was verified")
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
