@@ -169,6 +169,9 @@ def check_writable(path: Path, option: str, inputs=()) -> None:
 def check_plot_dir(path: Path, option: str, inputs=()) -> None:
     """A directory of plots that exists or can be created (checked before any work starts)."""
     target = _target(Path(path))
+    if str(target) in _CLAIMS:
+        raise InputError(f"{option}: {target} is also the path of {_CLAIMS[str(target)][0]}; "
+                         "give each output its own path")
     if target.exists() and not target.is_dir():
         raise InputError(f"{option}: {path} exists and is not a directory")
     probe = target

@@ -347,7 +347,8 @@ def test_two_real_runs_on_one_out_leave_one_runs_whole_output(tmp_path):
     b = write_cases(tmp_path / "b.parquet", n=3, prefix="b", onset0=2 * 10**18)
     out = tmp_path / "cc"
     procs = [subprocess.Popen([sys.executable, "-m", "nmrf.cli.main", "conform-check", "paper", str(c),
-                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               "--out", str(out), "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
              for c in (a, b)]
     results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
     for code, err in results:
@@ -357,8 +358,20 @@ def test_two_real_runs_on_one_out_leave_one_runs_whole_output(tmp_path):
     df = pd.read_csv(out / "conformance.csv")
     prefixes = {c.split("-")[0] for c in df.case_id}
     assert len(prefixes) == 1 and len(df) == 3            # one run's cases, all of them
-    plots = {p.stem.split("-")[0] for p in (out / "plots").iterdir()}
-    assert plots == prefixes                               # and that same run's plots
+    assert sorted(p.name for p in out.iterdir()) == ["conformance.csv", "report.html"]
     html = (out / "report.html").read_text()
     assert f"{prefixes.pop()}-000" in html
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.parquet", "b.parquet", "cc"]
+
+
+def test_corpus_files_that_fail_leave_nothing(shared_dir, tmp_path):
+    """The conformance files that once ended in exit 2 with an output file left behind."""
+    mcaps = sorted(p for p in (shared_dir / "mcap-corpus").rglob("*.mcap")
+                   if p.name.startswith("TenMessages-ch-mx") or "-ch-rch-rsh" in p.name)
+    assert mcaps
+    for f in mcaps:
+        for argv in (["ingest", f, "--out", tmp_path / "c.parquet"], ["verify-trajectory", f, "--out", tmp_path / "v"]):
+            r = nmrf(*argv)
+            assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (f, r.stderr)
+            assert "internal error" not in r.stderr
+            assert list(tmp_path.iterdir()) == [], (f, list(tmp_path.iterdir()))
