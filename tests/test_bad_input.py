@@ -375,3 +375,39 @@ def test_corpus_files_that_fail_leave_nothing(shared_dir, tmp_path):
             assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (f, r.stderr)
             assert "internal error" not in r.stderr
             assert list(tmp_path.iterdir()) == [], (f, list(tmp_path.iterdir()))
+
+
+@pytest.mark.parametrize("command", ["reach", "simulate", "verify-trajectory", "conform-check"])
+def test_every_command_stops_on_an_output_another_run_holds(tmp_path, command):
+    """The lock is the same for files and directories; held here by a separate open file, as
+    another process would hold it (flock locks belong to the open file, not the process)."""
+    import fcntl
+    cases = write_cases(tmp_path / "a.parquet")
+    traj = tmp_path / "traj.csv"
+    traj.write_text("t,q1,q2,q3,q4,q5,q6\n0,0,0,0,0,0,0\n1,0.1,0,0,0,0,0\n")
+    out = tmp_path / {"reach": "r.csv", "simulate": "s.mcap"}.get(command, "out")
+    argv = {"reach": ["reach", "paper", *REACH],
+            "simulate": ["simulate", "--kind", "unconstrained", "--cases", "1"],
+            "verify-trajectory": ["verify-trajectory", str(traj), "--no-tracking"],
+            "conform-check": ["conform-check", "paper", str(cases)]}[command]
+    lock = tmp_path / f".{out.name}.lock"
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        r = nmrf(*argv, "--out", str(out))
+    finally:
+        os.close(fd)
+    assert r.returncode == 2 and "another nmrf run" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+    r = nmrf(*argv, "--out", str(out))              # once released, the same run goes through
+    assert r.returncode in (0, 1), r.stderr
+    assert out.exists() and not lock.exists()
+
+
+def test_library_refuses_tables_that_cannot_fit_before_allocating():
+    from nmrf.errors import InputError
+    from nmrf.reach import SubstepTables, check_substep_budget
+    m = modelfile.load("paper").unconstrained
+    assert check_substep_budget(m.system(), 1e-3, 60) == 240
+    with pytest.raises(InputError, match="fit in memory"):
+        SubstepTables.build(m.system(), 1e-3, 10**7)
