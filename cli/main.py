@@ -18,6 +18,7 @@ from nmrf import __version__
 from nmrf.cli.conform_check import conform_check
 from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
+from nmrf.cli.occupancy import occupancy
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
@@ -53,6 +54,7 @@ app.command("ingest")(ingest)
 app.command("identify")(identify)
 app.command("conform-check")(conform_check)
 app.command("verify-trajectory")(verify_trajectory)
+app.command("occupancy")(occupancy)
 
 USAGE = "usage: nmrf [--version] COMMAND [ARGS]... (see 'nmrf --help')"
 
