@@ -17,7 +17,8 @@ from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
-COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified"]
+COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified",
+           "hand_fault"]
 
 
 def _pair(text: str, option: str) -> tuple[float, float]:
@@ -44,7 +45,8 @@ def verify_trajectory(
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
+    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
     tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
@@ -60,8 +62,11 @@ def verify_trajectory(
 
     if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
         raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
-    if not (math.isfinite(v_hand_max) and v_hand_max >= 0):
-        raise InputError(f"--v-hand-max: must be a non-negative speed in m/s, got {v_hand_max:g}")
+    if not (math.isfinite(v_hand_max) and v_hand_max > 0):
+        raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
+    from nmrf.cli.occupancy import parse_tool
+    from nmrf.models.lwa4p import DEFAULT_TOOL_M
+    tool_l, tool_r = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
@@ -87,9 +92,9 @@ def verify_trajectory(
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
-    arm = LWA4P()
-    path = PathKinematics(trajectory.t, trajectory.q, arm)
-    verifier = Verifier(path, mf, settings, hand)
+    arm = LWA4P().with_tool(tool_l, tool_r)
+    path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
+    verifier = Verifier(path, mf, settings, hand, model_name=str(model))
     result = run(path, verifier, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
@@ -102,11 +107,20 @@ def verify_trajectory(
         "max_f_tra_pred": float(np.nanmax(df.f_tra_pred)) if df.f_tra_pred.notna().any() else None,
         "max_f_qs_pred": float(np.nanmax(df.f_qs_pred)) if df.f_qs_pred.notna().any() else None,
         "failsafe_activations": result.failsafe_activations,
+        "hand_fault_cycles": int(df.hand_fault.sum()),
+        "hand_faults": {k: int(v) for k, v in sorted(result.hand_faults.items())},
+        "stopped_early": result.stuck,
+        "time_cap_s": result.time_cap_s if limit_speed else None,
         "verified_share": float(df.verified.mean()) if len(df) else 0.0,
         "mode": "limit-speed" if limit_speed else "check",
         "tracking": tracking,
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
+        "assumptions": {"robot": arm.name, "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
+                        "public collision geometry and the tool, inflated by the position tracking error",
+                        "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
+                        "hand_recover_s": settings.hand_recover_s,
+                        "hand_faults": "cycles with a hand fault are verified as without tracking"},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
@@ -117,13 +131,17 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    console = Console(highlight=False)
+    console = Console(highlight=False, soft_wrap=True)
     what = "controller" if limit_speed else "check"
     console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
                   f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
-                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s")
+                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s"
+                  + (f"; {summary['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
+                     if summary["hand_fault_cycles"] else ""))
+    if result.stuck:
+        console.print(result.stuck)
     console.print(f"report: {out}")
     if limit_speed:
         if not result.completed:

@@ -1,29 +1,36 @@
 """Online verification of impact-force limits along a robot path (paper Sec. IV, Alg. 1).
 
 The robot follows a recorded path q(σ), σ the recorded time, at path speed σ' ∈ [0, 1]
-(1 = as recorded). Every maneuver is path-consistent: only σ' changes.
+(1 = as recorded). Every maneuver is path-consistent: only σ' changes. The recording is the
+desired motion x_d; the real robot stays within the tracking error bounds of it (e_pos [m],
+e_vel [m/s]), an assumption stated with every verdict.
 
 Each control cycle [t_k, t_k+1]:
 
 1. Candidate: the next cycle of the intended motion (σ' ramping towards 1 within the
    joint acceleration limits), then a fail-safe maneuver from t_k+1 that brakes along the
    path, as hard as the joint acceleration limits allow, to standstill at t_b.
-2. Occupancy: the hand is a ball around its last Vicon position whose radius grows with
-   v_max (ISO 13855: 2 m/s) over the time since that measurement, plus the measurement
-   error and a hand radius. The robot is a chain of capsules, sampled every 5 ms along the
-   maneuver, each sample interval inflated by the largest distance any point of the link
-   can travel in it (for a rigid link, at most that of an end point). t_c is the start of the
-   first interval in which the two may touch; none: no interaction, verified. Without
-   tracking, t_c = t_k.
-3. Forces (Alg. 1, lines 3–13): robot collision speeds proj(ẋ_r([t_c, t_b])) = the largest
-   speed of any robot point on [t_c, t_b] plus the velocity tracking error; inputs
-   U = proj(u([t_c, t_b])) with |u| <= |ẍ_d| + (d_r/m_r)|ẋ_d| + (k_r/m_r)(path length left
-   after t_c + position tracking error); hand speeds [-v_max, v_max]; reachable forces of both
-   models over their horizons; verified iff f_tra <= f_tra,lim and f_qs <= f_qs,lim.
-   Any numerical failure (NaN, an exception) counts as not verified.
+2. Occupancy (Alg. 1 line 1): the hand is a ball around its last tracked position whose radius
+   grows with v_max (ISO 13855: 2 m/s) over the time since that measurement, plus the
+   measurement error and a hand radius. The robot is the set of capsules of its
+   ``SerialRobot`` description (they contain the arm's public geometry and the tool), inflated
+   by e_pos. Why bounds and not samples: the maneuver is cut into 5 ms intervals; over each,
+   the robot lies in the capsules at the σ-grid points it passes, each inflated by the
+   distance any body point can travel within half a grid cell (``PathKinematics``). t_c is the
+   start of the first interval in which the two may touch; none: no interaction, verified.
+   Without tracking, or while the hand track is faulty (``HandMonitor``), t_c = t_k.
+3. Forces (Alg. 1, lines 3–13): robot collision speed = a bound on the speed of every body
+   point over [t_c, t_b] (per-cell bounds × the largest σ' on [t_c, t_b]) plus e_vel; input
+   U = [-ū, ū] with ū >= |ẍ_d| + (d_r/m_r)|ẋ_d| + (k_r/m_r)(distance any body point still
+   travels after t_c + e_pos), every term a bound over the whole interval; hand speeds
+   [-v_max, v_max]; reachable forces of both models over their horizons (whole multiples of
+   the reach engine's step, else refused); verified iff f_tra <= f_tra,lim and
+   f_qs <= f_qs,lim. Any numerical failure (NaN, an exception) counts as not verified.
 4. Execute the candidate when verified. Otherwise the previously verified fail-safe
    maneuver runs on; from it (or from standstill) a recovery, the same candidate shape,
-   is tried every cycle and taken as soon as it is verified.
+   is tried every cycle and taken as soon as it is verified. A run that is at standstill,
+   cannot verify any motion and can learn nothing new (no hand track, or the track has
+   ended) stops early and says why (``Run.stuck``).
 """
 
 from __future__ import annotations
@@ -36,12 +43,14 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from nmrf.conventions import STEP_S
-from nmrf.models.lwa4p import LWA4P
-from nmrf.reach import ExactBoxSupport, SymmetricForceBound
+from nmrf.errors import InputError
+from nmrf.models.robot import SerialRobot
+from nmrf.reach import ExactBoxSupport, SymmetricForceBound, steps_for
 
 SAMPLE_S = 0.005        # maneuver sampling for occupancy [s]
 GRID_S = 0.002          # path grid (in recorded time) for precomputed kinematics [s]
 BETA_MAX = 50.0         # cap on the path deceleration [1/s] where the path barely moves the joints
+END_ACC_TOL = 1.02      # a stop at a path end may need at most this × the joint acceleration limit
 
 
 @dataclass
@@ -56,32 +65,129 @@ class VerifySettings:
     f_tra_lim: float = 280.0         # N
     f_qs_lim: float = 140.0          # N
     limit_speed: bool = False
+    #: hand-track faults: no frame for longer than this is a dropout [s]
+    hand_dropout_s: float = 0.1
+    #: a position farther than this from the robot base is implausible (outside any cell; a track in mm) [m]
+    hand_range_m: float = 5.0
+    #: after a fault, the track is trusted again once it has been consistent for this long [s]
+    hand_recover_s: float = 0.1
+
+
+def _check_ends(spline, sig, arm, source: str) -> None:
+    """Refuse a recording that starts or ends in motion: the clamped spline would stop it there
+    at whatever deceleration that takes, which the arm may not have."""
+    a = np.asarray(arm.qdd_max)
+    for name, piece, at in (("starts", slice(0, 2), sig[0]), ("ends", slice(-2, None), sig[-1])):
+        acc = np.abs(spline(sig[piece], 2)).max(axis=0)          # q'' is linear on a piece: max at its ends
+        bad = acc > a * END_ACC_TOL + 1e-9
+        if np.any(bad):
+            j = int(np.argmax(acc / a))
+            i = (0, 1) if name == "starts" else (-2, -1)
+            v = abs((spline(sig[i[1]])[j] - spline(sig[i[0]])[j]) / (sig[i[1]] - sig[i[0]]))
+            raise InputError(f"{source}: the recording {name} in motion (joint {j + 1} at {v:.3g} rad/s "
+                             f"at t = {at:.3f} s); stopping there would take {acc[j]:.3g} rad/s² against a "
+                             f"limit of {a[j]:.3g}: record from and to standstill")
+
+
+class HandMonitor:
+    """Per-frame consistency of the hand track, and per-cycle faults.
+
+    A frame is faulty if it is implausible (not finite, or farther than ``hand_range_m`` from the
+    base: outside any cell, e.g. a track in millimetres) or a jump (farther from the previous frame
+    than the hand can move at v_max in between, plus twice the measurement error). A cycle has a
+    hand fault if there is no frame yet, the newest frame is older than ``hand_dropout_s``
+    (dropout), or a faulty frame lies within ``hand_recover_s`` before the newest one. Faulty
+    cycles are verified as without tracking (t_c = t_k): sound whatever the hand does.
+    """
+
+    REASONS = ("no_frame", "dropout", "jump", "implausible")
+
+    def __init__(self, t: np.ndarray, p: np.ndarray, settings: VerifySettings):
+        self.t = np.asarray(t, dtype=float)
+        self.p = np.asarray(p, dtype=float)
+        s = settings
+        dist = np.linalg.norm(self.p, axis=1)
+        implausible = ~np.isfinite(dist) | (dist > s.hand_range_m)
+        step = np.linalg.norm(np.diff(self.p, axis=0), axis=1)
+        allowed = s.v_hand_max * np.diff(self.t) + 2.0 * s.hand_meas_error
+        jump = np.concatenate([[False], ~(step <= allowed)])
+        bad = implausible | jump
+        self.reason = np.where(implausible, 3, np.where(jump, 2, -1))
+        idx = np.where(bad, np.arange(self.t.size), -1)
+        self.last_bad = np.maximum.accumulate(idx)                   # newest faulty frame up to each frame
+        self.s = s
+
+    def at(self, t_abs: float):
+        """(frame index or -1, fault reason or None) for the cycle starting at t_abs."""
+        i = int(np.searchsorted(self.t, t_abs, side="right")) - 1
+        if i < 0:
+            return -1, "no_frame"
+        if t_abs - self.t[i] > self.s.hand_dropout_s:
+            return i, "dropout"
+        b = self.last_bad[i]
+        if b >= 0 and self.t[i] - self.t[b] < self.s.hand_recover_s:
+            return i, self.REASONS[self.reason[b]]
+        return i, None
+
+    @property
+    def t_end(self) -> float:
+        return float(self.t[-1])
 
 
 class PathKinematics:
-    """The recorded path with kinematics precomputed on a fine grid of σ (recorded time)."""
+    """The recorded path q(σ) with rigorous per-cell bounds precomputed on a fine grid of σ.
 
-    def __init__(self, t: np.ndarray, q: np.ndarray, arm: LWA4P):
+    On every grid cell [σ_j, σ_j+1] (h ≈ GRID_S of recorded time) it stores, for every point of
+    the robot's capsules (tool included) and every σ in the cell:
+
+    - ``speed_sup[j]``: a bound on |dp/dσ| (the speed at path speed σ' = 1): the exact surface
+      speed bound at both ends (``SerialRobot.surface_speed``) plus h/2 · a bound on |d²p/dσ²|;
+    - ``acc_sup[j]``: a bound on |d²p/dσ²| = R (s1² + s2) with R the largest lever arm and
+      s1, s2 the sums over joints of sup |q'|, sup |q''| on the cell (the spline's q'' is
+      piecewise linear, so its sup over a cell is attained at the cell ends or at a knot inside);
+    - ``inflate[j]`` = h/2 · speed_sup[j]: every capsule at any σ of the cell lies within this
+      distance of the same capsule at one of the cell's ends.
+
+    Nothing is sampled: maxima over a maneuver are maxima over the cells it passes.
+    """
+
+    def __init__(self, t: np.ndarray, q: np.ndarray, arm: SerialRobot, source: str = "trajectory"):
         self.t0 = float(t[0])
-        sig = t - t[0]
+        sig = np.asarray(t, dtype=float) - t[0]
         self.T = float(sig[-1])
         spline = CubicSpline(sig, q, axis=0, bc_type="clamped")
         self.spline = spline
+        _check_ends(spline, sig, arm, source)
         n = int(math.ceil(self.T / GRID_S)) + 1
         self.sg = np.linspace(0.0, self.T, n)
         self.h = self.sg[1] - self.sg[0] if n > 1 else 1.0
         self.q = spline(self.sg)
         self.dq = spline(self.sg, 1)            # dq/dσ
         self.ddq = spline(self.sg, 2)
-        self.P = arm.points(self.q)             # (n, 8, 3)
-        dP = np.gradient(self.P, self.h, axis=0)
-        ddP = np.gradient(dP, self.h, axis=0)
-        self.point_speed = np.linalg.norm(dP, axis=2).max(axis=1)      # max over robot points, per unit σ'
-        self.point_acc = np.linalg.norm(ddP, axis=2).max(axis=1)
-        self.tool_speed = np.linalg.norm(dP[:, 7], axis=1)
-        seg = np.linalg.norm(np.diff(self.P[:, 7], axis=0), axis=1)
-        self.path_len = np.concatenate([[0.0], np.cumsum(seg)])     # m travelled by the tool point
         self.arm = arm
+        F = arm.frames(self.q)
+        self.cap1, self.cap2, self.cap_r = arm.capsules_from_frames(F)       # (n, k, 3), (k,)
+        # ---- rigorous per-cell bounds
+        h = self.h
+        knots = spline.x
+        d2_knots = np.abs(spline(knots, 2))                                  # (K, 6)
+        cell_of_knot = np.clip(np.floor(knots / h).astype(int), 0, n - 2)
+        q2_sup = np.maximum(np.abs(self.ddq[:-1]), np.abs(self.ddq[1:]))    # (n-1, 6)
+        np.maximum.at(q2_sup, cell_of_knot, d2_knots)
+        q1_sup = np.maximum(np.abs(self.dq[:-1]), np.abs(self.dq[1:])) + 0.5 * h * q2_sup
+        R = arm.lever_arms()
+        s1, s2 = q1_sup.sum(axis=1), q2_sup.sum(axis=1)
+        self.acc_sup = R.max() * (s1 * s1 + s2)                              # (n-1,) |d²p/dσ²|
+        S = arm.surface_speed(self.q, self.dq).max(axis=1)                   # (n,) exact at grid points
+        self.speed_sup = np.maximum(S[:-1], S[1:]) + 0.5 * h * self.acc_sup  # (n-1,)
+        self.inflate = 0.5 * h * self.speed_sup
+        self.cum_len = np.concatenate([[0.0], np.cumsum(self.speed_sup * h)])   # bound on any point's path length
+        # ---- for the report rows (not for bounds): the tool tip's speed and path length
+        tip = arm.tool_point(self.q)
+        dP = np.gradient(tip, self.h, axis=0)
+        self.tool_speed = np.linalg.norm(dP, axis=1)
+        seg = np.linalg.norm(np.diff(tip, axis=0), axis=1)
+        self.path_len = np.concatenate([[0.0], np.cumsum(seg)])     # m travelled by the tool tip
         self.window = max(1, int(round(0.5 / self.h)))      # braking looks 0.5 s of σ ahead
         self.qdd_max = np.asarray(arm.qdd_max)
         # next grid index at which the arm is at rest in joint space (the path itself stops)
@@ -93,6 +199,10 @@ class PathKinematics:
                 last = i
             nxt[i] = last
         self.rest_ahead = nxt
+
+    def cells(self, sig) -> np.ndarray:
+        """Index of the grid cell holding each σ (σ = T falls into the last cell)."""
+        return np.clip(np.floor(np.asarray(sig, dtype=float) / self.h).astype(int), 0, self.sg.size - 2)
 
     def _idx(self, sig):
         x = np.clip(np.asarray(sig, dtype=float) / self.h, 0.0, self.sg.size - 1.000001)
@@ -203,6 +313,15 @@ class Maneuver:
     def duration(self) -> float:
         return self.cycle + self._t_stop
 
+    def rate_bounds(self, tau_c: float) -> tuple[float, float]:
+        """(max σ', max |σ''|) over [tau_c, duration]: σ' is linear on the ramp [0, cycle], then
+        constant (coast) or falling linearly (brake), so both maxima are exact."""
+        c = self.cycle
+        sd_c = float(self.state(tau_c)[1])
+        if tau_c < c:
+            return max(sd_c, self.sd1), max(abs(self._acc), 0.0 if self._coast else self.beta)
+        return sd_c, (0.0 if self._coast or self._t_stop <= 0.0 else self.beta)
+
 
 def _segment_distance(p, a, b):
     """Distance from points p (..., 3) to segments [a, b] (..., 3), broadcast."""
@@ -221,34 +340,51 @@ class CycleResult:
     f_tra: float
     f_qs: float
     t_c: float            # s since start, NaN: no contact possible
-    hand_distance: float  # m, NaN without tracking
+    hand_distance: float  # m, NaN without tracking or with a hand fault
+    hand_fault: str | None = None
+
+
+def _horizon_steps(section, kind: str, source: str) -> int:
+    try:
+        return steps_for(section.horizon_s, STEP_S)
+    except InputError as exc:
+        raise InputError(f"{source}: {kind} horizon_s: {exc}; the verification needs whole steps "
+                         "(a shorter horizon would be the unsafe direction)") from None
 
 
 class Verifier:
     """Alg. 1 for one path, model and settings; precomputes the force bounds once."""
 
-    def __init__(self, path: PathKinematics, model_file, settings: VerifySettings, hand=None):
+    def __init__(self, path: PathKinematics, model_file, settings: VerifySettings, hand=None,
+                 model_name: str = "model"):
         self.path, self.s = path, settings
         un, con = model_file.unconstrained, model_file.constrained
         if un is None or con is None:
-            from nmrf.errors import InputError
-            raise InputError("verify-trajectory needs a model with both an unconstrained and a constrained section")
+            raise InputError(f"{model_name}: verify-trajectory needs a model with both an unconstrained "
+                             "and a constrained section")
+        if not (math.isfinite(settings.v_hand_max) and settings.v_hand_max > 0):
+            raise InputError(f"v_hand_max must be a positive speed in m/s, got {settings.v_hand_max:g}")
         alg = ExactBoxSupport()
         self.robot = model_file.robot
-        k1 = alg.kernel(un.system(), un.W, STEP_S, int(round(un.horizon_s / STEP_S)))
-        k2 = alg.kernel(con.system(), con.W, STEP_S, int(round(con.horizon_s / STEP_S)))
+        k1 = alg.kernel(un.system(), un.W, STEP_S, _horizon_steps(un, "unconstrained", model_name))
+        k2 = alg.kernel(con.system(), con.W, STEP_S, _horizon_steps(con, "constrained", model_name))
         self.fb1 = SymmetricForceBound(k1, un.V, (1, 3))
         self.fb2 = SymmetricForceBound(k2, con.V, (1,))
-        self.radii = np.asarray(path.arm.radii)[1:]          # 6 moving capsules; the base column stays
         self.hand = hand if settings.tracking else None
+        self.monitor = HandMonitor(hand.t, hand.p, settings) if self.hand is not None else None
 
-    def _hand_at(self, t_abs: float):
-        if self.hand is None:
-            return None
-        i = int(np.searchsorted(self.hand.t, t_abs, side="right")) - 1
-        if i < 0:
-            return None
-        return self.hand.t[i], self.hand.p[i]
+    def forces(self, v_r: float, u_bar: float) -> tuple[float, float]:
+        """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_hand_max and inputs
+        [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13)."""
+        f1, _ = self.fb1((v_r, self.s.v_hand_max), u_bar)
+        f2, f_qs = self.fb2((v_r,), u_bar)
+        return max(f1, f2), f_qs
+
+    def standstill_forces(self) -> tuple[float, float]:
+        """The smallest question any cycle with possible contact asks: the robot at rest within its
+        tracking errors (speed e_vel, input (k_r/m_r) e_pos), the hand at ±v_hand_max."""
+        r = self.robot
+        return self.forces(self.s.e_vel, r.k_r / r.m_r * self.s.e_pos)
 
     def check(self, man: Maneuver) -> CycleResult:
         try:
@@ -262,46 +398,44 @@ class Verifier:
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
         tau = np.linspace(0.0, dur, n)
         sig, sd, sdd = man.state(tau)
-        t_abs0 = path.t0 + man.t_k                 # wall-clock of t_k on the trajectory's clock
-        # the hand lives on the wall clock of the recording: t_k since the start of the trajectory
-        meas = self._hand_at(t_abs0) if self.hand is not None else None
-        hand_dist = math.nan
+        c = path.cells(sig)                       # grid cell of each sample
+        c0, c1 = int(c[0]), int(c[-1])
+        t_abs0 = path.t0 + man.t_k                # t_k on the recording's clock (the hand's clock)
+        hand_dist, fault = math.nan, None
         i_c = 0
-        gi, gw = path._idx(sig)                   # one grid lookup serves every interpolated table
-
-        def at(arr):
-            w = gw.reshape(gw.shape + (1,) * (arr.ndim - 1))
-            return arr[gi] * (1 - w) + arr[gi + 1] * w
-        if meas is not None:
-            t_m, p_m = meas
-            P = at(path.P)[:, 1:, :]                              # (n, 7, 3): frames 1..6 and the tool
-            d = _segment_distance(p_m, P[:, :-1], P[:, 1:]) - self.radii[None, :]   # (n, 6)
-            hand_dist = float(d[0].min() - s.hand_radius)
-            move = np.linalg.norm(np.diff(P, axis=0), axis=2)    # (n-1, 7) how far each point moves
-            sweep = np.maximum(move[:, :-1], move[:, 1:]) * 1.01 + 0.001
-            gap = np.minimum(d[:-1], d[1:]) - sweep               # (n-1, 7) lower bound in each interval
-            t_end = t_abs0 + tau[1:]
-            reach = s.hand_radius + s.hand_meas_error + s.v_hand_max * np.maximum(t_end - t_m, 0.0)
-            touch = np.flatnonzero((gap.min(axis=1) <= reach))
+        if self.monitor is not None:
+            i_m, fault = self.monitor.at(t_abs0)
+        if self.monitor is not None and fault is None:
+            t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
+            g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
+            d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
+            hand_dist = float(d[0] - s.hand_radius)
+            cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[c0:c1 + 1]        # per cell, lower bound
+            loc = c - c0
+            gap = np.minimum.reduceat(cell_gap, loc[:-1])                         # cells c_i .. c_i+1
+            gap = np.minimum(gap, cell_gap[loc[1:]])
+            reach = (s.hand_radius + s.hand_meas_error + s.e_pos
+                     + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m, 0.0))
+            touch = np.flatnonzero(gap <= reach)
             if touch.size == 0:
-                return CycleResult(True, 0.0, 0.0, math.nan, hand_dist)
+                return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
             i_c = int(touch[0])
-        # forces over [t_c, t_b]
-        speed = at(path.point_speed)[i_c:]
-        spd = speed * sd[i_c:]
-        acc = at(path.point_acc)[i_c:] * sd[i_c:] ** 2 + speed * np.abs(sdd[i_c:])
-        v_r = float(spd.max()) * 1.01 + s.e_vel
-        plen = at(path.path_len)
-        left = float(plen[-1] - plen[i_c])
+        # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
+        ca = int(c[i_c])
+        v_unit = float(path.speed_sup[ca:c1 + 1].max())          # |dp/dσ| of any body point
+        a_unit = float(path.acc_sup[ca:c1 + 1].max())            # |d²p/dσ²|
+        sd_max, sdd_max = man.rate_bounds(float(tau[i_c]))
         r = self.robot
-        u_bar = float(acc.max()) * 1.01 + r.d_r / r.m_r * float(spd.max()) * 1.01 + r.k_r / r.m_r * (left + s.e_pos)
-        f1, _ = self.fb1((v_r, s.v_hand_max), u_bar)
-        f2, f_qs = self.fb2((v_r,), u_bar)
-        f_tra = max(f1, f2)
+        spd = v_unit * sd_max
+        acc = a_unit * sd_max * sd_max + v_unit * sdd_max
+        left = float(path.cum_len[c1 + 1] - path.cum_len[ca])
+        v_r = spd + s.e_vel
+        u_bar = acc + r.d_r / r.m_r * spd + r.k_r / r.m_r * (left + s.e_pos)
+        f_tra, f_qs = self.forces(v_r, u_bar)
         ok = f_tra <= s.f_tra_lim and f_qs <= s.f_qs_lim
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             ok = False
-        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist)
+        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault)
 
 
 @dataclass
@@ -311,6 +445,9 @@ class Run:
     completion_s: float = math.nan
     failsafe_activations: int = 0
     cycle_seconds: list = field(default_factory=list)
+    hand_faults: dict = field(default_factory=dict)      # reason -> cycles
+    stuck: str | None = None                              # why the run stopped early, if it did
+    time_cap_s: float = math.nan
 
 
 def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float, dt: float) -> Maneuver:
@@ -319,7 +456,11 @@ def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float
 
 
 def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time_cap_factor: float = 20.0) -> Run:
-    """Check mode (as recorded) or the impact-force-limiting controller (--limit-speed)."""
+    """Check mode (as recorded) or the impact-force-limiting controller (--limit-speed).
+
+    The controller stops when the path is done, when it is stuck (at standstill, nothing
+    verifiable, and nothing new to learn: no hand track or past its end), or at the time cap
+    max(20 × nominal, nominal + 10 s), which only a hand that keeps blocking the path can reach."""
     dt = settings.cycle_s
     out = Run()
     sig, sd = 0.0, (1.0 if not settings.limit_speed else 0.0)
@@ -328,6 +469,8 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
     stored_t = 0.0
     t = 0.0
     cap = max(path.T * time_cap_factor, path.T + 10.0)
+    out.time_cap_s = cap
+    monitor = verifier.monitor
     while t <= cap:
         if sig >= path.T - 1e-9:
             out.completed, out.completion_s = True, t
@@ -338,6 +481,7 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             res = verifier.check(man)
             out.cycle_seconds.append(time.perf_counter() - t0)
             moving = path.interp(path.tool_speed, sig) > 1e-4
+            _count(out, res)
             out.rows.append(_row(t, "intended" if moving else "standstill", path, sig, 1.0, res))
             sig, t = sig + dt, t + dt
             continue
@@ -372,16 +516,38 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             else:
                 sig_next, sd_next, _ = stored.state(t + dt - stored_t)
             new_mode = "standstill" if float(sd_next) <= 1e-9 else "fail-safe"
+        _count(out, res)
         out.rows.append(_row(t, new_mode, path, sig, sd, res))
+        if (chosen is None and new_mode == "standstill" and sd <= 1e-9
+                and (monitor is None or path.t0 + t > monitor.t_end + settings.hand_dropout_s)):
+            # at rest, nothing verifiable, and every later cycle would ask the same question
+            out.stuck = _why_stuck(verifier, settings, res, t, monitor is not None)
+            break
         mode = new_mode
         sig, sd = float(np.minimum(sig_next, path.T)), float(sd_next)
         t += dt
     return out
 
 
+def _why_stuck(verifier: Verifier, s: VerifySettings, res: CycleResult, t: float, had_track: bool) -> str:
+    f_tra0, f_qs0 = verifier.standstill_forces()
+    where = (f"at t = {t:.2f} s, after the hand track ended" if had_track else f"at t = {t:.2f} s")
+    if f_tra0 > s.f_tra_lim or f_qs0 > s.f_qs_lim:
+        return (f"nothing can be verified: even at standstill the predicted forces are f_tra = {f_tra0:.1f} N, "
+                f"f_qs = {f_qs0:.1f} N against limits {s.f_tra_lim:g} N / {s.f_qs_lim:g} N (hand at ±{s.v_hand_max:g} m/s, "
+                f"robot within {s.e_vel:g} m/s and {s.e_pos:g} m of its path); stopped {where}")
+    return (f"no motion from here can be verified: the slowest candidate predicts f_tra = {res.f_tra:.1f} N, "
+            f"f_qs = {res.f_qs:.1f} N against limits {s.f_tra_lim:g} N / {s.f_qs_lim:g} N (at standstill: "
+            f"{f_tra0:.1f} N / {f_qs0:.1f} N); stopped {where}")
+
+
+def _count(out: Run, res: CycleResult) -> None:
+    if res.hand_fault is not None:
+        out.hand_faults[res.hand_fault] = out.hand_faults.get(res.hand_fault, 0) + 1
+
+
 def _row(t, mode, path, sig, sd, res: CycleResult) -> dict:
     return {"t": round(t, 9), "mode": mode, "path_s": float(path.interp(path.path_len, sig)),
             "speed_mps": float(path.interp(path.tool_speed, sig) * sd), "f_tra_pred": res.f_tra,
             "f_qs_pred": res.f_qs, "t_c": res.t_c, "hand_distance_m": res.hand_distance,
-            "verified": bool(res.verified)}
-
+            "verified": bool(res.verified), "hand_fault": res.hand_fault is not None}
