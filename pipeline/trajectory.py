@@ -1,4 +1,13 @@
-"""Reading robot trajectories (JointState MCAP or CSV t,q1..q6) and hand tracks (pose MCAP or CSV t,x,y,z)."""
+"""Reading robot trajectories (JointState MCAP or CSV t,q1..q6) and hand tracks (pose MCAP or CSV t,x,y,z).
+
+Why so strict with joint data: the verifier interpolates the recording with a spline and then
+proves things about the interpolated motion. Across a gap in the data (missing or non-finite
+samples) the spline would invent the motion, so a gap longer than ``GAP_FACTOR`` times the
+recording's own median sample interval is refused. Joint states are matched to the arm by
+name (reordered when the names match; refused, naming the missing joints, when they do not),
+never by position in the message. Hand tracks are only cleaned here; their faults (jumps,
+dropouts, implausible positions) are judged per cycle by the verifier's ``HandMonitor``.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
-from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
+from nmrf.models.lwa4p import LWA4P
 from nmrf.pipeline.mcapscan import McapScan, scan
 from nmrf.pipeline.tables import read_table
 from nmrf.pipeline.topics import POSE, clean, decode, find_channel, generic_decoder, normalise_type
@@ -37,6 +46,23 @@ def _csv(path: Path, columns: list[str], what: str) -> np.ndarray:
     return arr
 
 
+#: a joint recording may lose at most this many times its median sample interval between samples
+GAP_FACTOR = 2.5
+
+
+def _check_gaps(t: np.ndarray, path, what: str, dropped: int) -> None:
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    tol = GAP_FACTOR * med
+    big = np.flatnonzero(dt > tol)
+    if big.size:
+        i = int(big[0])
+        extra = f"; {dropped} samples were missing or not finite" if dropped else ""
+        raise InputError(f"{path}: {what} has no samples for {dt[i]:.3f} s after t = {t[i] - t[0]:.3f} s "
+                         f"(tolerated: {GAP_FACTOR:g} × its {1e3 * med:.3g} ms sample interval{extra}); "
+                         "a motion across a gap cannot be verified")
+
+
 def _sorted_unique(t, x, path, what):
     keep = np.all(np.isfinite(x), axis=1) & np.isfinite(t)
     t, x = t[keep], x[keep]
@@ -49,12 +75,15 @@ def _sorted_unique(t, x, path, what):
     return t, x
 
 
-def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | None = None,
+def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None,
                     sc: McapScan | None = None) -> Trajectory:
     arm = arm or LWA4P()
+    names_wanted = list(arm.joint_names)
     if path.suffix.lower() == ".csv":
         arr = _csv(path, ["t", "q1", "q2", "q3", "q4", "q5", "q6"], "trajectory")
+        n_rows = arr.shape[0]
         t, q = _sorted_unique(arr[:, 0], arr[:, 1:], path, "the trajectory")
+        dropped = n_rows - t.size
     else:
         sc = sc or scan(path)
         chans = [c for c in sc.channels.values() if c.topic == joint_topic]
@@ -66,30 +95,38 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | No
                              "expected sensor_msgs/msg/JointState")
         dec = generic_decoder(ch)
         ts, qs = [], []
+        n_msgs, first_names = 0, None
         for _, log_ns, data in sc.iter_messages([joint_topic]):
+            n_msgs += 1
             try:
                 m = dec(data)
             except Exception:
                 continue
             names = list(m.name)
             pos = list(m.position)
-            if all(n in names for n in JOINT_NAMES):
-                row = [pos[names.index(n)] if names.index(n) < len(pos) else np.nan for n in JOINT_NAMES]
-            elif len(pos) >= 6:
-                row = pos[:6]
-            else:
-                continue
+            if first_names is None:
+                first_names = names
+            if not all(n in names for n in names_wanted):
+                continue                      # not this arm's state (or incomplete): a gap if it matters
+            # by name, never by position in the message
+            row = [pos[names.index(n)] if names.index(n) < len(pos) else np.nan for n in names_wanted]
             stamp = int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)
             ts.append((stamp if stamp > 0 else log_ns) * 1e-9)
             qs.append(row)
         if not ts:
-            raise InputError(f"{path}: no JointState message on {joint_topic!r} holds the six arm joints")
+            missing = [n for n in names_wanted if n not in (first_names or [])]
+            raise InputError(f"{path}: no JointState message on {joint_topic!r} names all joints of the "
+                             f"{arm.name}: missing {', '.join(missing)}"
+                             + (f" (the messages name {', '.join(first_names)})" if first_names else
+                                " (the messages carry no joint names)"))
         t, q = _sorted_unique(np.asarray(ts), np.asarray(qs, dtype=float), path, "the trajectory")
-    over = np.abs(q) > np.asarray(arm.q_max) + 1e-6
+        dropped = n_msgs - t.size
+    _check_gaps(t, path, "the trajectory", dropped)
+    over = (q > np.asarray(arm.q_max) + 1e-6) | (q < np.asarray(arm.q_min) - 1e-6)
     if np.any(over):
         i, j = np.argwhere(over)[0]
-        raise InputError(f"{path}: joint {j + 1} at {np.degrees(q[i, j]):.1f}° exceeds its limit "
-                         f"±{np.degrees(arm.q_max[j]):.0f}° at t = {t[i] - t[0]:.3f} s")
+        raise InputError(f"{path}: joint {j + 1} at {np.degrees(q[i, j]):.1f}° exceeds its limits "
+                         f"[{np.degrees(arm.q_min[j]):.0f}°, {np.degrees(arm.q_max[j]):.0f}°] at t = {t[i] - t[0]:.3f} s")
     return Trajectory(t, q, path.name)
 
 

@@ -36,6 +36,7 @@ Each control cycle [t_k, t_k+1]:
 from __future__ import annotations
 
 import math
+import pickle
 import time
 from dataclasses import dataclass, field
 
@@ -342,6 +343,8 @@ class CycleResult:
     t_c: float            # s since start, NaN: no contact possible
     hand_distance: float  # m, NaN without tracking or with a hand fault
     hand_fault: str | None = None
+    v_r: float = math.nan   # m/s, robot collision speed bound used (incl. e_vel)
+    u_bar: float = math.nan  # m/s², input bound used
 
 
 def _horizon_steps(section, kind: str, source: str) -> int:
@@ -350,6 +353,22 @@ def _horizon_steps(section, kind: str, source: str) -> int:
     except InputError as exc:
         raise InputError(f"{source}: {kind} horizon_s: {exc}; the verification needs whole steps "
                          "(a shorter horizon would be the unsafe direction)") from None
+
+
+_FB_CACHE: dict = {}
+
+
+def _force_bound(section, n_steps: int, uncertain: tuple) -> SymmetricForceBound:
+    """The force bound of one model section, built once per process (it takes ~2 s for 0.5 s horizons)."""
+    key = (pickle.dumps(section), n_steps, uncertain)        # exact parameters, not a rounded repr
+    fb = _FB_CACHE.get(key)
+    if fb is None:
+        kernel = ExactBoxSupport().kernel(section.system(), section.W, STEP_S, n_steps)
+        fb = SymmetricForceBound(kernel, section.V, uncertain)
+        if len(_FB_CACHE) >= 8:
+            _FB_CACHE.pop(next(iter(_FB_CACHE)))
+        _FB_CACHE[key] = fb
+    return fb
 
 
 class Verifier:
@@ -364,12 +383,11 @@ class Verifier:
                              "and a constrained section")
         if not (math.isfinite(settings.v_hand_max) and settings.v_hand_max > 0):
             raise InputError(f"v_hand_max must be a positive speed in m/s, got {settings.v_hand_max:g}")
-        alg = ExactBoxSupport()
         self.robot = model_file.robot
-        k1 = alg.kernel(un.system(), un.W, STEP_S, _horizon_steps(un, "unconstrained", model_name))
-        k2 = alg.kernel(con.system(), con.W, STEP_S, _horizon_steps(con, "constrained", model_name))
-        self.fb1 = SymmetricForceBound(k1, un.V, (1, 3))
-        self.fb2 = SymmetricForceBound(k2, con.V, (1,))
+        n1 = _horizon_steps(un, "unconstrained", model_name)
+        n2 = _horizon_steps(con, "constrained", model_name)
+        self.fb1 = _force_bound(un, n1, (1, 3))
+        self.fb2 = _force_bound(con, n2, (1,))
         self.hand = hand if settings.tracking else None
         self.monitor = HandMonitor(hand.t, hand.p, settings) if self.hand is not None else None
 
@@ -435,7 +453,7 @@ class Verifier:
         ok = f_tra <= s.f_tra_lim and f_qs <= s.f_qs_lim
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             ok = False
-        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault)
+        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault, v_r, u_bar)
 
 
 @dataclass

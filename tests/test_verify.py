@@ -29,8 +29,8 @@ PAPER = modelfile.load("paper")
 
 
 def test_forward_kinematics_known_poses():
-    np.testing.assert_allclose(ARM.tool_point(Q1), [-0.075, 0.439, 0.356], atol=1e-3)
-    np.testing.assert_allclose(ARM.tool_point(np.zeros(6)), [0, 0, 0.935], atol=1e-12)   # stretched up
+    np.testing.assert_allclose(ARM.frames(Q1)[6, :3, 3], [-0.075, 0.439, 0.356], atol=1e-3)   # DH flange frame
+    np.testing.assert_allclose(ARM.frames(np.zeros(6))[6, :3, 3], [0, 0, 0.935], atol=1e-12)  # stretched up
 
 
 @settings(max_examples=30, deadline=None)
@@ -43,9 +43,9 @@ def test_jacobian_matches_finite_differences(q):
     np.testing.assert_allclose(J, num, atol=1e-7)
 
 
-def test_tool_offset_and_limits():
-    arm = LWA4P(tool=(0.0, 0.0, 0.1))
-    assert np.linalg.norm(arm.tool_point(np.zeros(6)) - [0, 0, 1.035]) < 1e-12
+def test_tool_and_limits():
+    arm = LWA4P().with_tool(0.1, 0.04)
+    assert np.linalg.norm(arm.tool_point(np.zeros(6)) - [0, 0, 1.045]) < 1e-12      # flange face 0.085 + 0.1
     assert ARM.within_limits(Q1) and not ARM.within_limits([0, 0, math.radians(160), 0, 0, 0])
 
 
@@ -107,20 +107,26 @@ def _verifier(path, hand, **kw):
     return Verifier(path, PAPER, s, hand), s
 
 
+def _still(p, t0, t1, rate=200.0):
+    """A hand track holding still at p from t0 to t1 [s] at ``rate`` [Hz]."""
+    t = np.arange(t0, t1, 1.0 / rate)
+    return HandTrack(t, np.tile(np.asarray(p, dtype=float), (t.size, 1)), "x")
+
+
 def test_far_hand_means_no_interaction_and_no_tracking_means_t_c_now(path):
-    far = HandTrack(np.array([path.t0 - 1.0, path.t0 + 100.0]), np.array([[3.0, 3.0, 3.0]] * 2), "x")
+    far = _still([2.5, 2.5, 1.0], path.t0 - 1.0, path.t0 + 10.0)
     v, _ = _verifier(path, far)
     man = Maneuver(0.5, 0.5, 1.0, 1.0, 0.01, path.brake_rate(0.51, 1.0), path.rest_sigma(0.51))
     res = v.check(man)
-    assert res.verified and math.isnan(res.t_c) and res.f_tra == 0.0 and res.hand_distance > 3.0
+    assert res.verified and math.isnan(res.t_c) and res.f_tra == 0.0 and res.hand_distance > 2.5
     v2, _ = _verifier(path, None, tracking=False)
     res2 = v2.check(man)
     assert res2.t_c == pytest.approx(0.5) and math.isnan(res2.hand_distance) and res2.f_tra > 0
 
 
 def test_hand_on_the_path_at_speed_is_not_verified(path):
-    p = path.interp(path.P, 1.2)[7]
-    near = HandTrack(np.array([path.t0, path.t0 + 100.0]), np.array([p, p]), "x")
+    p = ARM.tool_point(path.spline(1.2))
+    near = _still(p, path.t0, path.t0 + 10.0)
     v, _ = _verifier(path, near)
     man = Maneuver(1.0, 1.0, 1.0, 1.0, 0.01, path.brake_rate(1.01, 1.0), path.rest_sigma(1.01))
     res = v.check(man)
@@ -135,27 +141,96 @@ def test_numerical_failure_is_not_verified(path, monkeypatch):
     assert not v.check(man).verified
 
 
-def test_occupancy_is_sound_against_dense_sampling(path):
-    """If the robot ever comes within reach of the hand ball during the maneuver (checked every
-    0.25 ms), contact must have been declared possible at or before that time."""
-    rng = np.random.default_rng(5)
-    for _ in range(25):
-        sig0 = rng.uniform(0.3, 2.3)
-        t_meas = path.t0 + 0.0
-        p = path.interp(path.P, min(sig0 + rng.uniform(0, 0.4), path.T))[rng.integers(3, 8)] + rng.normal(0, 0.15, 3)
-        hand = HandTrack(np.array([t_meas - 1.0, t_meas]), np.array([p, p]), "x")
-        v, s = _verifier(path, hand, v_hand_max=rng.uniform(0.0, 1.0))
-        man = Maneuver(0.0, sig0, 1.0, 1.0, 0.01, path.brake_rate(sig0 + 0.01, 1.0), path.rest_sigma(sig0 + 0.01))
-        res = v.check(man)
-        tau = np.linspace(0, man.duration, int(man.duration / 0.00025) + 2)
-        sig, _, _ = man.state(tau)
-        P = ARM.points(path.interp(path.q, sig))[:, 1:, :]
-        from nmrf.pipeline.verify import _segment_distance
-        d = _segment_distance(p, P[:, :-1], P[:, 1:]) - np.asarray(ARM.radii)[1:]
-        reach = s.hand_radius + s.hand_meas_error + s.v_hand_max * tau
-        hit = np.flatnonzero(d.min(axis=1) <= reach)
+def _body_points(arm, n_per=6, seed=0):
+    """Points fixed in the link frames: every capsule's end points and random points inside it."""
+    rng = np.random.default_rng(seed)
+    a = arm._arrays()
+    frames, local = [], []
+    for f, p1, p2, r in zip(a["frame"], a["p1"], a["p2"], a["r"]):
+        e = rng.normal(size=(n_per, 3))
+        e *= (r / np.linalg.norm(e, axis=1))[:, None]
+        t = rng.uniform(0, 1, n_per)[:, None]
+        pts = np.concatenate([[p1, p2], p1 + t * (p2 - p1) + e])
+        frames += [f] * len(pts)
+        local.append(pts)
+    return np.array(frames), np.concatenate(local)
+
+
+def dense_truth(path, man, arm, dt=1e-4):
+    """The maneuver evaluated every dt, independent of the verifier's bounds: τ, body points (N, M, 3),
+    their velocities and accelerations (finite differences), and the capsules (N, k, 3) ×2."""
+    tau = np.arange(0.0, man.duration + 0.5 * dt, dt)
+    sig, _, _ = man.state(tau)
+    q = path.spline(np.clip(sig, 0.0, path.T))
+    F = arm.frames(q)
+    fr, loc = _body_points(arm)
+    p = np.einsum("nmij,mj->nmi", F[:, fr, :3, :3], loc) + F[:, :, :3, 3][:, fr]
+    v = np.gradient(p, tau, axis=0)
+    a = np.gradient(v, tau, axis=0)
+    c1, c2, r = arm.capsules_from_frames(F)
+    return tau, p, v, a, c1, c2, r
+
+
+def _check_against_truth(path, v, s, man, res, hand_p=None, t_m=None):
+    """Zero misses: contact never possible before t_c, and the speed and input bounds hold on [t_c, t_b]."""
+    from nmrf.pipeline.verify import _segment_distance
+    tau, p, vel, acc, c1, c2, r = dense_truth(path, man, path.arm)
+    if hand_p is not None:
+        d = (_segment_distance(hand_p, c1, c2) - r).min(axis=1)
+        reach = s.hand_radius + s.hand_meas_error + s.e_pos + s.v_hand_max * np.maximum(path.t0 + man.t_k + tau - t_m, 0)
+        hit = np.flatnonzero(d <= reach)
         if hit.size:
-            assert not math.isnan(res.t_c) and res.t_c <= tau[hit[0]] + 1e-9
+            assert not math.isnan(res.t_c), "contact possible but declared no interaction"
+            assert res.t_c <= man.t_k + tau[hit[0]] + 1e-9
+        if math.isnan(res.t_c):
+            return 0
+    if not res.verified and math.isnan(res.v_r):
+        return 0
+    sel = tau >= res.t_c - man.t_k - 1e-12
+    speed = np.linalg.norm(vel[sel], axis=2)
+    assert speed.max() <= res.v_r - s.e_vel + 1e-6, (speed.max(), res.v_r)
+    rob = v.robot
+    seg = np.linalg.norm(np.diff(p[sel], axis=0), axis=2)
+    travelled = np.concatenate([np.zeros((1, seg.shape[1])), np.cumsum(seg, axis=0)])
+    u = np.linalg.norm(acc[sel], axis=2) + rob.d_r / rob.m_r * speed + rob.k_r / rob.m_r * travelled
+    assert u.max() <= res.u_bar - rob.k_r / rob.m_r * s.e_pos + 1e-3, (u.max(), res.u_bar)
+    return 1
+
+
+@pytest.fixture(scope="module")
+def sample_path():
+    from nmrf.pipeline.trajectory import read_hand, read_trajectory
+    tr = read_trajectory(RUNS)
+    return PathKinematics(tr.t, tr.q, LWA4P().with_tool(0.1, 0.04)), read_hand(RUNS)
+
+
+def test_bounds_hold_against_dense_evaluation_of_sample_maneuvers(sample_path):
+    """Random candidate maneuvers on the sample path (ramps, brakes, coasts), evaluated every 0.1 ms:
+    no contact before t_c, robot speed and input never above their bounds."""
+    path, _ = sample_path
+    rng = np.random.default_rng(5)
+    with_contact = without = 0
+    for _ in range(30):
+        sig0 = rng.uniform(0.4, path.T - 0.5)
+        sd0 = rng.choice([0.0, rng.uniform(0, 1), 1.0])
+        lo, hi = path.accel_range(sig0, max(sd0, 1e-3), ahead=False)
+        sd1 = float(np.clip(sd0 + rng.uniform(min(lo, 0) * 0.5, max(hi, 0)) * 0.01, 0.0, 1.0))
+        if sd0 == 0 and sd1 == 0:
+            sd1 = 0.05
+        sig1 = sig0 + 0.5 * (sd0 + sd1) * 0.01
+        man = Maneuver(sig0, sig0, sd0, sd1, 0.01, path.brake_rate(sig1, sd1), path.rest_sigma(sig1))
+        tip = path.arm.tool_point(path.spline(min(sig1 + rng.uniform(0, 0.3), path.T)))
+        p_h = tip + rng.normal(0, 0.12, 3)
+        t_m = path.t0 + sig0 - rng.uniform(0, 0.05)
+        hand = HandTrack(np.array([t_m - 0.01, t_m]), np.array([p_h, p_h]), "x")
+        s = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, v_hand_max=float(rng.uniform(0.2, 2.0)))
+        v = Verifier(path, PAPER, s, hand)
+        res = v.check(man)
+        with_contact += _check_against_truth(path, v, s, man, res, p_h, t_m)
+        s2 = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, tracking=False)
+        v2 = Verifier(path, PAPER, s2, None)
+        without += _check_against_truth(path, v2, s2, man, v2.check(man))
+    assert with_contact >= 8 and without == 30      # both branches really exercised
 
 
 def test_controller_on_the_sample_runs_is_faster_with_tracking():
@@ -185,10 +260,11 @@ def test_cli_check_mode_and_outputs(tmp_path):
     assert r.returncode == 1, r.stderr          # the recorded run 3 hits the hand: not all verified
     df = pd.read_csv(out / "verification.csv")
     assert list(df.columns) == ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c",
-                                "hand_distance_m", "verified"]
+                                "hand_distance_m", "verified", "hand_fault"]
     summary = json.loads((out / "summary.json").read_text())
     for key in ("completion_s", "nominal_s", "min_hand_distance_m", "max_f_tra_pred", "max_f_qs_pred",
-                "failsafe_activations", "verified_share", "limits", "iso_ts_15066"):
+                "failsafe_activations", "verified_share", "limits", "iso_ts_15066", "hand_fault_cycles",
+                "hand_faults", "assumptions"):
         assert key in summary
     assert summary["limits"]["f_tra_lim_N"] == 220.0 and summary["min_hand_distance_m"] < 0.0
     assert (out / "verification.png").read_bytes()[:4] == b"\x89PNG"
