@@ -129,6 +129,10 @@ def plot_verification(df, summary: dict, path: Path) -> None:
     bad = ~df.verified.to_numpy(dtype=bool)
     if bad.any():
         ax1.plot(t[bad], np.full(bad.sum(), 0.0), "|", color="tab:red", ms=8, label="cycle not verified")
+    if "hand_fault" in df and df.hand_fault.astype(bool).any():
+        hf = df.hand_fault.to_numpy(dtype=bool)
+        ax1.plot(t[hf], np.full(hf.sum(), 0.0), "x", color="tab:purple", ms=4,
+                 label="hand-track fault (verified as without tracking)")
     top = np.nanmax([np.nanmax(df.f_tra_pred.to_numpy(dtype=float)) if len(df) else 0.0, lim["f_tra_lim_N"]])
     ax1.set_ylim(0, 1.15 * top if np.isfinite(top) and top > 0 else 1.0)
     ax1.set_ylabel("force [N]")

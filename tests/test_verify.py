@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from nmrf.errors import InputError
 from nmrf.models import iso, modelfile
 from nmrf.models.lwa4p import LWA4P
 from nmrf.pipeline.simulate_traj import Q1, Q2, trapezoid
@@ -312,3 +313,177 @@ def test_cli_joint_limit_and_bad_csv(tmp_path):
     bad.write_text("time,a\n0,1\n")
     r = nmrf("verify-trajectory", bad, "--out", tmp_path / "v")
     assert r.returncode == 2 and "columns" in r.stderr
+
+
+# ---------------------------------------------------------------- faults and refusals
+def _traj_csv(tmp_path, pre=0.3, post=0.3, rate=100.0, name="traj.csv"):
+    T, f = trapezoid(Q1, Q2, ARM)
+    t = np.arange(0, T + pre + post, 1.0 / rate)
+    q, _ = f(t - pre)
+    df = pd.DataFrame(np.column_stack([t, q]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"])
+    df.to_csv(tmp_path / name, index=False)
+    return tmp_path / name, df
+
+
+def _hand_csv(tmp_path, t, p, name="hand.csv"):
+    p = np.broadcast_to(np.asarray(p, dtype=float), (len(t), 3))
+    pd.DataFrame({"t": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}).to_csv(tmp_path / name, index=False)
+    return tmp_path / name
+
+
+def test_hand_monitor_flags_jumps_dropouts_and_implausible_frames():
+    from nmrf.pipeline.verify import HandMonitor
+    s = VerifySettings()
+    t = np.arange(0.0, 2.0, 0.005)
+    p = np.tile([0.5, 0.5, 0.5], (t.size, 1))
+    p[200:] += [0.3, 0.0, 0.0]               # a 0.3 m jump within 5 ms at t = 1.0 s (2 m/s allows 1 cm)
+    p[300:] = [500.0, 500.0, 500.0]          # millimetres from t = 1.5 s
+    keep = (t < 0.5) | (t > 0.7)             # a 0.2 s dropout
+    m = HandMonitor(t[keep], p[keep], s)
+    assert m.at(-0.1)[1] == "no_frame"
+    assert m.at(0.2)[1] is None
+    assert m.at(0.65)[1] == "dropout"
+    assert m.at(0.72)[1] is None             # after the dropout the hand could have moved anywhere the ball allows
+    assert m.at(1.0)[1] == "jump" and m.at(1.09)[1] == "jump" and m.at(1.11)[1] is None   # trusted again after 0.1 s
+    assert m.at(1.6)[1] == "implausible" and m.at(1.99)[1] == "implausible"
+
+
+def test_faulty_track_is_verified_as_without_tracking(path):
+    """A jump that puts the hand far away must not make the next cycles 'no interaction'."""
+    p_on = ARM.tool_point(path.spline(1.2))
+    t = np.arange(path.t0 - 1.0, path.t0 + 5.0, 0.005)
+    p = np.tile(p_on, (t.size, 1))
+    jump_at = path.t0 + 0.995
+    p[t >= jump_at] = [1.5, 1.5, 1.5]        # the tracker jumps 2 m away within one frame
+    v, _ = _verifier(path, HandTrack(t, p, "x"))
+    man = Maneuver(1.0, 1.0, 1.0, 1.0, 0.01, path.brake_rate(1.01, 1.0), path.rest_sigma(1.01))
+    res = v.check(man)
+    assert res.hand_fault == "jump" and not res.verified and res.t_c == pytest.approx(1.0)
+    v2, _ = _verifier(path, None, tracking=False)
+    assert res.f_tra == pytest.approx(v2.check(man).f_tra)
+    mm = HandTrack(t, np.tile([500.0, 300.0, 200.0], (t.size, 1)), "x")   # a track in millimetres
+    res = _verifier(path, mm)[0].check(man)
+    assert res.hand_fault == "implausible" and not res.verified
+
+
+def test_cli_hand_faults_in_csv_summary_and_plot(tmp_path):
+    traj, _ = _traj_csv(tmp_path)
+    th = np.arange(0.0, 10.0, 0.005)
+    p = np.tile([1.5, 1.5, 1.0], (th.size, 1))
+    p[th > 1.0] = [100.0, 100.0, 100.0]                  # 173 m in 5 ms, then implausible
+    hand = _hand_csv(tmp_path, th, p)
+    out = tmp_path / "v"
+    r = nmrf("verify-trajectory", traj, "--out", out, "--human", hand, "--f-tra-lim", "220", "--f-qs-lim", "140")
+    df = pd.read_csv(out / "verification.csv")
+    assert df.columns[-1] == "hand_fault"
+    faulty = df[df.t > 1.0]
+    assert faulty.hand_fault.all() and not df[df.t < 0.9].hand_fault.any()
+    assert faulty.t_c.notna().all()                      # contact assumed possible: never "no interaction"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["hand_fault_cycles"] == int(df.hand_fault.sum()) > 0 and set(s["hand_faults"]) <= {"jump", "implausible"}
+    assert r.returncode == 1 and "hand-track faults" in r.stdout
+
+
+@pytest.mark.parametrize("value", ["0", "-1"])
+def test_cli_v_hand_max_must_be_positive(tmp_path, value):
+    traj, _ = _traj_csv(tmp_path)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", f"--v-hand-max={value}")
+    assert r.returncode == 2 and "--v-hand-max" in r.stderr and not (tmp_path / "v").exists()
+
+
+def test_horizon_not_a_whole_number_of_steps_is_refused(tmp_path):
+    m = {"format": "nmrf-model/1", "robot": {"m_r": 5.0, "d_r": 50.0, "k_r": 150.0},
+         "unconstrained": {"m_h": 0.29, "d_h": 55.05, "k_h": 5434.0, "W": {"lo": [0.196, 19.2, 0, 0], "hi": [0.196, 19.2, 0, 0]},
+                           "V": {"lo": -79.27, "hi": 85.33}, "horizon_s": 0.06},
+         "constrained": {"d_h": 719.3, "k_h": 29900.0, "W": {"lo": [-0.498, 5.459], "hi": [-0.498, 5.459]},
+                         "V": {"lo": -69.67, "hi": 38.37}, "horizon_s": 0.5}}
+    m["unconstrained"]["horizon_s"] = 0.0605
+    (tmp_path / "m.json").write_text(json.dumps(m))
+    traj, _ = _traj_csv(tmp_path)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--model", tmp_path / "m.json", "--no-tracking")
+    assert r.returncode == 2 and "horizon" in r.stderr and "m.json" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "v").exists()
+
+
+def test_recording_that_ends_or_starts_in_motion_is_refused(tmp_path):
+    traj, df = _traj_csv(tmp_path, post=0.0)
+    cut = df[df.t <= df.t.max() * 0.6]                       # stops in the middle of the move
+    cut.to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "ends in motion" in r.stderr and "rad/s" in r.stderr, r.stderr
+    df[df.t >= df.t.max() * 0.4].to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "starts in motion" in r.stderr, r.stderr
+    # at rest at both ends: accepted, and no fail-safe stop is harder than the joint limits
+    traj, df = _traj_csv(tmp_path)
+    tr = PathKinematics(df.t.to_numpy(), df[["q1", "q2", "q3", "q4", "q5", "q6"]].to_numpy(), ARM)
+    assert tr.T > 0
+
+
+@pytest.mark.parametrize("kind", ["missing", "nan"])
+def test_gap_in_the_joint_data_is_refused(tmp_path, kind):
+    traj, df = _traj_csv(tmp_path)
+    gap = (df.t > 1.0) & (df.t < 1.6)
+    if kind == "missing":
+        df = df[~gap]
+    else:
+        df.loc[gap, "q1"] = np.nan
+    df.to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "gap" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "v").exists()
+
+
+def test_one_dropped_sample_is_tolerated_relative_to_the_data_rate(tmp_path):
+    for rate in (100.0, 500.0):
+        traj, df = _traj_csv(tmp_path, rate=rate)
+        df.drop(index=[len(df) // 2]).to_csv(traj, index=False)
+        from nmrf.pipeline.trajectory import read_trajectory
+        assert read_trajectory(traj).t.size == len(df) - 1
+        df.drop(index=[len(df) // 2, len(df) // 2 + 1, len(df) // 2 + 2]).to_csv(traj, index=False)
+        with pytest.raises(InputError, match="gap"):
+            read_trajectory(traj)
+
+
+def _joint_mcap(path, t, q, names, pause=None):
+    from nmrf.conventions import TOPIC_JOINTS
+    from nmrf.pipeline.mcaplog import write_streams
+    from nmrf.pipeline.ros2msg import encode_joint_state
+    from nmrf.pipeline.simulate import EPOCH_NS, Stream
+    keep = np.ones(t.size, bool) if pause is None else ~((t > pause[0]) & (t < pause[1]))
+    t, q = t[keep], q[keep]
+    stamps = EPOCH_NS + np.round(t * 1e9).astype(np.int64)
+    s = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps)
+    s.payloads = [encode_joint_state(int(st), "", list(names), qq, [], []) for st, qq in zip(stamps, q)]
+    write_streams(path, [s], {"kind": "trajectory"}, metadata_name="nmrf.trajectory")
+
+
+def test_joint_states_by_name_reordered_renamed_and_paused(tmp_path):
+    from nmrf.models.lwa4p import JOINT_NAMES
+    from nmrf.pipeline.trajectory import read_trajectory
+    T, f = trapezoid(Q1, Q2, ARM)
+    t = np.arange(0, T + 0.6, 0.01)
+    q, _ = f(t - 0.3)
+    order = [3, 0, 5, 1, 4, 2]
+    _joint_mcap(tmp_path / "re.mcap", t, q[:, order], [JOINT_NAMES[i] for i in order])
+    np.testing.assert_allclose(read_trajectory(tmp_path / "re.mcap").q, q)      # reordered by name
+    renamed = [n.replace("arm_", "lwa_") for n in JOINT_NAMES]
+    _joint_mcap(tmp_path / "rn.mcap", t, q, renamed)
+    r = nmrf("verify-trajectory", tmp_path / "rn.mcap", "--out", tmp_path / "v")
+    assert r.returncode == 2 and "missing arm_1_joint" in r.stderr and "lwa_1_joint" in r.stderr, r.stderr
+    _joint_mcap(tmp_path / "pz.mcap", t, q, JOINT_NAMES, pause=(1.0, 2.0))
+    r = nmrf("verify-trajectory", tmp_path / "pz.mcap", "--out", tmp_path / "v")
+    assert r.returncode == 2 and "gap" in r.stderr, r.stderr
+    assert not (tmp_path / "v").exists()
+
+
+def test_nothing_verifiable_stops_early_with_the_numbers(tmp_path):
+    traj, _ = _traj_csv(tmp_path)
+    out = tmp_path / "v"
+    r = nmrf("verify-trajectory", traj, "--out", out, "--limit-speed", "--no-tracking", "--f-tra-lim", "150")
+    assert r.returncode == 1
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("nothing can be verified")]
+    assert len(line) == 1 and "150 N" in line[0] and "f_tra = 198.2 N" in line[0], r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and s["stopped_early"] == line[0]
+    assert len(pd.read_csv(out / "verification.csv")) == 1          # stopped at once, not after the time cap
