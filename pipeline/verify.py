@@ -203,7 +203,8 @@ class PathKinematics:
 
     def cells(self, sig) -> np.ndarray:
         """Index of the grid cell holding each σ (σ = T falls into the last cell)."""
-        return np.clip(np.floor(np.asarray(sig, dtype=float) / self.h).astype(int), 0, self.sg.size - 2)
+        i = (np.asarray(sig, dtype=float) * (1.0 / self.h)).astype(int)     # σ >= 0: truncation is floor
+        return np.minimum(np.maximum(i, 0), self.sg.size - 2)
 
     def _idx(self, sig):
         x = np.clip(np.asarray(sig, dtype=float) / self.h, 0.0, self.sg.size - 1.000001)
@@ -318,7 +319,12 @@ class Maneuver:
         """(max σ', max |σ''|) over [tau_c, duration]: σ' is linear on the ramp [0, cycle], then
         constant (coast) or falling linearly (brake), so both maxima are exact."""
         c = self.cycle
-        sd_c = float(self.state(tau_c)[1])
+        if tau_c < c:
+            sd_c = self.sd0 + self._acc * max(tau_c, 0.0)
+        elif self._coast:
+            sd_c = self.sd1 if tau_c - c < self._t_stop else 0.0
+        else:
+            sd_c = max(self.sd1 - self.beta * min(tau_c - c, self._t_stop), 0.0)
         if tau_c < c:
             return max(sd_c, self.sd1), max(abs(self._acc), 0.0 if self._coast else self.beta)
         return sd_c, (0.0 if self._coast or self._t_stop <= 0.0 else self.beta)
@@ -465,6 +471,7 @@ class Run:
     cycle_seconds: list = field(default_factory=list)
     hand_faults: dict = field(default_factory=dict)      # reason -> cycles
     stuck: str | None = None                              # why the run stopped early, if it did
+    executed: list = field(default_factory=list)          # (t, Maneuver, CycleResult) of every verified candidate taken
     time_cap_s: float = math.nan
 
 
@@ -500,6 +507,7 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             out.cycle_seconds.append(time.perf_counter() - t0)
             moving = path.interp(path.tool_speed, sig) > 1e-4
             _count(out, res)
+            out.executed.append((t, man, res))
             out.rows.append(_row(t, "intended" if moving else "standstill", path, sig, 1.0, res))
             sig, t = sig + dt, t + dt
             continue
@@ -525,6 +533,7 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             else:
                 new_mode = "intended"
             stored, stored_t = chosen, t
+            out.executed.append((t, chosen, res))
             sig_next, sd_next, _ = chosen.state(dt)
         else:
             if mode in ("intended", "recovery"):

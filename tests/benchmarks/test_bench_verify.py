@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from nmrf.models import modelfile
-from nmrf.models.lwa4p import LWA4P
+from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
 from nmrf.pipeline.trajectory import read_hand, read_trajectory
 from nmrf.pipeline.verify import Maneuver, PathKinematics, Verifier, VerifySettings, run
 
@@ -15,7 +15,7 @@ RUNS = Path(__file__).resolve().parents[2] / "datasets" / "sample" / "lwa4p_runs
 
 def _setup(tracking=True, limit=False):
     tr, hand = read_trajectory(RUNS), read_hand(RUNS)
-    path = PathKinematics(tr.t, tr.q, LWA4P())
+    path = PathKinematics(tr.t, tr.q, LWA4P().with_tool(*DEFAULT_TOOL_M))
     s = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, tracking=tracking, limit_speed=limit)
     return path, Verifier(path, modelfile.load("paper"), s, hand), s
 
@@ -38,3 +38,15 @@ def test_sample_run_limit_speed(benchmark):
     benchmark.extra_info["cycle_median_us"] = float(np.median(c))
     benchmark.extra_info["cycle_p99_us"] = float(np.percentile(c, 99))
     benchmark.extra_info["completion_s"] = r.completion_s
+
+
+def test_one_cycle_without_tracking(benchmark):
+    path, v, _ = _setup(tracking=False)
+    rng = np.random.default_rng(1)
+    mans = []
+    for _ in range(200):
+        sig = float(rng.uniform(0.5, path.T - 0.5))
+        sd = float(rng.uniform(0.0, 1.0))
+        mans.append(Maneuver(sig, sig, sd, sd, 0.01, path.brake_rate(sig + 0.01, sd), path.rest_sigma(sig + 0.01)))
+    it = iter(range(10**9))
+    benchmark(lambda: v.check(mans[next(it) % len(mans)]))
