@@ -169,7 +169,7 @@ def plot_verification(df, summary: dict, path: Path, measured=None, t0_s: float 
         fault = _flags(df.hand_fault)
         if fault.any():
             ax1.plot(t[fault], np.full(fault.sum(), 1.06 * top), "x", color="tab:brown", ms=4,
-                     label="hand-track fault")
+                     label="hand-track fault (verified as without tracking)")
     ax1.set_ylabel("force [N]")
     ax1.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.08, 1.0), borderaxespad=0.0)
     ax1.grid(True, alpha=0.3)
@@ -228,7 +228,7 @@ def plot_simulated_trajectory(session, path: Path) -> None:
     from nmrf.pipeline.simulate_traj import TOOL_OFFSET_M
     joints = next(s for s in session.streams if s.topic.endswith("joint_states"))
     tj = (joints.stamp_ns - t0) * 1e-9
-    p_imp = LWA4P(tool=(0.0, 0.0, TOOL_OFFSET_M)).tool_point(joints.values)
+    p_imp = LWA4P(tool=(TOOL_OFFSET_M, 0.0)).tool_point(joints.values)
     p_imp_h = np.column_stack([np.interp(th, tj, p_imp[:, j]) for j in range(3)])
     inside = th <= tj[-1]
     d = np.linalg.norm(hand.values[inside, :3] - p_imp_h[inside], axis=1)

@@ -21,8 +21,9 @@ The strikes reuse the collision simulator's truth physics (``pipeline.simulate``
 Hunt–Crossley tissue with its parameter ranges, the same hand on a forearm spring that
 retreats after a reaction time, the same impedance-controlled arm of apparent mass M_a around
 the recorded path, the same F/T sensor (low-pass, noise, bias, quantisation, range). Only
-what differs is new: the impactor moves along the arm's path (a sphere of 20 mm radius whose
-centre is ``TOOL_OFFSET_M`` beyond the flange along its axis), and the hand strikes its face
+what differs is new: the impactor moves along the arm's path (a sphere of 20 mm radius at the
+end of the default tool of ``nmrf verify-trajectory``, inside its capsule: the centre
+``TOOL_OFFSET_M`` beyond the flange's mounting face along its axis), and the hand strikes its face
 (the contact normal within 25° of the flange axis), or its outer side where the face trails the
 motion at a hand speed of 0.3–1.2 m/s: the range of
 deliberate human reaching and tapping movements, below the 2 m/s of ISO 13855. The hand's
@@ -41,7 +42,7 @@ import scipy.signal
 
 from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
-from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
+from nmrf.models.lwa4p import DEFAULT_TOOL_M, JOINT_NAMES, LWA4P
 from nmrf.pipeline.ros2msg import encode_joint_state
 from nmrf.pipeline.simulate import (EPOCH_NS, FT_LSB, FT_RANGE, G, H, IMPACTOR_RADIUS, ROBOT, TORQUE_LSB, TOOL_MASS,
                                     Stream, _arm_params, _integrate, _stream, _tilt, _tissue_params)
@@ -52,7 +53,7 @@ PAUSE_S = 0.6
 JOINT_RATE_HZ = 100
 HAND_RATE_HZ = 200
 WRENCH_RATE_HZ = 1000
-TOOL_OFFSET_M = 0.06            # impactor centre beyond the flange, along the flange axis
+TOOL_OFFSET_M = DEFAULT_TOOL_M[0] - IMPACTOR_RADIUS   # impactor centre beyond the mounting face [m]
 STRIKE_PRE_S = 0.15             # simulated window before the planned contact
 STRIKE_POST_S = 0.6             # and after it (the arm's impedance settles, the hand retreats)
 STRIKE_SPACING_S = 1.3          # between planned contacts: the hand must get back at < 2 m/s
@@ -303,7 +304,7 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
         raise InputError(f"trajectory simulation: {strikes} strikes requested, run 3 holds 0 to {MAX_STRIKES}")
     rng = np.random.default_rng(seed)
     arm = LWA4P()
-    impactor = LWA4P(tool=(0.0, 0.0, TOOL_OFFSET_M))
+    impactor = LWA4P(tool=(TOOL_OFFSET_M, 0.0))          # its tool point: the impactor's centre
     moves = [(Q1, Q2), (Q2, Q1)] * 3
     t, pieces, starts = 0.5, [], []
     for qa, qb in moves:

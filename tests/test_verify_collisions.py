@@ -57,7 +57,7 @@ def test_strikes_hit_with_the_collision_simulators_physics(session):
 def test_joint_log_holds_the_arms_deflection_and_returns_to_the_path(session):
     joints = _stream(session, "joint_states")
     t = (joints.stamp_ns - joints.stamp_ns[0]) * 1e-9
-    imp = LWA4P(tool=(0.0, 0.0, TOOL_OFFSET_M))
+    imp = LWA4P(tool=(TOOL_OFFSET_M, 0.0))
     T, f = trapezoid(Q1, Q2, LWA4P())
     q_plan = np.tile(Q1, (t.size, 1))          # before run 3 the arm is exactly on its plan
     start = session.truth["moves_start_s"]
