@@ -137,7 +137,7 @@ def plot_verification(df, summary: dict, path: Path, measured=None, t0_s: float 
                                    gridspec_kw={"height_ratios": [1.3, 1.0]})
     t = df.t.to_numpy(dtype=float)
     f_tra = df.f_tra_pred.to_numpy(dtype=float)
-    ax1.plot(t, f_tra, color="tab:green", lw=1.0, label="predicted transient force f_tra")
+    ax1.plot(t, f_tra, color="tab:green", lw=1.0, zorder=3, label="predicted transient force f_tra")
     ax1.plot(t, df.f_qs_pred, color="tab:blue", lw=1.0, label="predicted quasi-static force f_qs")
     ax1.axhline(lim["f_tra_lim_N"], color="tab:green", ls="--", lw=1.0, label=f"transient limit {lim['f_tra_lim_N']:g} N")
     ax1.axhline(lim["f_qs_lim_N"], color="tab:blue", ls="--", lw=1.0, label=f"quasi-static limit {lim['f_qs_lim_N']:g} N")
