@@ -41,6 +41,8 @@ def parse_impedance(value, where: str) -> RobotImpedance:
 
 
 def read_topics_file(path: Path) -> dict:
+    if path.exists() and not path.is_file():          # a directory, or a FIFO that would block
+        raise InputError(f"{path}: not a regular file, cannot be a topics file")
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -102,7 +104,7 @@ def ingest(
     settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
     for log in logs:
         if not log.is_file():
-            raise InputError(f"{log}: no such file")
+            raise InputError(f"{log}: " + ("not a regular file" if log.exists() else "no such file"))
     _refuse_repeated(logs)
     check_writable(out, "--out", inputs=[*logs, topics])
 

@@ -73,7 +73,7 @@ def verify_trajectory(
     if mf.unconstrained is None or mf.constrained is None:
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
-        raise InputError(f"{traj}: no such file")
+        raise InputError(f"{traj}: " + ("not a regular file" if traj.exists() else "no such file"))
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None

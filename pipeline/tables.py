@@ -13,6 +13,8 @@ _READERS = {"Parquet": pd.read_parquet, "CSV": pd.read_csv}
 
 def read_table(path: Path, fmt: str, columns: list[str], what: str) -> pd.DataFrame:
     """The table at ``path`` with at least ``columns``, or a one-line InputError naming the file."""
+    if Path(path).exists() and not Path(path).is_file():      # a FIFO would block the reader for ever
+        raise InputError(f"{path}: not a regular file, cannot be a {fmt} table")
     try:
         df = _READERS[fmt](path)
     except FileNotFoundError:

@@ -89,6 +89,7 @@ def env(tmp_path):
         "DIR": lambda p: p.mkdir(),
         "FILE": lambda p: p.write_text("x"),
         "FIFO": lambda p: os.mkfifo(p),
+        "NULL": lambda p: p.symlink_to("/dev/null"),
     }
 
     def path(name: str) -> str:
@@ -159,7 +160,7 @@ TABLE = [
     ("ingest-rate-0.001", ["ingest", "@log.mcap", "--out", "@c.parquet", "--rate", "0.001"], ["--rate"]),
     ("ingest-horizon-1e6", ["ingest", "@log.mcap", "--out", "@c.parquet", "--horizon", "1e6"], ["--horizon"]),
     ("ingest-topics-is-a-directory", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@TOML_DIR"],
-     ["toml_dir", "directory"]),
+     ["toml_dir", "not a regular file"]),
     ("identify-out-is-the-cases", ["identify", "@CASES", "--out", "@CASES"], ["--out", "also an input"]),
     ("identify-seed-negative", ["identify", "@CASES", "--out", "@m.json", "--seed", "-1"], ["--seed"]),
     ("identify-seed-2**70", ["identify", "@CASES", "--out", "@m.json", "--seed", str(2**70)], ["--seed"]),
@@ -184,6 +185,17 @@ TABLE = [
      ["dup_rows.parquet", "two rows"]),
     ("conform-check-same-cases-twice", ["conform-check", "paper", "@CASES", "@CASES", "--out", "@cc"], ["twice"]),
     ("conform-check-out-is-the-cases", ["conform-check", "paper", "@CASES", "--out", "@CASES"], ["--out"]),
+    ("ingest-topics-is-a-fifo", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@FIFO"],
+     ["fifo", "not a regular file"]),
+    ("ingest-log-is-a-fifo", ["ingest", "@FIFO", "--out", "@c.parquet"], ["fifo", "not a regular file"]),
+    ("reach-model-is-a-fifo", ["reach", "@FIFO", *REACH], ["fifo", "not a regular file"]),
+    ("conform-check-cases-is-a-fifo", ["conform-check", "paper", "@FIFO", "--out", "@cc"],
+     ["fifo", "not a regular file"]),
+    ("verify-trajectory-is-a-fifo", ["verify-trajectory", "@FIFO", "--out", "@v"], ["fifo", "not a regular file"]),
+    ("simulate-truth-same-as-out", ["simulate", "--kind", "unconstrained", "--cases", "1", "--out", "@s.mcap",
+                                    "--truth", "@s.mcap"], ["--truth", "--out"]),
+    ("identify-out-device-through-symlink", ["identify", "@CASES", "--out", "@NULL"], ["device"]),
+    ("reach-dt-1e-300", ["reach", "paper", *REACH, "--dt", "1e-300"], ["--horizon/--dt", "memory"]),
     ("verify-broken-model-horizon", ["verify-trajectory", "@traj.csv", "--model", "@HORM6", "--out", "@v"],
      ["horm6.json", "horizon_s"]),
     ("verify-header-only-csv", ["verify-trajectory", "@TRAJ_HEADER", "--out", "@v"], ["traj_header.csv"]),
@@ -198,7 +210,8 @@ def test_bad_input_one_line_exit_2_nothing_written(env, argv, words):
     if any("traj.csv" in a for a in argv):
         (d / "traj.csv").write_text("t,q1,q2,q3,q4,q5,q6\n0,0,0,0,0,0,0\n1,0.1,0,0,0,0,0\n")
     args = _resolve(argv, path)
-    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()}
+    existing = set(d.rglob("*"))
+    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in existing if p.is_file() and not p.is_symlink()}
     r = nmrf(*args)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr)
@@ -206,8 +219,7 @@ def test_bad_input_one_line_exit_2_nothing_written(env, argv, words):
     assert "Traceback" not in r.stderr and "internal error" not in r.stderr, r.stderr
     for w in words:
         assert w in lines[0], (w, lines[0])
-    after = {p for p in d.rglob("*") if not p.is_dir() or p.name in ("cc", "v", "plots")}
-    new = sorted(str(p.relative_to(d)) for p in after if p not in before and not p.is_fifo())
+    new = sorted(str(p.relative_to(d)) for p in set(d.rglob("*")) - existing)
     assert new == [], new                      # no output, no temporary, no lock file
     for p, sig in before.items():               # and every input untouched
         assert (p.stat().st_size, p.stat().st_mtime_ns) == sig, p
