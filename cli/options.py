@@ -94,8 +94,8 @@ def _check_not_input(target: Path, option: str, inputs, inside: bool = False) ->
             continue
         src = _target(Path(inp))
         if _same(src, target) or (inside and target in src.parents):
-            what = "is" if not inside or _same(src, target) else "holds"
-            raise InputError(f"{option}: {target} {what} also an input ({inp}); writing it would destroy "
+            what = "is also an input" if _same(src, target) else "holds an input"
+            raise InputError(f"{option}: {target} {what} ({inp}); writing it would destroy "
                              "the input, choose another path")
 
 

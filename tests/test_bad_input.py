@@ -423,3 +423,37 @@ def test_library_refuses_tables_that_cannot_fit_before_allocating():
     assert check_substep_budget(m.system(), 1e-3, 60) == 240
     with pytest.raises(InputError, match="fit in memory"):
         SubstepTables.build(m.system(), 1e-3, 10**7)
+
+
+# ---------------------------------------------------------------- numerical faults that slip through
+def test_overflow_inside_a_command_ends_in_its_own_line_not_warnings(monkeypatch, tmp_path):
+    """A floating-point overflow the limits did not foresee: one line naming it, exit 2, no output,
+    instead of RuntimeWarnings above a result built on inf."""
+    import nmrf.cli.reach as cli_reach
+
+    real = cli_reach.solve
+
+    def overflowing(problem):
+        b = real(problem)
+        np.multiply(np.float64(1e308), 10.0)
+        return b
+    monkeypatch.setattr(cli_reach, "solve", overflowing)
+    out = tmp_path / "r.csv"
+    r = nmrf("reach", "paper", *REACH, "--out", str(out))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "numerical overflow" in r.stderr and "Warning" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_numerical_failure_in_a_check_is_named_and_verifies_nothing(monkeypatch, tmp_path):
+    from nmrf.errors import VerificationError
+    from nmrf.pipeline import conformance
+
+    def failing(*a, **k):
+        raise VerificationError("impulse response overflowed")
+    monkeypatch.setattr(conformance, "check", failing)
+    cases = write_cases(tmp_path / "a.parquet")
+    r = nmrf("conform-check", "paper", str(cases), "--out", str(tmp_path / "cc"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "numerical failure: impulse response overflowed; nothing was verified" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.parquet"]
