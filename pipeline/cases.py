@@ -155,7 +155,10 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
         raise InputError(f"{where}: {kind} cases of mixed robot impedance "
                          f"({'; '.join(f'{r.m_r:g},{r.d_r:g},{r.k_r:g}' for r in imp.itertuples())}); "
                          "identify them separately")
-    robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    try:
+        robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    except InputError as exc:
+        raise InputError(f"{where}: robot impedance: {exc}") from None
     key = g["_file"] + "\x00" + g["case_id"].astype(str)
     ids, srcs, fs, us, vr, vh = [], [], [], [], [], []
     t_ref = None

@@ -84,6 +84,7 @@ def env(tmp_path):
         "F_STR": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"].map(repr))),
         "F_1E300": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"] * 1e298)),
         "DUP_ROWS": lambda p: write_cases(p, mutate=lambda df: pd.concat([df, df.iloc[:3]], ignore_index=True)),
+        "MR_ZERO": lambda p: write_cases(p, mutate=lambda df: df.assign(m_r=0.0)),
         "TRAJ_HEADER": lambda p: p.write_text("t,q1,q2,q3,q4,q5,q6\n"),
         "TOML_DIR": lambda p: p.mkdir(),
         "DIR": lambda p: p.mkdir(),
@@ -97,7 +98,7 @@ def env(tmp_path):
         p = d / (name.lower() if "." in name else name.lower() + {"TRAJ_HEADER": ".csv", "TOML_DIR": ""}.get(
             base, ".json" if base in ("MODEL", "KH300", "KH300U", "MR300", "MH300", "HOR6", "HORM6", "V308",
                                       "W308", "STIFF", "NESTED") else ".parquet" if base in (
-                "CASES", "CASES_COPY", "KIND_NULL", "F_STR", "F_1E300", "DUP_ROWS") else ""))
+                "CASES", "CASES_COPY", "KIND_NULL", "F_STR", "F_1E300", "DUP_ROWS", "MR_ZERO") else ""))
         if base in made and not os.path.lexists(p):
             made[base](p)
         return str(p)
@@ -183,6 +184,8 @@ TABLE = [
      ["f_1e300.parquet", "implausible"]),
     ("conform-check-duplicate-rows", ["conform-check", "paper", "@DUP_ROWS", "--out", "@cc"],
      ["dup_rows.parquet", "two rows"]),
+    ("conform-check-robot-mass-zero", ["conform-check", "paper", "@MR_ZERO", "--out", "@cc"],
+     ["mr_zero.parquet", "m_r"]),
     ("conform-check-same-cases-twice", ["conform-check", "paper", "@CASES", "@CASES", "--out", "@cc"], ["twice"]),
     ("conform-check-out-is-the-cases", ["conform-check", "paper", "@CASES", "--out", "@CASES"], ["--out"]),
     ("ingest-topics-is-a-fifo", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@FIFO"],
