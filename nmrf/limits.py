@@ -81,6 +81,6 @@ def check_horizon(value: float, where: str = "", name: str = "horizon_s", min_s:
     value = float(value)
     ok = math.isfinite(value) and value > 0.0 and value >= min_s and value <= MAX_HORIZON_S
     if not ok:
-        low = f"{min_s:g}" if min_s > 0 else "more than 0"
-        raise InputError(f"{prefix}{name!r} = {value:g} s is outside the plausible range {low}..{MAX_HORIZON_S:g} s")
+        rng = f"{min_s:g}..{MAX_HORIZON_S:g} s" if min_s > 0 else f"(0, {MAX_HORIZON_S:g}] s"
+        raise InputError(f"{prefix}{name!r} = {value:g} s is outside the plausible range {rng}")
     return value
