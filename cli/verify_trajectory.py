@@ -82,7 +82,8 @@ def verify_trajectory(
     check_output_dir(out, OUR_FILES, "verify-trajectory")
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    trajectory = read_trajectory(traj, joint_topic, sc=sc)
+    arm = LWA4P().with_tool(tool_l, tool_r)
+    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -92,7 +93,6 @@ def verify_trajectory(
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
-    arm = LWA4P().with_tool(tool_l, tool_r)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
     result = run(path, verifier, settings)

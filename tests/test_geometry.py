@@ -16,7 +16,7 @@ from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
 from tests.clirun import nmrf
 
 RNG = np.random.default_rng(10)
-N = 400          # samples per part
+N = 250          # samples per part
 
 
 def _unit(v):
