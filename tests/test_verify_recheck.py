@@ -104,4 +104,5 @@ def test_executed_maneuvers_are_sound_against_the_note_geometry(tracking):
 
 if __name__ == "__main__":      # the full re-check for the report
     for tracking in (True, False):
-        print("tracking" if tracking else "no tracking", recheck(int(sys.argv[1]) if len(sys.argv) > 1 else 1, tracking))
+        print("tracking" if tracking else "no tracking", recheck(int(sys.argv[1]) if len(sys.argv) > 1 else 1, tracking,
+                                                                per_part=int(sys.argv[2]) if len(sys.argv) > 2 else 80), flush=True)
