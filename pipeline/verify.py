@@ -51,6 +51,7 @@ from nmrf.reach import ExactBoxSupport, SymmetricForceBound, steps_for
 SAMPLE_S = 0.005        # maneuver sampling for occupancy [s]
 GRID_S = 0.002          # path grid (in recorded time) for precomputed kinematics [s]
 BETA_MAX = 50.0         # cap on the path deceleration [1/s] where the path barely moves the joints
+MAX_PATH_S = 1800.0     # longest recording verified in one run [s] (memory: ~0.6 kB per grid point)
 END_ACC_TOL = 1.02      # a stop at a path end may need at most this × the joint acceleration limit
 
 
@@ -156,6 +157,9 @@ class PathKinematics:
         self.t0 = float(t[0])
         sig = np.asarray(t, dtype=float) - t[0]
         self.T = float(sig[-1])
+        if not (math.isfinite(self.T) and 0.0 < self.T <= MAX_PATH_S):
+            raise InputError(f"{source}: the recording lasts {self.T:g} s; verify-trajectory takes 0..{MAX_PATH_S:g} s "
+                             "(the path tables need about 0.6 kB per 2 ms; split longer recordings)")
         spline = CubicSpline(sig, q, axis=0, bc_type="clamped")
         self.spline = spline
         _check_ends(spline, sig, arm, source)
@@ -166,8 +170,11 @@ class PathKinematics:
         self.dq = spline(self.sg, 1)            # dq/dσ
         self.ddq = spline(self.sg, 2)
         self.arm = arm
-        F = arm.frames(self.q)
-        self.cap1, self.cap2, self.cap_r = arm.capsules_from_frames(F)       # (n, k, 3), (k,)
+        chunks = [slice(i, i + 4096) for i in range(0, n, 4096)]             # bounded temporaries
+        caps = [arm.capsules(self.q[c]) for c in chunks]
+        self.cap1 = np.concatenate([c[0] for c in caps])                     # (n, k, 3)
+        self.cap2 = np.concatenate([c[1] for c in caps])
+        self.cap_r = caps[0][2]                                              # (k,)
         # ---- rigorous per-cell bounds
         h = self.h
         knots = spline.x
@@ -179,12 +186,12 @@ class PathKinematics:
         R = arm.lever_arms()
         s1, s2 = q1_sup.sum(axis=1), q2_sup.sum(axis=1)
         self.acc_sup = R.max() * (s1 * s1 + s2)                              # (n-1,) |d²p/dσ²|
-        S = arm.surface_speed(self.q, self.dq).max(axis=1)                   # (n,) exact at grid points
+        S = np.concatenate([arm.surface_speed(self.q[c], self.dq[c]).max(axis=1) for c in chunks])   # exact at grid points
         self.speed_sup = np.maximum(S[:-1], S[1:]) + 0.5 * h * self.acc_sup  # (n-1,)
         self.inflate = 0.5 * h * self.speed_sup
         self.cum_len = np.concatenate([[0.0], np.cumsum(self.speed_sup * h)])   # bound on any point's path length
         # ---- for the report rows (not for bounds): the tool tip's speed and path length
-        tip = arm.tool_point(self.q)
+        tip = np.concatenate([arm.tool_point(self.q[c]) for c in chunks])
         dP = np.gradient(tip, self.h, axis=0)
         self.tool_speed = np.linalg.norm(dP, axis=1)
         seg = np.linalg.norm(np.diff(tip, axis=0), axis=1)
