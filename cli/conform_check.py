@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import List
 
 import typer
-from rich.console import Console
 
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
 from nmrf.errors import InputError
 
 OUR_FILES = {"conformance.csv", "summary.png", "report.html", "plots"}
@@ -34,23 +34,30 @@ def conform_check(
         if (cs.robot.m_r, cs.robot.d_r, cs.robot.k_r) != (mf.robot.m_r, mf.robot.d_r, mf.robot.k_r):
             raise InputError(f"{model}: robot impedance {mf.robot.m_r:g},{mf.robot.d_r:g},{mf.robot.k_r:g} differs "
                              f"from the {kind} cases' {cs.robot.m_r:g},{cs.robot.d_r:g},{cs.robot.k_r:g}")
-        results.append((cs, conformance.check(m, cs)))
+        with current().progress(f"checking {cs.m} {kind} cases"):
+            results.append((cs, conformance.check(m, cs)))
     check_output_dir(out, OUR_FILES, "conform-check")
 
     df = conform_report.table(results)
     with atomic_directory(out) as tmp:
         df.to_csv(tmp / "conformance.csv", index=False)
         if not no_plots:
-            conform_report.plot_cases(results, tmp / "plots")
+            with current().progress("plotting cases", total=len(df), unit="plots") as update:
+                conform_report.plot_cases(results, tmp / "plots", progress=update)
             conform_report.plot_summary(results, tmp / "summary.png")
         conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots)
 
-    console = Console(highlight=False)
+    kinds = {}
     for kind, g in df.groupby("kind", sort=False):
         bad = g[~g.conformant]
-        console.print(f"{kind}: {len(g) - len(bad)} of {len(g)} cases conform"
-                      + (f"; worst miss {bad.max_violation_N.max():.3f} N in {bad.loc[bad.max_violation_N.idxmax(), 'case_id']}"
-                         if len(bad) else ""))
-    console.print(f"report: {out / 'report.html'}")
+        worst = bad.loc[bad.max_violation_N.idxmax()] if len(bad) else None
+        current().line(f"{kind}: {len(g) - len(bad)} of {len(g)} cases conform"
+                       + (f"; worst miss {worst.max_violation_N:.3f} N in {worst.case_id}" if worst is not None else ""))
+        kinds[kind] = {"cases": len(g), "conformant": len(g) - len(bad),
+                       "worst_miss_N": None if worst is None else worst.max_violation_N,
+                       "worst_case": None if worst is None else worst.case_id}
+    current().line(f"report: {out / 'report.html'}")
+    current().result({"command": "conform-check", "model": model, "all_conform": bool(df.conformant.all()),
+                      "kinds": kinds, "out": out, "report": out / "report.html"})
     if (~df.conformant).any():
         raise typer.Exit(1)

@@ -6,11 +6,9 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.output import current
 from nmrf.errors import InputError, VerificationError
 
 
@@ -46,16 +44,15 @@ def identify(
         raise InputError(f"{', '.join(map(str, cases))}: the kinds were recorded with different robot impedances "
                          f"{sorted(robots)}; identify them separately with --kind")
     fitted = {}
-    with Progress(TextColumn("identifying {task.description}"), BarColumn(), TextColumn("{task.completed} evaluations"),
-                  TimeElapsedColumn(), transient=True) as bar:
-        for k, cs in sets.items():
-            task = bar.add_task(f"{k} ({cs.m} cases)", total=None)
-            est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta)
+    for k, cs in sets.items():
+        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta)
+        what = f"identifying {k} ({cs.m} cases)"
+        with current().progress(what, unit="evaluations") as update:
             try:
-                est.fit(cs, progress=lambda n, t=task: bar.update(t, completed=n))
+                est.fit(cs, progress=lambda n, stage, u=update, w=what: u(n, description=f"{w}: {stage}"))
             except VerificationError as exc:
                 raise InputError(f"{', '.join(map(str, cases))}: identification failed: {exc}") from None
-            fitted[k] = (est, cs)
+        fitted[k] = (est, cs)
     robot = next(iter(sets.values())).robot
     models = {k: est.model_ for k, (est, _) in fitted.items()}
     mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),
@@ -67,15 +64,29 @@ def identify(
         from nmrf.pipeline import conformance
         from nmrf.plotting import plot_case_grid
         plot.mkdir(parents=True, exist_ok=True)
-        for k, (est, cs) in fitted.items():
-            chk = conformance.check(est.model_, cs)
-            plot_case_grid(cs, chk, plot / f"identify_{k}.png",
-                           f"identified {k} model: reachable force sets (gray) and measurements (black)")
+        with current().progress("plotting", total=len(fitted), unit="figures") as update:
+            for n, (k, (est, cs)) in enumerate(fitted.items()):
+                chk = conformance.check(est.model_, cs)
+                plot_case_grid(cs, chk, plot / f"identify_{k}.png",
+                               f"identified {k} model on all {cs.m} training cases: reachable force sets (gray) "
+                               "and measurements (black)")
+                update(n + 1)
     _summary(fitted, out)
+    current().result({"command": "identify", "out": out, "plots": plot, "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
+
+
+def _record(est, cs) -> dict:
+    """The summary table's facts with units in the key names (for --json)."""
+    return {"m_h_kg": est.params_.get("m_h"), "d_h_Nspm": est.params_["d_h"], "k_h_Npm": est.params_["k_h"],
+            "W_lo": est.W_.lo, "W_hi": est.W_.hi, "V_lo_N": est.V_.lo, "V_hi_N": est.V_.hi, "cost_Ns": est.cost_,
+            "cases": cs.m, "samples": int(cs.f.size), "outer_evaluations": est.n_evaluations_,
+            "inner_solves": est.n_inner_solves_, "seconds": est.seconds_,
+            "cv_inside_share": est.cv_conformant_share_, "cv_worst_miss_N": est.cv_worst_violation_N_,
+            "scenario_epsilon": est.scenario_epsilon_, "scenario_beta": est.beta}
 
 
 def _summary(fitted, out: Path) -> None:
-    console = Console(highlight=False)
+    from rich.table import Table
     table = Table(title=f"nmrf identify → {out}")
     table.add_column("")
     for k in fitted:
@@ -99,5 +110,5 @@ def _summary(fitted, out: Path) -> None:
     row("CV: held-out cases inside", lambda e, c: "—" if e.cv_conformant_share_ is None else f"{100 * e.cv_conformant_share_:.0f} %")
     row("CV: worst held-out miss [N]", lambda e, c: "—" if e.cv_worst_violation_N_ is None else f"{e.cv_worst_violation_N_:.2f}")
     row("scenario ε (confidence 1-β)", lambda e, c: f"{e.scenario_epsilon_:.3f} ({1 - e.beta:g})")
-    console.print(table)
-    console.print(f"model written to {out}")
+    current().say(table)
+    current().line(f"model written to {out}")

@@ -8,18 +8,17 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.output import current
+from nmrf.conventions import KINDS
 from nmrf.errors import InputError
-from nmrf.models.collision import KINDS, RobotImpedance
 
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
 
 
-def parse_impedance(value, where: str) -> RobotImpedance:
+def parse_impedance(value, where: str):
+    from nmrf.models.collision import RobotImpedance
     if isinstance(value, str):
         parts = value.split(",")
     elif isinstance(value, (list, tuple)):
@@ -103,11 +102,10 @@ def ingest(
 
     results = []
     stems: dict[str, int] = {}
-    with Progress(TextColumn("reading {task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
-                  transient=True, disable=False) as bar:
-        for log in logs:
-            task = bar.add_task(log.name, total=log.stat().st_size)
-            sc = scan(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
+    for log in logs:
+        size_mb = log.stat().st_size / 1e6
+        with current().progress(f"reading {log.name}", total=size_mb, unit="MB") as update:
+            sc = scan(log, progress=lambda done, total: update(done / 1e6))
             idx = stems.get(log.stem, 0)
             stems[log.stem] = idx + 1
             results.append(ingest_scan(sc, settings, file_index=idx))
@@ -121,17 +119,22 @@ def ingest(
 
 
 def _summary(results, out: Path, df) -> None:
-    console = Console(highlight=False)
+    from rich.table import Table
+    say = current().say
     table = Table(title=f"nmrf ingest → {out}")
     for col in ("file", "kind", "collisions", "cases", "rejected"):
         table.add_column(col, justify="right" if col in ("collisions", "cases", "rejected") else "left")
     for r in results:
         table.add_row(r.source, r.kind, str(r.detected), str(len(r.cases)), str(len(r.rejected)))
-    console.print(table)
+    say(table)
     for r in results:
         for case_id, reason, _ in r.rejected:
-            console.print(f"  rejected {case_id}: {reason}")
+            say(f"  rejected {case_id}: {reason}")
         for note in r.notes:
-            console.print(f"  {r.source}: {note}")
+            say(f"  {r.source}: {note}")
     n_cases = df["case_id"].nunique()
-    console.print(f"{n_cases} cases, {len(df)} samples written to {out}")
+    current().line(f"{n_cases} cases, {len(df)} samples written to {out}")
+    current().result({"command": "ingest", "out": out, "cases": int(n_cases), "samples": int(len(df)),
+                      "files": [{"file": r.source, "kind": r.kind, "collisions": r.detected, "cases": len(r.cases),
+                                 "rejected": [{"case_id": c, "reason": why} for c, why, _ in r.rejected],
+                                 "notes": list(r.notes)} for r in results]})

@@ -18,6 +18,8 @@ from nmrf import __version__
 from nmrf.cli.conform_check import conform_check
 from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
+from nmrf.cli.iso import iso
+from nmrf.cli.output import with_output
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
@@ -47,12 +49,14 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     pass
 
 
-app.command("reach")(reach)
-app.command("simulate")(simulate)
-app.command("ingest")(ingest)
-app.command("identify")(identify)
-app.command("conform-check")(conform_check)
-app.command("verify-trajectory")(verify_trajectory)
+# with_output gives every command --quiet and --json (nmrf.cli.output)
+app.command("reach")(with_output(reach))
+app.command("simulate")(with_output(simulate))
+app.command("ingest")(with_output(ingest))
+app.command("identify")(with_output(identify))
+app.command("conform-check")(with_output(conform_check))
+app.command("verify-trajectory")(with_output(verify_trajectory))
+app.command("iso")(with_output(iso))
 
 USAGE = "usage: nmrf [--version] COMMAND [ARGS]... (see 'nmrf --help')"
 
@@ -74,8 +78,8 @@ def _silence_stdout() -> None:
 def main(argv: list[str] | None = None) -> None:
     try:
         rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
-    except InputError as exc:
-        _fail(str(exc))
+    except InputError as exc:   # library errors name a setting; here it becomes the flag
+        _fail(exc.render("--" + exc.option.replace("_", "-")) if exc.option else str(exc))
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):

@@ -6,14 +6,17 @@ import math
 import os
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 from nmrf.errors import InputError
-from nmrf.sets import Interval
+
+if TYPE_CHECKING:   # numpy stays unimported until a command runs: `nmrf --help` starts fast
+    from nmrf.sets import Interval
 
 
 def parse_range(text: str, option: str) -> Interval:
     """``LO:HI`` (or a single value X meaning X:X) → Interval, with a message naming the option."""
+    from nmrf.sets import Interval
     parts = text.split(":")
     if len(parts) not in (1, 2) or any(p.strip() == "" for p in parts):
         raise InputError(f"{option}: expected LO:HI, got {text!r}")

@@ -6,16 +6,12 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from nmrf.cli.options import atomic_outputs, check_writable, parse_range, positive_seconds
+from nmrf.cli.output import current
+from nmrf.conventions import KINDS
 from nmrf.errors import InputError
-from nmrf.models import modelfile
-from nmrf.models.collision import KINDS
-from nmrf.reach import ReachProblem, solve, steps_for
 
 
 def reach(
@@ -35,6 +31,9 @@ def reach(
     (positions 0), every input signal within --input and every disturbance in the
     model's W and V, at every instant — not only at the grid points.
     """
+    from nmrf.models import modelfile
+    from nmrf.reach import ReachProblem, solve, steps_for
+
     if collision not in KINDS:
         raise InputError(f"--collision: unknown collision kind {collision!r} (expected {' or '.join(KINDS)})")
     vr = parse_range(robot_speed, "--robot-speed")
@@ -71,17 +70,23 @@ def reach(
             plot_reach(bounds, tmp_png, title)
 
     _print_summary(bounds, collision, out, plot)
-    print(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")
+    current().line(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")
+    current().result({"command": "reach", "model": model, "collision": collision, "f_tra_N": bounds.f_tra,
+                      "f_qs_N": f_qs, "horizon_s": horizon, "dt_s": dt, "n_intervals": int(bounds.lo.size),
+                      "robot_speed_mps": [vr.lo, vr.hi], "hand_speed_mps": [vh.lo, vh.hi], "input_mps2": [u.lo, u.hi],
+                      "csv": out, "plot": plot})
 
 
 def _write_csv(path: Path, bounds) -> None:
+    import numpy as np
     data = np.column_stack([bounds.t_start, bounds.t_end, bounds.lo, bounds.hi])
     header = "t_start,t_end,f_lo,f_hi"
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
 
 
 def _print_summary(bounds, collision: str, out, plot) -> None:
-    console = Console(stderr=False, highlight=False)
+    import numpy as np
+    from rich.table import Table
     n = bounds.lo.size
     rows = sorted(set(np.linspace(0, n - 1, min(n, 12)).round().astype(int).tolist()))
     table = Table(title=f"reachable force, {collision} model ({n} intervals of {bounds.dt * 1e3:g} ms"
@@ -90,6 +95,4 @@ def _print_summary(bounds, collision: str, out, plot) -> None:
         table.add_column(col, justify="right")
     for k in rows:
         table.add_row(f"{bounds.t_start[k]:.4f}", f"{bounds.t_end[k]:.4f}", f"{bounds.lo[k]:.2f}", f"{bounds.hi[k]:.2f}")
-    console.print(table)
-    if plot:
-        console.print(f"plot written to {plot}")
+    current().say(table, *([f"plot written to {plot}"] if plot else []))

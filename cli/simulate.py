@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.output import current
 from nmrf.errors import InputError
 
 KINDS = ("unconstrained", "constrained", "trajectory")
@@ -47,10 +47,8 @@ def simulate(
         if path is not None:
             check_writable(path, opt)
 
-    with Progress(TextColumn("simulating {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), transient=True) as bar:
-        task = bar.add_task(f"{kind} collisions", total=cases)
-        session = simulate_session(kind, cases, seed, progress=lambda i: bar.update(task, completed=i))
+    with current().progress(f"simulating {kind} collisions", total=cases, unit="cases") as update:
+        session = simulate_session(kind, cases, seed, progress=update)
     with atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
         write_streams(tmp_mcap, session.streams, session.metadata)
         if tmp_truth is not None:
@@ -60,8 +58,11 @@ def simulate(
             plot_simulated_cases(session, tmp_plot)
     peaks = [c["peak_force_N"] for c in session.truth["cases"] if "peak_force_N" in c]
     n_msgs = sum(s.stamp_ns.size for s in session.streams)
-    print(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
-          f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+    current().line(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
+                   f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+    current().result({"command": "simulate", "kind": kind, "out": out, "cases": cases, "seed": seed,
+                      "messages": n_msgs, "peak_force_min_N": min(peaks), "peak_force_max_N": max(peaks),
+                      "truth": truth, "plot": plot})
 
 
 def _trajectory(seed: int, out: Path, truth) -> None:
@@ -70,10 +71,14 @@ def _trajectory(seed: int, out: Path, truth) -> None:
     check_writable(out, "--out")
     if truth is not None:
         check_writable(truth, "--truth")
-    ses = simulate_trajectory(seed)
+    with current().progress("simulating the LWA 4P runs"):
+        ses = simulate_trajectory(seed)
     with atomic_outputs(out, truth) as (tmp, tmp_truth):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
-    print(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
-          f"{sum(s.stamp_ns.size for s in ses.streams)} messages")
+    n_msgs = sum(s.stamp_ns.size for s in ses.streams)
+    current().line(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
+                   f"{n_msgs} messages")
+    current().result({"command": "simulate", "kind": "trajectory", "out": out, "seed": seed, "messages": n_msgs,
+                      "duration_s": ses.truth["duration_s"], "truth": truth})

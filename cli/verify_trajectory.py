@@ -7,13 +7,11 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -31,6 +29,20 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return a, b
 
 
+class _Reporting:
+    """The verifier, reporting how far along the path each checked maneuver starts (progress)."""
+
+    def __init__(self, verifier, report):
+        self._verifier, self._report = verifier, report
+
+    def check(self, maneuver):
+        self._report(maneuver.sig0)
+        return self._verifier.check(maneuver)
+
+    def __getattr__(self, name):
+        return getattr(self._verifier, name)
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -39,7 +51,7 @@ def verify_trajectory(
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
     cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
@@ -51,6 +63,9 @@ def verify_trajectory(
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
     not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
     when the motion completes."""
+    import numpy as np
+    import pandas as pd
+
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
     from nmrf.models.lwa4p import LWA4P
@@ -90,7 +105,8 @@ def verify_trajectory(
     arm = LWA4P()
     path = PathKinematics(trajectory.t, trajectory.q, arm)
     verifier = Verifier(path, mf, settings, hand)
-    result = run(path, verifier, settings)
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        result = run(path, _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))), settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
     dist = df.hand_distance_m.to_numpy(dtype=float)
@@ -117,14 +133,16 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    console = Console(highlight=False)
     what = "controller" if limit_speed else "check"
-    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+    current().line(f"{what} ({'with' if tracking else 'without'} hand tracking): "
                   f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
                      else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s")
-    console.print(f"report: {out}")
+    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
+                   f"(collision model from {model}); report: {out}")
+    verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
+    current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)

@@ -24,6 +24,15 @@ def regions() -> dict:
     return _data()["regions"]
 
 
+def transient_factor() -> float:
+    """Transient limits (force and pressure) are this multiple of the quasi-static ones."""
+    return float(_data()["transient_factor"])
+
+
+def source() -> str:
+    return str(_data()["source"])
+
+
 @dataclass(frozen=True)
 class BodyRegion:
     key: str
@@ -46,7 +55,7 @@ class BodyRegion:
 def body_region(key: str) -> BodyRegion:
     reg = regions()
     if key not in reg:
-        raise InputError(f"--body-region: unknown region {key!r} (known: {', '.join(reg)})")
+        raise InputError(f"{{option}}: unknown region {key!r} (known: {', '.join(reg)})", option="body_region")
     r = reg[key]
     factor = _data()["transient_factor"]
     f_tra = factor * r["force_qs_N"] if r["transient_contact_allowed"] else 0.0

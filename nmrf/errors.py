@@ -2,11 +2,27 @@
 
 ``InputError`` is the one exception the CLI turns into a one-line message and
 exit code 2: anything a user can fix by changing a file or an option.
+
+Library code names the *setting* a problem is about, never a command-line flag: a message
+may contain the placeholder ``{option}`` and pass ``option="horizon"``. Read as a library
+error it says ``horizon``; ``nmrf.cli.main`` renders it with the flag (``--horizon``), so the
+library does not need to know how the CLI spells its options.
 """
+
+from __future__ import annotations
 
 
 class InputError(ValueError):
     """Bad user input (file content, option value). The message names what and why."""
+
+    def __init__(self, message: str, option: str | None = None) -> None:
+        self.template = message
+        self.option = option
+        super().__init__(self.render(option) if option is not None else message)
+
+    def render(self, name: str) -> str:
+        """The message with the setting called ``name`` (e.g. the CLI flag ``--horizon``)."""
+        return self.template.replace("{option}", name)
 
 
 class VerificationError(RuntimeError):

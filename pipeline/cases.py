@@ -68,7 +68,7 @@ def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
     if kind is not None:
         if kind not in KINDS:
-            raise InputError(f"--kind: unknown kind {kind!r} (expected unconstrained or constrained)")
+            raise InputError(f"{{option}}: unknown kind {kind!r} (expected unconstrained or constrained)", option="kind")
         df = df[df["kind"] == kind]
     if df.empty:
         raise InputError(f"{', '.join(map(str, paths))}: no cases" + (f" of kind {kind!r}" if kind else ""))
@@ -110,7 +110,7 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
                 raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} is not on a uniform grid")
         elif t.size != t_ref.size or np.max(np.abs(t - t_ref)) > 1e-9:
             raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} has another time grid than "
-                             f"the other {kind} cases (same --horizon and --rate needed)")
+                             f"the other {kind} cases (ingest them with the same horizon and rate)")
         ids.append(str(c["case_id"].iloc[0]))
         srcs.append(str(c["source"].iloc[0]))
         fs.append(c["f"].to_numpy(dtype=float))

@@ -57,7 +57,8 @@ def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_.#" else "_" for ch in name)
 
 
-def plot_cases(results, folder: Path, workers: int | None = None) -> None:
+def plot_cases(results, folder: Path, workers: int | None = None, progress=None) -> None:
+    """One PNG per case; ``progress(n_done)`` after each batch, if given."""
     folder.mkdir(parents=True, exist_ok=True)
     jobs = []
     workers = workers or min(4, os.cpu_count() or 1)
@@ -65,12 +66,18 @@ def plot_cases(results, folder: Path, workers: int | None = None) -> None:
         for chunk in np.array_split(np.arange(cases.m), max(1, min(workers, cases.m))):
             if chunk.size:
                 jobs.append((cases, chk, chunk.tolist(), str(folder)))
+    done = 0
     if workers <= 1 or len(jobs) <= 1:
         for j in jobs:
-            _plot_chunk(j)
+            done += _plot_chunk(j)
+            if progress is not None:
+                progress(done)
         return
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(_plot_chunk, jobs))
+        for n in pool.map(_plot_chunk, jobs):
+            done += n
+            if progress is not None:
+                progress(done)
 
 
 def plot_summary(results, path: Path) -> None:

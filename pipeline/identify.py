@@ -193,7 +193,7 @@ class ConformantIdentification:
         def J(x):
             self.n_evaluations_ += 1
             if self._progress is not None:
-                self._progress(self.n_evaluations_)
+                self._progress(self.n_evaluations_, self._stage)
             try:
                 model = make_model(self.kind, cases.robot, self._x_to_params(x), Box.zeros(lp.n),
                                    Interval(0, 0), cases.t[-1])
@@ -208,10 +208,12 @@ class ConformantIdentification:
         lb = [math.log10(self.bounds[p][0]) for p in PARAMS[self.kind]]
         ub = [math.log10(self.bounds[p][1]) for p in PARAMS[self.kind]]
         if x0 is None:
+            self._stage = "global search"
             de = scipy.optimize.differential_evolution(
                 J, list(zip(lb, ub)), seed=self.seed, popsize=self.popsize, maxiter=self.maxiter,
                 tol=1e-6, polish=False, init="sobol", updating="immediate")
             x0 = de.x
+        self._stage = "local search" if self._stage == "global search" else self._stage
         nm = scipy.optimize.minimize(J, x0, method="Nelder-Mead",
                                      options={"maxfev": self.local_maxfev, "xatol": 1e-4, "fatol": 1e-9})
         x = np.clip(nm.x if nm.fun <= J(x0) else x0, lb, ub)
@@ -244,6 +246,7 @@ class ConformantIdentification:
         return model
 
     def fit(self, cases: CaseSet, progress=None) -> "ConformantIdentification":
+        """``progress(n_evaluations, stage)`` is called at every outer evaluation, if given."""
         if cases.kind != self.kind:
             raise ValueError("cases of another kind")
         minimum = max(3, self.folds)
@@ -254,6 +257,7 @@ class ConformantIdentification:
         self.n_evaluations_ = 0
         self.n_inner_solves_ = 0
         self._progress = progress
+        self._stage = "global search"
         x, params, inner, model = self._search(cases)
         self.params_, self.model_ = params, model
         self.W_, self.V_ = model.W, model.V
@@ -264,7 +268,8 @@ class ConformantIdentification:
         if self.folds >= 2:
             order = np.random.default_rng(self.seed).permutation(cases.m)
             held, worst = 0, 0.0
-            for fold in np.array_split(order, self.folds):
+            for j, fold in enumerate(np.array_split(order, self.folds)):
+                self._stage = f"cross-validation fold {j + 1}/{self.folds}"
                 train = np.setdiff1d(order, fold)
                 _, _, _, m_fold = self._search(cases.subset(train), x0=x)
                 chk = conformance.check(m_fold, cases.subset(fold))

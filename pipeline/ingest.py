@@ -102,7 +102,7 @@ def experiment_settings(scan: McapScan, settings: IngestSettings) -> tuple[str, 
     kind = settings.kind or meta.get("kind")
     if kind is None:
         raise InputError(f"{scan.path}: collision kind unknown: no 'nmrf.experiment' metadata with 'kind'; "
-                         "pass --kind unconstrained|constrained")
+                         "set {option} to unconstrained or constrained", option="kind")
     if kind not in KINDS:
         raise InputError(f"{scan.path}: collision kind {kind!r} in metadata is not unconstrained or constrained")
     imp = settings.impedance
@@ -111,7 +111,7 @@ def experiment_settings(scan: McapScan, settings: IngestSettings) -> tuple[str, 
             imp = RobotImpedance(float(meta["m_r"]), float(meta["d_r"]), float(meta["k_r"]))
         except KeyError:
             raise InputError(f"{scan.path}: robot impedance unknown: no m_r, d_r, k_r in 'nmrf.experiment' "
-                             "metadata; pass --impedance M,D,K") from None
+                             "metadata; set {option} to M,D,K", option="impedance") from None
         except (ValueError, InputError) as exc:
             raise InputError(f"{scan.path}: bad impedance in metadata ({exc})") from None
     return kind, imp

@@ -35,7 +35,7 @@ def find_channel(scan: McapScan, topic: str, accepted: tuple[str, ...], role: st
         have = sorted({c.topic for c in scan.channels.values()})
         shown = ", ".join(have[:8]) + (" …" if len(have) > 8 else "")
         raise InputError(f"{scan.path}: {role} topic {topic!r} not found (topics: {shown or 'none'}); "
-                         f"set it with --{role}-topic")
+                         "set it with {option}", option=f"{role}_topic")
     ch = max(chans, key=lambda c: scan.message_count(c.id))
     kind = normalise_type(ch.schema_name)
     if kind not in accepted or ch.message_encoding != "cdr":

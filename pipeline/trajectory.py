@@ -59,7 +59,8 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | No
         sc = sc or scan(path)
         chans = [c for c in sc.channels.values() if c.topic == joint_topic]
         if not chans:
-            raise InputError(f"{path}: joint topic {joint_topic!r} not found (set it with --joint-topic)")
+            raise InputError(f"{path}: joint topic {joint_topic!r} not found (set it with {{option}})",
+                             option="joint_topic")
         ch = chans[0]
         if normalise_type(ch.schema_name) != "sensor_msgs/msg/JointState" or ch.message_encoding != "cdr":
             raise InputError(f"{path}: joint topic {joint_topic!r} carries {ch.schema_name or 'schemaless'}, "
@@ -102,7 +103,7 @@ def read_hand(path: Path, topic: str = TOPIC_HAND, sc: McapScan | None = None,
     sc = sc or scan(path)
     if topic not in {c.topic for c in sc.channels.values()}:
         if required:
-            raise InputError(f"{path}: hand topic {topic!r} not found (set it with --hand-topic)")
+            raise InputError(f"{path}: hand topic {topic!r} not found (set it with {{option}})", option="hand_topic")
         return None
     ch = find_channel(sc, topic, POSE, "hand")
     st, val, _ = decode(sc, ch)
