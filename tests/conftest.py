@@ -7,6 +7,7 @@ which a user's clone does not have: tests that read it skip when it is absent.
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -25,3 +26,19 @@ def shared_dir() -> Path:
     if not SHARED.is_dir():
         pytest.skip("../shared is not beside this clone")
     return SHARED
+
+
+@pytest.fixture(scope="session")
+def identified(tmp_path_factory) -> SimpleNamespace:
+    """``nmrf identify --folds 2 --plot DIR --json`` run once on four short synthetic constrained cases.
+
+    Identification through the CLI is the slowest step of the suite (tens of seconds); the identify,
+    conform-check and output tests share this one run: ``cases``, ``model``, ``plots``, ``run``.
+    """
+    from tests.clirun import nmrf
+    from tests.test_identify import _write_cases, synthetic_cases
+    d = tmp_path_factory.mktemp("identified")
+    cases = synthetic_cases("constrained", 4, 0.03, seed=2, params={"d_h": 500.0, "k_h": 25000.0})
+    cpath = _write_cases(d / "c.parquet", cases)
+    run = nmrf("identify", cpath, "--out", d / "m.json", "--folds", "2", "--plot", d / "plots", "--json")
+    return SimpleNamespace(cases=cpath, model=d / "m.json", plots=d / "plots", run=run)

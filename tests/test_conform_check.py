@@ -77,12 +77,9 @@ def test_known_violation_is_measured(tmp_path, model_and_cases):
     assert df.loc["c2"].conformant
 
 
-def test_identify_then_conform_check_round_trip(tmp_path):
-    cases = synthetic_cases("constrained", 6, 0.05, seed=9, params={"d_h": 500.0, "k_h": 25000.0})
-    cpath = _write_cases(tmp_path / "c.parquet", cases)
-    r = nmrf("identify", cpath, "--out", tmp_path / "m.json", "--folds", "0")
-    assert r.returncode == 0, r.stderr
-    r = nmrf("conform-check", tmp_path / "m.json", cpath, "--out", tmp_path / "rep", "--no-plots")
+def test_identify_then_conform_check_round_trip(tmp_path, identified):
+    assert identified.run.returncode == 0, identified.run.stderr
+    r = nmrf("conform-check", identified.model, identified.cases, "--out", tmp_path / "rep", "--no-plots")
     assert r.returncode == 0, r.stdout + r.stderr
 
 

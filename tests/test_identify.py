@@ -158,19 +158,16 @@ def _write_cases(path, cases: CaseSet, **overrides):
 
 
 
-def test_cli_writes_a_model_that_conform_check_semantics_accept(tmp_path):
-    cases = synthetic_cases("constrained", 6, 0.05, seed=2, params={"d_h": 500.0, "k_h": 25000.0})
-    p = _write_cases(tmp_path / "c.parquet", cases)
-    out = tmp_path / "m.json"
-    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots")
+def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
+    p, out, r = identified.cases, identified.model, identified.run
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     assert doc["format"] == "nmrf-model/1" and "unconstrained" not in doc
-    assert doc["fit"]["constrained"]["n_cases"] == 6
+    assert doc["fit"]["constrained"]["n_cases"] == 4
     from nmrf.models import modelfile
     m = modelfile.load(out).constrained
     assert np.all(conformance.check(m, read_cases([p])["constrained"]).conformant)
-    assert (tmp_path / "plots" / "identify_constrained.png").exists()
+    assert (identified.plots / "identify_constrained.png").exists()
 
 
 @pytest.mark.parametrize("mutate,needle", [

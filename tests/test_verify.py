@@ -135,11 +135,12 @@ def test_numerical_failure_is_not_verified(path, monkeypatch):
     assert not v.check(man).verified
 
 
-def test_occupancy_is_sound_against_dense_sampling(path):
+@pytest.mark.parametrize("trials", [4, pytest.param(25, marks=pytest.mark.slow)])
+def test_occupancy_is_sound_against_dense_sampling(path, trials):
     """If the robot ever comes within reach of the hand ball during the maneuver (checked every
     0.25 ms), contact must have been declared possible at or before that time."""
     rng = np.random.default_rng(5)
-    for _ in range(25):
+    for _ in range(trials):
         sig0 = rng.uniform(0.3, 2.3)
         t_meas = path.t0 + 0.0
         p = path.interp(path.P, min(sig0 + rng.uniform(0, 0.4), path.T))[rng.integers(3, 8)] + rng.normal(0, 0.15, 3)
