@@ -67,7 +67,7 @@ def reach(
             title = (f"{collision} collision, model '{model}': robot {vr.lo:g}..{vr.hi:g} m/s"
                      + (f", hand {vh.lo:g}..{vh.hi:g} m/s" if collision == "unconstrained" else "")
                      + f", u in [{u.lo:g}, {u.hi:g}] m/s²")
-            plot_reach(bounds, tmp_png, title)
+            plot_reach(bounds, tmp_png, title, f_qs=f_qs if collision == "constrained" else None)
 
     _print_summary(bounds, collision, out, plot)
     current().line(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")

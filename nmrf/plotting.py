@@ -13,6 +13,8 @@ import numpy as np  # noqa: E402
 from nmrf.reach import ForceBounds  # noqa: E402
 
 BAND = "#b0b0b0"
+#: length of the zoomed view of the transient [ms]: where impacts peak and violations are (paper Fig. 3)
+TRANSIENT_ZOOM_MS = 30.0
 
 
 def draw_force_band(ax, bounds: ForceBounds, label: str = "reachable force (over each interval)") -> None:
@@ -29,10 +31,23 @@ def draw_force_band(ax, bounds: ForceBounds, label: str = "reachable force (over
     ax.grid(True, alpha=0.3)
 
 
-def plot_reach(bounds: ForceBounds, path: Path, title: str, limits: dict | None = None) -> None:
+def plot_reach(bounds: ForceBounds, path: Path, title: str, limits: dict | None = None,
+               f_qs: float | None = None) -> None:
+    """The force band with f_tra marked where it is reached; ``f_qs`` (constrained collisions) is
+    marked on the bound of the last interval that attains it, where ISO/TS 15066's quasi-static
+    force is read."""
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=120)
     draw_force_band(ax, bounds)
-    ax.plot([], [], " ", label=f"f_tra = {bounds.f_tra:.1f} N (sup |f|)")
+    k = int(np.argmax(np.maximum(np.abs(bounds.lo), np.abs(bounds.hi))))
+    y_tra = bounds.hi[k] if abs(bounds.hi[k]) >= abs(bounds.lo[k]) else bounds.lo[k]
+    ax.plot([bounds.t_start[k] * 1e3], [y_tra], "v" if y_tra > 0 else "^", color="tab:red", ms=7,
+            label=f"f_tra = {bounds.f_tra:.1f} N (sup |f| over the horizon)")
+    if f_qs is not None and np.isfinite(f_qs):
+        t_end = bounds.t[-1] * 1e3
+        span = max(0.1 * t_end, bounds.dt * 1e3)
+        y_qs = bounds.hi[-1] if abs(bounds.hi[-1]) >= abs(bounds.lo[-1]) else bounds.lo[-1]
+        ax.hlines(y_qs, t_end - span, t_end, color="tab:blue", lw=3.0,
+                  label=f"f_qs = {f_qs:.1f} N (sup |f| at the end of the horizon)")
     for name, (value, style) in (limits or {}).items():
         ax.axhline(value, color="tab:red", ls=style, lw=1.0, label=name)
     ax.set_title(title, fontsize=10)
@@ -84,8 +99,26 @@ def _case_title(cases, i: int) -> str:
     return txt
 
 
-def draw_case(ax, cases, chk, i: int, legend: bool = False) -> None:
-    """One test case as in the paper's Fig. 3: reachable set in gray, measurement in black."""
+def case_verdict(chk, i: int, margin_N: float) -> str:
+    """Verdict of case i for a title: conforms with its margin [N], or how far outside and when."""
+    if chk.conformant[i]:
+        return f"conforms, margin {margin_N:.2f} N to the nearest bound"
+    return f"does NOT conform: {chk.max_violation_N[i]:.2f} N outside at {chk.worst_t[i] * 1e3:.1f} ms"
+
+
+def _zoom_y(ax, cases, chk, i: int, t_max_ms: float) -> None:
+    sel = cases.t * 1e3 <= t_max_ms
+    vals = np.concatenate([chk.lo[i][sel], chk.hi[i][sel], cases.f[i][sel]])
+    vals = vals[np.isfinite(vals)]
+    if vals.size:
+        pad = 0.05 * max(float(vals.max() - vals.min()), 1.0)
+        ax.set_ylim(float(vals.min()) - pad, float(vals.max()) + pad)
+
+
+def draw_case(ax, cases, chk, i: int, legend: bool = False, t_max_ms: float | None = None) -> None:
+    """One test case as in the paper's Fig. 3: reachable set in gray, measurement in black.
+
+    ``t_max_ms`` zooms into the first milliseconds (y scaled to what is visible there)."""
     t_ms = cases.t * 1e3
     ax.fill_between(t_ms, chk.lo[i], chk.hi[i], color=BAND, linewidth=0, label="reachable force set")
     ax.plot(t_ms, cases.f[i], color="black", lw=1.0, label="measured force")
@@ -96,22 +129,68 @@ def draw_case(ax, cases, chk, i: int, legend: bool = False) -> None:
     ax.set_xlabel("time since onset [ms]", fontsize=8)
     ax.set_ylabel("force [N]", fontsize=8)
     ax.tick_params(labelsize=7)
-    ax.set_xlim(t_ms[0], t_ms[-1])
+    ax.set_xlim(t_ms[0], t_ms[-1] if t_max_ms is None else min(t_max_ms, t_ms[-1]))
+    if t_max_ms is not None:
+        _zoom_y(ax, cases, chk, i, t_max_ms)
     ax.grid(True, alpha=0.3)
     if legend:
         ax.legend(fontsize=7, loc="upper right")
 
 
-def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int = 3) -> None:
-    idx = list(range(min(cases.m, 9))) if indices is None else list(indices)
+def case_figure(kind: str):
+    """Figure and axes for one case: the whole horizon, plus a zoomed panel of the transient
+    when the horizon is much longer than it (the 0.5 s constrained cases)."""
+    if kind == "constrained":
+        fig, (ax, zoom) = plt.subplots(1, 2, figsize=(9.0, 3.6), dpi=100, gridspec_kw={"width_ratios": [2.0, 1.0]})
+        return fig, ax, zoom
+    fig, ax = plt.subplots(figsize=(6.5, 3.6), dpi=100)
+    return fig, ax, None
+
+
+def draw_case_figure(fig, ax, zoom, cases, chk, i: int, margin_N: float) -> None:
+    """Per-case plot of conform-check: verdict and margin in the title, legend below the axes."""
+    for a in (ax, zoom):
+        if a is not None:
+            a.clear()
+    for leg in list(fig.legends):
+        leg.remove()
+    draw_case(ax, cases, chk, i)
+    ax.set_title(_case_title(cases, i), fontsize=9)
+    if zoom is not None:
+        draw_case(zoom, cases, chk, i, t_max_ms=TRANSIENT_ZOOM_MS)
+        zoom.set_title(f"first {TRANSIENT_ZOOM_MS:g} ms (transient)", fontsize=9)
+        zoom.set_ylabel("")
+    ok = bool(chk.conformant[i])
+    fig.suptitle(f"{cases.case_ids[i]} {case_verdict(chk, i, margin_N)}", fontsize=11, fontweight="bold",
+                 color="#060" if ok else "#a00")
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+
+
+def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int | None = None) -> None:
+    """Small multiples: every case (or ``indices``), each titled with its case id and initial speeds."""
+    idx = list(range(cases.m)) if indices is None else list(indices)
+    ncols = ncols or max(1, min(8, int(np.ceil(np.sqrt(1.6 * len(idx))))))
     rows = max(1, (len(idx) + ncols - 1) // ncols)
-    fig, axes = plt.subplots(rows, ncols, figsize=(4.0 * ncols, 2.8 * rows), dpi=110, squeeze=False)
-    for n, (ax, i) in enumerate(zip(axes.flat, idx)):
-        draw_case(ax, cases, chk, i, legend=(n == 0))
+    fig, axes = plt.subplots(rows, ncols, figsize=(2.3 * ncols, 1.75 * rows + 0.9), dpi=110, squeeze=False,
+                             sharex=True)
+    for ax, i in zip(axes.flat, idx):
+        draw_case(ax, cases, chk, i)
+        ax.set_title(_case_title(cases, i).replace(", ", "\n", 1), fontsize=6.5)
+        ax.tick_params(labelsize=6)
+        ax.set_xlabel("")
+        ax.set_ylabel("")
     for ax in list(axes.flat)[len(idx):]:
         ax.axis("off")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    for ax in axes[-1, :]:
+        ax.set_xlabel("time since onset [ms]", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("force [N]", fontsize=7)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", ncol=len(labels), fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=9, x=0.01, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(path, format="png")
     plt.close(fig)
 

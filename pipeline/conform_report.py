@@ -41,13 +41,11 @@ def _plot_chunk(args):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nmrf.plotting import draw_case
-    fig, ax = plt.subplots(figsize=(6.0, 3.4), dpi=100)
+    from nmrf.plotting import case_figure, draw_case_figure
+    mg = margins(cases, chk)
+    fig, ax, zoom = case_figure(cases.kind)
     for i in idx:
-        ax.clear()
-        draw_case(ax, cases, chk, i, legend=True)
-        ax.set_title(f"{cases.kind} — " + ax.get_title(), fontsize=9)
-        fig.tight_layout()
+        draw_case_figure(fig, ax, zoom, cases, chk, i, float(mg[i]))
         fig.savefig(Path(folder) / f"{_safe(cases.case_ids[i])}.png", format="png")
     plt.close(fig)
     return len(idx)
@@ -99,13 +97,16 @@ def plot_summary(results, path: Path) -> None:
                 picks.append((f"{cases.kind}: outside the set", cases, chk, int(i)))
     picks = picks[:8]
     n = len(picks) + 1
-    cols = 3
+    cols = 3 if n > 2 else n
     rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.3 * cols, 3.0 * rows), dpi=100, squeeze=False)
-    for ax, (label, cases, chk, i) in zip(axes.flat, picks):
+    # no empty cell: the histogram of all margins takes whatever the last row leaves over
+    fig = plt.figure(figsize=(4.3 * cols, 3.0 * rows), dpi=100)
+    grid = fig.add_gridspec(rows, cols)
+    axes = [fig.add_subplot(grid[k // cols, k % cols]) for k in range(len(picks))]
+    for ax, (label, cases, chk, i) in zip(axes, picks):
         draw_case(ax, cases, chk, i, legend=False)
         ax.set_title(f"{label}\n" + ax.get_title(), fontsize=8)
-    hax = list(axes.flat)[len(picks)]
+    hax = fig.add_subplot(grid[rows - 1, len(picks) % cols:])
     for kind, mg in all_margins:
         hax.hist(mg, bins=20, alpha=0.6, label=f"{kind} ({mg.size} cases)")
     hax.axvline(0.0, color="tab:red", lw=1.0, label="bound (outside < 0)")
@@ -114,19 +115,28 @@ def plot_summary(results, path: Path) -> None:
     hax.set_title("margins of all cases", fontsize=8)
     hax.legend(fontsize=7)
     hax.tick_params(labelsize=7)
-    for ax in list(axes.flat)[len(picks) + 1:]:
-        ax.axis("off")
-    if picks:
-        axes.flat[0].legend(*axes.flat[0].get_legend_handles_labels(), fontsize=7, loc="upper right")
-    fig.suptitle("reachset conformance: reachable force sets (gray) against measured forces (black)", fontsize=10)
-    fig.tight_layout()
+    handles: dict = {}
+    for ax in axes:                       # one legend for all panels, outside the data
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="upper right", ncol=len(handles), fontsize=8,
+                   frameon=False)
+    fig.suptitle("reachset conformance: reachable force sets (gray) against measured forces (black)", fontsize=10,
+                 x=0.01, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(path, format="png")
     plt.close(fig)
 
 
-def _img(path: Path) -> str:
+def _img(path: Path, anchor: str | None = None) -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
+    ident = f' id="{html.escape(anchor)}"' if anchor else ""
+    return f'<img{ident} alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
+
+
+def _anchor(case_id: str) -> str:
+    return "case-" + _safe(case_id)
 
 
 def write_html(df: pd.DataFrame, path: Path, model_name: str, folder: Path, with_plots: bool) -> None:
@@ -135,27 +145,34 @@ def write_html(df: pd.DataFrame, path: Path, model_name: str, folder: Path, with
     rows = []
     for r in df.itertuples():
         cls = "" if r.conformant else ' class="bad"'
-        rows.append(f"<tr{cls}><td>{html.escape(r.case_id)}</td><td>{r.kind}</td><td>{html.escape(r.source)}</td>"
+        name = html.escape(r.case_id)
+        cell = f'<a href="#{_anchor(r.case_id)}">{name}</a>' if with_plots else name
+        rows.append(f"<tr{cls}><td>{cell}</td><td>{r.kind}</td><td>{html.escape(r.source)}</td>"
                     f"<td>{r.n_samples}</td><td>{'yes' if r.conformant else 'NO'}</td><td>{r.max_violation_N:.3f}</td>"
                     f"<td>{r.worst_t * 1e3:.1f}</td><td>{r.f_peak_meas:.1f}</td><td>{r.f_peak_bound:.1f}</td></tr>")
-    figs = ""
+    summary_fig, figs = "", ""
     if with_plots:
-        figs = "<h2>Summary</h2>" + _img(folder / "summary.png")
-        figs += "<h2>Every case</h2><div class='grid'>" + "".join(
-            _img(folder / "plots" / f"{_safe(c)}.png") for c in df.case_id) + "</div>"
+        summary_fig = "<div class='summary'>" + _img(folder / "summary.png") + "</div>"
+        figs = "<h2>Every case</h2><div class='grid'>" + "".join(
+            f'<a href="plots/{html.escape(_safe(c))}.png">' + _img(folder / "plots" / f"{_safe(c)}.png", _anchor(c))
+            + "</a>" for c in df.case_id) + "</div>"
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>nmrf conform-check: {html.escape(model_name)}</title>
 <style>
-body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
-table {{ border-collapse: collapse; font-size: 0.9em; }}
+body {{ font-family: system-ui, sans-serif; font-size: 17px; line-height: 1.45; margin: 2em auto; max-width: 1400px;
+        padding: 0 1em; color: #222; }}
+table {{ border-collapse: collapse; font-size: 1em; }}
+a {{ color: #036; }}
 th, td {{ border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }}
 th {{ background: #eee; }} td:first-child, td:nth-child(2), td:nth-child(3) {{ text-align: left; }}
 tr.bad td {{ background: #fdd; }}
 .verdict {{ font-size: 1.3em; font-weight: bold; color: {'#060' if n_bad == 0 else '#a00'}; }}
-img {{ max-width: 100%; }} .grid {{ display: grid; grid-template-columns: repeat(auto-fill, minmax(420px, 1fr)); gap: 0.5em; }}
+img {{ max-width: 100%; }} .summary img {{ width: 100%; }}
+.grid {{ display: grid; grid-template-columns: repeat(auto-fill, minmax(560px, 1fr)); gap: 0.8em; }}
 </style></head><body>
 <h1>Reachset conformance of model {html.escape(model_name)}</h1>
 <p class="verdict">{verdict}</p>
+{summary_fig}
 <p>Each measured force sample must lie in the reachable force set of the model at its own instant,
 computed from the case's initial velocities and recorded input with the model's uncertainty sets W and V.
 Forces in N, times in ms.</p>

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 
+import pandas as pd
 import pytest
 
 from nmrf.cli.output import Output, jsonable
@@ -113,7 +114,14 @@ def test_simulate_and_conform_check_json(tmp_path, identified):
     assert m["cases"] == 4 and m["m_h_kg"] is None and m["k_h_Npm"] > 0 and m["V_lo_N"] <= m["V_hi_N"]
     saved = json.loads(identified.model.read_text())["constrained"]
     assert m["k_h_Npm"] == saved["k_h"] and m["V_lo_N"] == saved["V"]["lo"]
-    r = nmrf("conform-check", identified.model, identified.cases, "--out", tmp_path / "rep", "--no-plots", "--json")
+    r = nmrf("conform-check", identified.model, identified.cases, "--out", tmp_path / "rep", "--json")
     doc = _one_json_object(r.stdout)
     assert r.returncode == 0 and doc["all_conform"] and doc["kinds"]["constrained"] == {
         "cases": 4, "conformant": 4, "worst_miss_N": None, "worst_case": None}
+    # the report: verdict, then the summary figure, then the table whose every row links to its plot
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert page.index('class="verdict"') < page.index("<div class='summary'>") < page.index("<table>")
+    ids = pd.read_csv(tmp_path / "rep" / "conformance.csv").case_id
+    for case_id in ids:
+        anchor = "case-" + case_id
+        assert f'href="#{anchor}"' in page and f'id="{anchor}"' in page and (tmp_path / "rep" / "plots" / f"{case_id}.png").is_file()
