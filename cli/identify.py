@@ -7,19 +7,20 @@ from typing import List, Optional
 
 import typer
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import Kind, atomic_outputs, check_writable
 from nmrf.cli.output import current
+from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT
 from nmrf.errors import InputError, VerificationError
 
 
 def identify(
     cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
     out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
-    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
-    folds: int = typer.Option(5, "--folds", metavar="K", help="Cross-validation folds (0 or 1: none)."),
+    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
+    folds: int = typer.Option(FOLDS_DEFAULT, "--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
-    beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
+    beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 
@@ -31,8 +32,7 @@ def identify(
     from nmrf.pipeline.cases import read_cases
     from nmrf.pipeline.identify import ConformantIdentification
 
-    if folds < 0:
-        raise InputError(f"--folds: must be 0 or more, got {folds}")
+    kind = kind.value if kind is not None else None
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
     check_writable(out, "--out")

@@ -9,9 +9,9 @@ from typing import List, Optional
 
 import typer
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import Kind, atomic_outputs, check_writable
 from nmrf.cli.output import current
-from nmrf.conventions import KINDS
+from nmrf.conventions import HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT
 from nmrf.errors import InputError
 
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
@@ -56,15 +56,15 @@ def read_topics_file(path: Path) -> dict:
 def ingest(
     logs: List[Path] = typer.Argument(..., metavar="LOG.mcap...", help="ROS 2 MCAP recordings."),
     out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
-    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
+    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
     impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
     wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help="WrenchStamped topic [default: /ft_sensor/wrench]."),
     hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help="Hand pose topic, TransformStamped or PoseStamped [default: /vicon/hand/hand]."),
     robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
     desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default 0.06 unconstrained, 0.5 constrained."),
-    rate: float = typer.Option(1000.0, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default " + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + "."),
+    rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
@@ -76,7 +76,7 @@ def ingest(
     from nmrf.pipeline.mcapscan import scan
 
     conf = read_topics_file(topics) if topics is not None else {}
-    chosen_kind = kind or conf.get("kind")
+    chosen_kind = (kind.value if kind is not None else None) or conf.get("kind")
     if chosen_kind is not None and chosen_kind not in KINDS:
         src = "--kind" if kind else str(topics)
         raise InputError(f"{src}: unknown kind {chosen_kind!r} (expected unconstrained or constrained)")

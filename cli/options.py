@@ -8,7 +8,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
 
+from enum import StrEnum
+
+from nmrf.conventions import KINDS
 from nmrf.errors import InputError
+
+#: the collision kinds as a choice for typer (``--help`` lists them; click rejects anything else)
+Kind = StrEnum("Kind", {k: k for k in KINDS})
+#: what ``nmrf simulate`` can record: the two collision kinds and the LWA 4P runs
+SimulationKind = StrEnum("SimulationKind", {k: k for k in (*KINDS, "trajectory")})
 
 if TYPE_CHECKING:   # numpy stays unimported until a command runs: `nmrf --help` starts fast
     from nmrf.sets import Interval

@@ -8,20 +8,20 @@ from typing import Optional
 
 import typer
 
-from nmrf.cli.options import atomic_outputs, check_writable, parse_range, positive_seconds
+from nmrf.cli.options import Kind, atomic_outputs, check_writable, parse_range, positive_seconds
 from nmrf.cli.output import current
-from nmrf.conventions import KINDS
+from nmrf.conventions import STEP_S
 from nmrf.errors import InputError
 
 
 def reach(
     model: str = typer.Argument(..., metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper)."),
-    collision: str = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
+    collision: Kind = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
     robot_speed: str = typer.Option(..., "--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5."),
     hand_speed: str = typer.Option("0:0", "--hand-speed", metavar="LO:HI", help="Hand velocity at contact [m/s] (unconstrained only)."),
     input_: str = typer.Option(..., "--input", metavar="LO:HI", help="Input u of eq. 9 [m/s^2], any signal within LO:HI, e.g. --input=-1:1."),
     horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Prediction horizon [s]; default: the model's horizon_s."),
-    dt: float = typer.Option(0.001, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
+    dt: float = typer.Option(STEP_S, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
     out: Optional[Path] = typer.Option(None, "--out", metavar="FILE.csv", help="Write t_start,t_end,f_lo,f_hi [s,s,N,N], one row per interval."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Write a plot of the force band over time."),
 ) -> None:
@@ -34,8 +34,7 @@ def reach(
     from nmrf.models import modelfile
     from nmrf.reach import ReachProblem, solve, steps_for
 
-    if collision not in KINDS:
-        raise InputError(f"--collision: unknown collision kind {collision!r} (expected {' or '.join(KINDS)})")
+    collision = collision.value
     vr = parse_range(robot_speed, "--robot-speed")
     vh = parse_range(hand_speed, "--hand-speed")
     u = parse_range(input_, "--input")

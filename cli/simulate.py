@@ -8,16 +8,14 @@ from typing import Optional
 
 import typer
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import SimulationKind, atomic_outputs, check_writable
 from nmrf.cli.output import current
 from nmrf.errors import InputError
 
-KINDS = ("unconstrained", "constrained", "trajectory")
-
 
 def simulate(
-    kind: str = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
-    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
+    kind: SimulationKind = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
+    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", min=1, max=10000, help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Random seed; the same seed gives the same bytes."),
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
@@ -32,16 +30,11 @@ def simulate(
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate import simulate_session
 
-    if kind not in KINDS:
-        raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
+    kind = kind.value
     if kind == "trajectory":
         return _trajectory(seed, out, truth)
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
-    if cases < 1:
-        raise InputError(f"--cases: need at least 1 collision, got {cases}")
-    if cases > 10000:
-        raise InputError(f"--cases: {cases} is more than this simulator is meant for (at most 10000)")
     check_writable(out, "--out")
     for path, opt in ((truth, "--truth"), (plot, "--plot")):
         if path is not None:

@@ -11,7 +11,8 @@ import typer
 
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.cli.output import current
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
+from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
+                              V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -50,14 +51,14 @@ def verify_trajectory(
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
     body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
-    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
+    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is

@@ -28,6 +28,18 @@ TOPIC_JOINTS = "/joint_states"
 #: name of the MCAP metadata record with the experiment's robot impedance and kind
 EXPERIMENT_METADATA = "nmrf.experiment"
 
+# Defaults that a settings object and its CLI option share (the CLI shows them in --help).
+#: sample rate of ingest's uniform case grid [Hz]
+RATE_HZ_DEFAULT = 1000.0
+#: identification: cross-validation folds and the scenario bound's confidence parameter beta
+FOLDS_DEFAULT = 5
+SCENARIO_BETA_DEFAULT = 1e-3
+#: online verification: control cycle [s], largest hand speed [m/s] (ISO 13855: 2.0), bounds on
+#: the robot's position [m] and velocity [m/s] tracking errors
+CYCLE_S_DEFAULT = 0.01
+V_HAND_MAX_MPS_DEFAULT = 2.0
+TRACKING_ERROR_DEFAULT = (0.01, 0.05)
+
 
 def state_dim(kind: str) -> int:
     return STATE_DIM[kind]

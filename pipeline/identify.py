@@ -41,7 +41,7 @@ import numpy as np
 import scipy.optimize
 import scipy.stats
 
-from nmrf.conventions import STATE_DIM
+from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT, STATE_DIM
 from nmrf.errors import InputError, VerificationError
 from nmrf.models.collision import ConstrainedCollision, UnconstrainedCollision
 from nmrf.pipeline import conformance
@@ -182,8 +182,8 @@ class ConformantIdentification:
     popsize: int = 8
     maxiter: int = 30
     local_maxfev: int = 150
-    folds: int = 5
-    beta: float = 1e-3
+    folds: int = FOLDS_DEFAULT
+    beta: float = SCENARIO_BETA_DEFAULT
     bounds: dict = field(default_factory=lambda: dict(BOUNDS))
 
     def _x_to_params(self, x) -> dict:

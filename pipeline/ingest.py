@@ -61,7 +61,7 @@ import numpy as np
 import pandas as pd
 import scipy.signal
 
-from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND,
+from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, RATE_HZ_DEFAULT, TOPIC_DESIRED, TOPIC_HAND,
                               TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
@@ -84,7 +84,7 @@ class IngestSettings:
     kind: str | None = None                      # None: from the file's metadata
     impedance: RobotImpedance | None = None       # None: from the file's metadata
     horizon_s: float | None = None                # None: per kind default
-    rate_hz: float = 1000.0
+    rate_hz: float = RATE_HZ_DEFAULT
 
 
 @dataclass

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from nmrf.conventions import STEP_S
+from nmrf.conventions import CYCLE_S_DEFAULT, STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
 from nmrf.models.lwa4p import LWA4P
 from nmrf.reach import ExactBoxSupport, SymmetricForceBound
 
@@ -46,11 +46,11 @@ BETA_MAX = 50.0         # cap on the path deceleration [1/s] where the path bare
 
 @dataclass
 class VerifySettings:
-    cycle_s: float = 0.01
-    v_hand_max: float = 2.0          # m/s
+    cycle_s: float = CYCLE_S_DEFAULT
+    v_hand_max: float = V_HAND_MAX_MPS_DEFAULT          # m/s
     tracking: bool = True
-    e_pos: float = 0.01              # m, position tracking error bound
-    e_vel: float = 0.05              # m/s, velocity tracking error bound
+    e_pos: float = TRACKING_ERROR_DEFAULT[0]            # m, position tracking error bound
+    e_vel: float = TRACKING_ERROR_DEFAULT[1]            # m/s, velocity tracking error bound
     hand_radius: float = 0.06        # m
     hand_meas_error: float = 0.005   # m
     f_tra_lim: float = 280.0         # N
