@@ -78,12 +78,6 @@ class InputBounds:
         object.__setattr__(self, "hi", hi_a)
 
     @classmethod
-    def zero_order_hold(cls, samples) -> "InputBounds":
-        """u held at samples[k] over step k (samples at t_0 .. t_{N-1})."""
-        s = np.asarray(samples, dtype=float).reshape(-1)
-        return cls(s, s)
-
-    @classmethod
     def linear_hull(cls, samples) -> "InputBounds":
         """Encloses the linear interpolation between samples at t_0 .. t_N."""
         s = np.asarray(samples, dtype=float).reshape(-1)
@@ -463,8 +457,7 @@ class SymmetricForceBound:
         k = kernel
         idx = list(uncertain)
         M = k.n_steps * k.substeps
-        p = len(idx)
-        # columns: [1, a_1..a_p, u_bar]
+        # columns: [1, a_1..a_p, u_bar] with p = len(uncertain)
         base_hi = k.w_mid + k.w_rad + V.hi
         base_lo = k.w_mid - k.w_rad + V.lo
         pad0 = _FP_PAD * (k.w_scale + abs(V.lo) + abs(V.hi)) + 1e-12
@@ -480,7 +473,6 @@ class SymmetricForceBound:
         # componentwise below another can never be the maximum: drop it (exactly the same max)
         self.R = _undominated(rows)
         self.R_last = _undominated(rows[np.tile(last, 4)])
-        self.n_uncertain = p
 
     def __call__(self, a, u_bar: float) -> tuple[float, float]:
         x = np.array([1.0, *a, u_bar], dtype=float)

@@ -1,9 +1,9 @@
-"""Convex sets that answer support-function queries.
+"""The two convex sets the collision models need, as validated immutable values.
 
-Only the two shapes the collision models need: axis-aligned boxes (initial
-states, state disturbances W) and intervals (inputs U, force disturbances V).
-Both are immutable; the support function ``rho(d) = max_{x in S} d.x`` is the
-one query the reachability engine asks of them.
+Axis-aligned boxes (initial states, state disturbances W) and intervals (inputs U,
+force disturbances V). The reachability engine reads their centers and radii, cached
+here, and evaluates the support function ``rho(d) = d.c + |d|.r`` of a box in its own
+vectorised kernels (``nmrf.reach``) rather than one query at a time.
 """
 
 from __future__ import annotations
@@ -62,10 +62,6 @@ class Box:
     def dim(self) -> int:
         return self.lo.size
 
-    def support(self, direction) -> float:
-        d = np.asarray(direction, dtype=float)
-        return float(d @ self.center + np.abs(d) @ self.radius)
-
     def contains(self, x, tol: float = 0.0) -> bool:
         x = np.asarray(x, dtype=float)
         return bool(np.all(x >= self.lo - tol) and np.all(x <= self.hi + tol))
@@ -105,19 +101,5 @@ class Interval:
     def radius(self) -> float:
         return 0.5 * (self.hi - self.lo)
 
-    def support(self, direction: float) -> float:
-        return float(direction * self.center + abs(direction) * self.radius)
-
     def contains(self, x: float, tol: float = 0.0) -> bool:
         return self.lo - tol <= x <= self.hi + tol
-
-    def hull(self, other: "Interval") -> "Interval":
-        return Interval(min(self.lo, other.lo), max(self.hi, other.hi))
-
-    def abs_max(self) -> float:
-        return max(abs(self.lo), abs(self.hi))
-
-    @classmethod
-    def symmetric(cls, r: float) -> "Interval":
-        """``proj`` of the paper's Def. 2 for a set of 2-norm ``r``: [-r, r]."""
-        return cls(-abs(r), abs(r))
