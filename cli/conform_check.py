@@ -44,7 +44,8 @@ def conform_check(
         if not no_plots:
             with current().progress("plotting cases", total=len(df), unit="plots") as update:
                 conform_report.plot_cases(results, tmp / "plots", progress=update)
-            conform_report.plot_summary(results, tmp / "summary.png")
+            with current().progress("plotting summary.png"):
+                conform_report.plot_summary(results, tmp / "summary.png")
         conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots)
 
     kinds = {}

@@ -42,7 +42,8 @@ def simulate(
 
     with current().progress(f"simulating {kind} collisions", total=cases, unit="cases") as update:
         session = simulate_session(kind, cases, seed, progress=update)
-    with atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
+    with current().progress("writing " + ", ".join(str(p) for p in (out, truth, plot) if p is not None)), \
+            atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
         write_streams(tmp_mcap, session.streams, session.metadata)
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(session.truth, indent=1) + "\n")
