@@ -32,7 +32,6 @@ def identify(
     from nmrf.pipeline.cases import read_cases
     from nmrf.pipeline.identify import ConformantIdentification
 
-    kind = kind.value if kind is not None else None
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
     check_writable(out, "--out")

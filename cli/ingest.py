@@ -14,6 +14,8 @@ from nmrf.cli.output import current
 from nmrf.conventions import HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT
 from nmrf.errors import InputError
 
+HORIZON_HELP = ("Case length after onset [s]; default "
+                + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + ".")
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
 
 
@@ -63,7 +65,7 @@ def ingest(
     robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
     desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default " + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + "."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help=HORIZON_HELP),
     rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
@@ -76,7 +78,7 @@ def ingest(
     from nmrf.pipeline.mcapscan import scan
 
     conf = read_topics_file(topics) if topics is not None else {}
-    chosen_kind = (kind.value if kind is not None else None) or conf.get("kind")
+    chosen_kind = kind or conf.get("kind")
     if chosen_kind is not None and chosen_kind not in KINDS:
         src = "--kind" if kind else str(topics)
         raise InputError(f"{src}: unknown kind {chosen_kind!r} (expected unconstrained or constrained)")

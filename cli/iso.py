@@ -44,10 +44,10 @@ def iso(
     for col in ("region", "F_qs [N]", "F_tra [N]", "k [N/mm]", "m_H [kg]", "v_PFL LWA 4P [m/s]", "areas: p_qs / p_tra [N/cm²]"):
         table.add_column(col, justify="left" if col.startswith(("region", "areas")) else "right")
     for r in rows:
-        areas = "\n".join(f"{a['name']} {a['p_qs_N_per_cm2']:g}" + (f"/{a['p_tra_N_per_cm2']:g}" if a["p_tra_N_per_cm2"] else "")
+        area_text = "\n".join(f"{a['name']} {a['p_qs_N_per_cm2']:g}" + (f"/{a['p_tra_N_per_cm2']:g}" if a["p_tra_N_per_cm2"] else "")
                           for a in r["areas"])
         table.add_row(r["key"], f"{r['f_qs_N']:g}", "—" if r["f_tra_N"] is None else f"{r['f_tra_N']:g}",
-                      f"{r['k_N_per_mm']:g}", f"{r['m_H_kg']:g}", f"{r['v_pfl_lwa4p_mps']:.3f}", areas)
+                      f"{r['k_N_per_mm']:g}", f"{r['m_H_kg']:g}", f"{r['v_pfl_lwa4p_mps']:.3f}", area_text)
     out.say(table)
     robot = data.LWA4P_MOVING_MASS_KG
     out.say(f"v_PFL = F / sqrt(mu k), mu = (1/m_H + 1/m_R)^-1, m_R = M/2 with M = {robot:g} kg moving LWA 4P mass "

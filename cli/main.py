@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
               "number of steps)")
-    except Exception as exc:  # noqa: BLE001 - the error contract: one line, never a traceback
+    except Exception as exc:
         if os.environ.get("NMRF_DEBUG"):
             raise
         text = " ".join(str(exc).split()) or "no message"

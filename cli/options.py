@@ -6,7 +6,7 @@ import math
 import os
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Any, Iterator, overload
 
 from enum import StrEnum
 
@@ -14,9 +14,9 @@ from nmrf.conventions import KINDS
 from nmrf.errors import InputError
 
 #: the collision kinds as a choice for typer (``--help`` lists them; click rejects anything else)
-Kind = StrEnum("Kind", {k: k for k in KINDS})
+Kind = StrEnum("Kind", {k: k for k in KINDS})  # type: ignore[misc]  # members from conventions.KINDS
 #: what ``nmrf simulate`` can record: the two collision kinds and the LWA 4P runs
-SimulationKind = StrEnum("SimulationKind", {k: k for k in (*KINDS, "trajectory")})
+SimulationKind = StrEnum("SimulationKind", {k: k for k in (*KINDS, "trajectory")})  # type: ignore[misc]
 
 if TYPE_CHECKING:   # numpy stays unimported until a command runs: `nmrf --help` starts fast
     from nmrf.sets import Interval
@@ -40,6 +40,10 @@ def parse_range(text: str, option: str) -> Interval:
     return Interval(lo, hi)
 
 
+@overload
+def positive_seconds(value: float, option: str) -> float: ...
+@overload
+def positive_seconds(value: None, option: str) -> None: ...
 def positive_seconds(value: float | None, option: str) -> float | None:
     if value is None:
         return None
@@ -59,8 +63,9 @@ def check_writable(path: Path, option: str) -> None:
 
 
 @contextmanager
-def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
-    """Yield temporary paths; rename them into place only if the block succeeds.
+def atomic_outputs(*paths: Path | None) -> Iterator[list[Any]]:
+    """Yield temporary paths (None where the path is None); rename them into place only if the
+    block succeeds.
 
     Output that exists is therefore complete: a failure leaves nothing that looks finished.
     """
@@ -73,7 +78,7 @@ def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
                 t.unlink()
         raise
     for t, p in zip(tmps, paths):
-        if t is not None:
+        if t is not None and p is not None:
             t.replace(p)
 
 

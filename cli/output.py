@@ -121,12 +121,12 @@ class Output:
             yield update
 
 
-_current: ContextVar[Output] = ContextVar("nmrf_output", default=Output())
+_current: ContextVar[Output | None] = ContextVar("nmrf_output", default=None)
 
 
 def current() -> Output:
     """The output settings of the running command (defaults when called outside a command)."""
-    return _current.get()
+    return _current.get() or Output()
 
 
 def with_output(fn: Callable) -> Callable:

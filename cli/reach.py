@@ -34,7 +34,6 @@ def reach(
     from nmrf.models import modelfile
     from nmrf.reach import ReachProblem, solve, steps_for
 
-    collision = collision.value
     vr = parse_range(robot_speed, "--robot-speed")
     vh = parse_range(hand_speed, "--hand-speed")
     u = parse_range(input_, "--input")

@@ -30,7 +30,6 @@ def simulate(
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate import simulate_session
 
-    kind = kind.value
     if kind == "trajectory":
         return _trajectory(seed, out, truth)
     if cases is None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
 import typer
 
@@ -107,11 +107,12 @@ def verify_trajectory(
     path = PathKinematics(trajectory.t, trajectory.q, arm)
     verifier = Verifier(path, mf, settings, hand)
     with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
-        result = run(path, _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))), settings)
+        reporting = cast("Verifier", _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))))
+        result = run(path, reporting, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
     dist = df.hand_distance_m.to_numpy(dtype=float)
-    summary = {
+    summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
         "completed": result.completed,
         "nominal_s": path.T,

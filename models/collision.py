@@ -109,7 +109,7 @@ class UnconstrainedCollision:
              [-(kr + kh) / mr, -(dr + dh) / mr, kh / mr, dh / mr],
              [0.0, 0.0, 0.0, 1.0],
              [kh / mh, dh / mh, -kh / mh, -dh / mh]]
-        return StateSpace(A, [0.0, 1.0, 0.0, 0.0], [kh, dh, -kh, -dh],
+        return StateSpace(np.array(A), np.array([0.0, 1.0, 0.0, 0.0]), np.array([kh, dh, -kh, -dh]),
                           state_names=("x_r", "v_r", "x_h", "v_h"))
 
     def initial_set(self, robot_speed: Interval, hand_speed: Interval | None = None) -> Box:
@@ -141,7 +141,7 @@ class ConstrainedCollision:
         r = self.robot
         A = [[0.0, 1.0],
              [-(r.k_r + self.k_h) / r.m_r, -(r.d_r + self.d_h) / r.m_r]]
-        return StateSpace(A, [0.0, 1.0], [self.k_h, self.d_h], state_names=("x_r", "v_r"))
+        return StateSpace(np.array(A), np.array([0.0, 1.0]), np.array([self.k_h, self.d_h]), state_names=("x_r", "v_r"))
 
     def initial_set(self, robot_speed: Interval, hand_speed: Interval | None = None) -> Box:
         if hand_speed is not None and (hand_speed.lo != 0.0 or hand_speed.hi != 0.0):

@@ -36,13 +36,13 @@ class LWA4P:
         """Homogeneous transforms of frames 0..6 for a batch of configurations: (..., 7, 4, 4)."""
         q = np.asarray(q, dtype=float)
         batch = q.shape[:-1]
-        T = np.broadcast_to(np.eye(4), batch + (4, 4)).copy()
+        T = np.broadcast_to(np.eye(4), (*batch, 4, 4)).copy()
         out = [T]
         for i in range(6):
             th = q[..., i] + self.theta0[i]
             ct, st = np.cos(th), np.sin(th)
             ca, sa = np.cos(self.alpha[i]), np.sin(self.alpha[i])
-            A = np.zeros(batch + (4, 4))
+            A = np.zeros((*batch, 4, 4))
             A[..., 0, 0], A[..., 0, 1], A[..., 0, 2], A[..., 0, 3] = ct, -st * ca, st * sa, self.a[i] * ct
             A[..., 1, 0], A[..., 1, 1], A[..., 1, 2], A[..., 1, 3] = st, ct * ca, -ct * sa, self.a[i] * st
             A[..., 2, 1], A[..., 2, 2], A[..., 2, 3] = sa, ca, self.d[i]

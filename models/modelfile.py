@@ -90,15 +90,15 @@ class ModelFile:
     def to_dict(self) -> dict:
         doc = copy.deepcopy(self.extra)
         doc["format"] = FORMAT
-        robot = doc.get("robot") if isinstance(doc.get("robot"), dict) else {}
+        robot: dict = doc["robot"] if isinstance(doc.get("robot"), dict) else {}
         robot.update({"m_r": self.robot.m_r, "d_r": self.robot.d_r, "k_r": self.robot.k_r})
         doc["robot"] = robot
         for kind, model in (("unconstrained", self.unconstrained), ("constrained", self.constrained)):
             if model is None:
                 doc.pop(kind, None)
                 continue
-            sec = doc.get(kind) if isinstance(doc.get(kind), dict) else {}
-            if kind == "unconstrained":
+            sec: dict = doc[kind] if isinstance(doc.get(kind), dict) else {}
+            if isinstance(model, UnconstrainedCollision):
                 sec["m_h"] = model.m_h
             sec.update({"d_h": model.d_h, "k_h": model.k_h,
                         "W": {**(sec.get("W") or {}), "lo": model.W.lo.tolist(), "hi": model.W.hi.tolist()},
@@ -206,7 +206,7 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
         raise InputError(msg if msg.startswith(source) else f"{source}: {msg}") from None
     if unc is None and con is None:
         raise InputError(f"{source}: neither an 'unconstrained' nor a 'constrained' section")
-    fit = doc.get("fit") if isinstance(doc.get("fit"), dict) else {}
+    fit: dict = doc["fit"] if isinstance(doc.get("fit"), dict) else {}
     return ModelFile(robot, unc, con, fit, copy.deepcopy(doc), source, validity)
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from nmrf.reach import ForceBounds  # noqa: E402
+from nmrf.reach import ForceBounds
 
 BAND = "#b0b0b0"
 #: length of the zoomed view of the transient [ms]: where impacts peak and violations are (paper Fig. 3)

@@ -78,7 +78,7 @@ class InputBounds:
         object.__setattr__(self, "hi", hi_a)
 
     @classmethod
-    def linear_hull(cls, samples) -> "InputBounds":
+    def linear_hull(cls, samples) -> InputBounds:
         """Encloses the linear interpolation between samples at t_0 .. t_N."""
         s = np.asarray(samples, dtype=float).reshape(-1)
         return cls(np.minimum(s[:-1], s[1:]), np.maximum(s[:-1], s[1:]))
@@ -162,7 +162,7 @@ class ExactBoxSupport:
         self._cache: OrderedDict = OrderedDict()
         self._cache_size = cache_size
 
-    def kernel(self, system: StateSpace, W: Box, dt: float, n_steps: int) -> "SupportKernel":
+    def kernel(self, system: StateSpace, W: Box, dt: float, n_steps: int) -> SupportKernel:
         key = (system.A.tobytes(), system.B.tobytes(), system.C.tobytes(),
                W.lo.tobytes(), W.hi.tobytes(), float(dt), int(n_steps))
         k = self._cache.get(key)
@@ -232,7 +232,7 @@ class SubstepTables:
 
     @classmethod
     def build(cls, system: StateSpace, dt: float, n_steps: int, min_substeps: int = 4,
-              step_norm: float = 0.1) -> "SubstepTables":
+              step_norm: float = 0.1) -> SubstepTables:
         A, B, C = system.A, system.B, system.C
         n = system.nstates
         _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
@@ -295,10 +295,10 @@ class PointKernel:
         self.Pabs_phi = tables.Iabs_phi.reshape(n_steps, s).sum(axis=1)
         self.dt, self.n_steps = float(dt), int(n_steps)
         self.t = np.arange(n_steps + 1) * float(dt)
-        self._T = None
+        self._T: tuple[int, np.ndarray, np.ndarray] | None = None
 
     @classmethod
-    def build(cls, system: StateSpace, dt: float, n_steps: int) -> "PointKernel":
+    def build(cls, system: StateSpace, dt: float, n_steps: int) -> PointKernel:
         return cls(SubstepTables.build(system, dt, n_steps), dt, n_steps)
 
     def response(self, Z0: Box, U: Interval | InputBounds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -453,7 +453,7 @@ class SymmetricForceBound:
     horizon. Same numbers as the general path; a query is one small matrix-vector product.
     """
 
-    def __init__(self, kernel: "SupportKernel", V: Interval, uncertain: tuple[int, ...]):
+    def __init__(self, kernel: SupportKernel, V: Interval, uncertain: tuple[int, ...]):
         k = kernel
         idx = list(uncertain)
         M = k.n_steps * k.substeps

@@ -51,11 +51,11 @@ class Box:
         object.__setattr__(self, "radius", radius)
 
     @classmethod
-    def point(cls, x) -> "Box":
+    def point(cls, x) -> Box:
         return cls(x, x)
 
     @classmethod
-    def zeros(cls, n: int) -> "Box":
+    def zeros(cls, n: int) -> Box:
         return cls(np.zeros(n), np.zeros(n))
 
     @property
@@ -90,7 +90,7 @@ class Interval:
         object.__setattr__(self, "hi", hi_f)
 
     @classmethod
-    def point(cls, x) -> "Interval":
+    def point(cls, x) -> Interval:
         return cls(x, x)
 
     @property

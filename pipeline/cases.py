@@ -53,7 +53,7 @@ class CaseSet:
     def initial_set(self, i: int) -> Box:
         return Box.point(self.initial_states()[i])
 
-    def subset(self, idx) -> "CaseSet":
+    def subset(self, idx) -> CaseSet:
         idx = np.asarray(idx, dtype=int)
         return CaseSet(self.kind, [self.case_ids[i] for i in idx], [self.sources[i] for i in idx], self.t,
                        self.f[idx], self.u[idx], self.v_r0[idx], self.v_h0[idx], self.robot)

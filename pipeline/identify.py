@@ -245,7 +245,7 @@ class ConformantIdentification:
                 raise VerificationError(f"{cases.kind}: could not make the model conformant")
         return model
 
-    def fit(self, cases: CaseSet, progress=None) -> "ConformantIdentification":
+    def fit(self, cases: CaseSet, progress=None) -> ConformantIdentification:
         """``progress(n_evaluations, stage)`` is called at every outer evaluation, if given."""
         if cases.kind != self.kind:
             raise ValueError("cases of another kind")
@@ -258,7 +258,7 @@ class ConformantIdentification:
         self.n_inner_solves_ = 0
         self._progress = progress
         self._stage = "global search"
-        x, params, inner, model = self._search(cases)
+        x, params, _, model = self._search(cases)
         self.params_, self.model_ = params, model
         self.W_, self.V_ = model.W, model.V
         self.cost_ = InnerLP(cases).solve(model).cost

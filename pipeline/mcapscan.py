@@ -82,7 +82,8 @@ class McapScan:
 
     def payloads(self, channel_id: int) -> tuple[list[bytes], np.ndarray, np.ndarray]:
         """(payloads, lengths, log_times) of one channel; payloads as bytes objects."""
-        out, lens, logs = [], [], []
+        out: list[bytes] = []
+        lens, logs = [], []
         for b in self.blocks.get(channel_id, []):
             buf = b.buf
             out.extend(buf[o:o + n] for o, n in zip(b.offsets, b.lengths))

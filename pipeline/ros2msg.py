@@ -71,7 +71,7 @@ class FixedLayout:
     dtype: np.dtype
 
     @classmethod
-    def build(cls, datatype: str, frame_id: str, child_frame_id: str | None = None) -> "FixedLayout":
+    def build(cls, datatype: str, frame_id: str, child_frame_id: str | None = None) -> FixedLayout:
         names = FLOAT_FIELDS[datatype]
         fid = frame_id.encode() + b"\0"
         off = 12 + len(fid)

@@ -107,7 +107,7 @@ def tool_rotation(approach, rng, prev=None):
 
 def rotation_angle(q0, q1) -> float:
     """Angle [rad] of the rotation between two unit quaternions."""
-    d = min(1.0, abs(float(np.dot(q0, q1)) / (np.linalg.norm(q0) * np.linalg.norm(q1))))
+    d = min(1.0, abs(float(np.dot(q0, q1))) / float(np.linalg.norm(q0) * np.linalg.norm(q1)))
     return 2.0 * math.acos(d)
 
 
@@ -444,6 +444,7 @@ class Stream:
     stamp_ns: np.ndarray
     values: np.ndarray
     log_ns: np.ndarray
+    payloads: list[bytes] | None = None   # pre-encoded CDR messages; None: encoded from values
 
 
 @dataclass
@@ -553,9 +554,9 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
               "vicon_noise_m": 0.00025}
     filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
 
-    segments, cases_truth, starts_ns = [], [], []
+    segments: list[_RestSegment | _CaseSegment] = []
+    cases_truth, starts_ns = [], []
     t_ms = 1500                                          # initial contact-free stretch
-    prev = None
     cases = []
     prev_R = None
     for i in range(n_cases):

@@ -79,7 +79,7 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
     q = np.tile(Q1, (tj.size, 1))
     qd = np.zeros_like(q)
-    for t0, T, f, qa, qb in pieces:
+    for t0, T, f, _qa, _qb in pieces:
         sel = tj >= t0
         qq, vv = f(tj[sel] - t0)
         q[sel], qd[sel] = qq, np.where((tj[sel] - t0 <= T)[:, None], vv, 0.0)

@@ -282,7 +282,7 @@ class Verifier:
             gap = np.minimum(d[:-1], d[1:]) - sweep               # (n-1, 7) lower bound in each interval
             t_end = t_abs0 + tau[1:]
             reach = s.hand_radius + s.hand_meas_error + s.v_hand_max * np.maximum(t_end - t_m, 0.0)
-            touch = np.flatnonzero((gap.min(axis=1) <= reach))
+            touch = np.flatnonzero(gap.min(axis=1) <= reach)
             if touch.size == 0:
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist)
             i_c = int(touch[0])

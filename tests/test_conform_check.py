@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import sys
 
-import numpy as np
 import pandas as pd
 import pytest
 

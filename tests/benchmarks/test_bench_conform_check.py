@@ -1,6 +1,5 @@
 """conform-check on 100 cases: at most 10 s with plots, 1 s without (run with ``./dev bench``)."""
 
-import numpy as np
 
 from nmrf.models.collision import UnconstrainedCollision
 from nmrf.pipeline import conform_report, conformance
