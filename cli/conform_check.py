@@ -28,6 +28,7 @@ def conform_check(
 
     mf = modelfile.load(model)
     sets = read_cases(cases)
+    check_output_dir(out, OUR_FILES, "conform-check", inputs=[*cases, model])
     results = []
     for kind, cs in sets.items():
         m = mf.section(kind)
@@ -36,7 +37,6 @@ def conform_check(
                              f"from the {kind} cases' {cs.robot.m_r:g},{cs.robot.d_r:g},{cs.robot.k_r:g}")
         with current().progress(f"checking {cs.m} {kind} cases"):
             results.append((cs, conformance.check(m, cs)))
-    check_output_dir(out, OUR_FILES, "conform-check")
 
     df = conform_report.table(results)
     with atomic_directory(out) as tmp:

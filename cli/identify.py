@@ -7,10 +7,11 @@ from typing import List, Optional
 
 import typer
 
-from nmrf.cli.options import Kind, atomic_outputs, check_writable
+from nmrf.cli.options import Kind, atomic_outputs, check_plot_dir, check_writable
 from nmrf.cli.output import current
 from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT
 from nmrf.errors import InputError, VerificationError
+from nmrf.limits import SEED_MAX
 
 
 def identify(
@@ -19,7 +20,7 @@ def identify(
     kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
     folds: int = typer.Option(FOLDS_DEFAULT, "--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
-    seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
+    seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
@@ -34,9 +35,9 @@ def identify(
 
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
-    check_writable(out, "--out")
-    if plot is not None and plot.exists() and not plot.is_dir():
-        raise InputError(f"--plot: {plot} exists and is not a directory")
+    check_writable(out, "--out", inputs=cases)
+    if plot is not None:
+        check_plot_dir(plot, "--plot", inputs=cases)
     sets = read_cases(cases, kind)
     robots = {(c.robot.m_r, c.robot.d_r, c.robot.k_r) for c in sets.values()}
     if len(robots) > 1:
@@ -62,13 +63,18 @@ def identify(
     if plot is not None:
         from nmrf.pipeline import conformance
         from nmrf.plotting import plot_case_grid
-        plot.mkdir(parents=True, exist_ok=True)
+        try:
+            plot.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--plot: cannot create {plot} ({exc.strerror or exc}); the model was written "
+                             f"to {out}") from None
         with current().progress("plotting", total=len(fitted), unit="figures") as update:
             for n, (k, (est, cs)) in enumerate(fitted.items()):
                 chk = conformance.check(est.model_, cs)
-                plot_case_grid(cs, chk, plot / f"identify_{k}.png",
-                               f"identified {k} model on all {cs.m} training cases: reachable force sets (gray) "
-                               "and measurements (black)")
+                with atomic_outputs(plot / f"identify_{k}.png") as (tmp_png,):
+                    plot_case_grid(cs, chk, tmp_png,
+                                   f"identified {k} model on all {cs.m} training cases: reachable force sets (gray) "
+                                   "and measurements (black)")
                 update(n + 1)
     _summary(fitted, out)
     current().result({"command": "identify", "out": out, "plots": plot, "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
