@@ -243,7 +243,7 @@ def atomic_outputs(*paths: Path | None) -> Iterator[list[Any]]:
                                exc) from None
         mode = _umask_mode()
         for t, target in zip(tmps, targets):
-            if t is not None:
+            if t is not None and target is not None:
                 try:
                     os.chmod(t, mode)
                     os.replace(t, target)

@@ -15,7 +15,7 @@ with index >= ``first_moved[i]`` (a serial chain). A sphere is a capsule with p1
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -82,12 +82,12 @@ class SerialRobot:
         return bool(np.all(q >= self.q_min - 1e-9) and np.all(q <= self.q_max + 1e-9))
 
     # ------------------------------------------------------------------ geometry
-    def with_tool(self, length: float, radius: float) -> "SerialRobot":
+    def with_tool(self, length: float, radius: float) -> SerialRobot:
         """A copy of this robot carrying the given tool [m]."""
         other = object.__new__(type(self))
         other.__dict__.update(self.__dict__)
         other.tool = Tool(float(length), float(radius))
-        other._cache = {}
+        other.__dict__["_cache"] = {}         # fresh per-tool cache (set like the lazy one below)
         return other
 
     def all_shapes(self) -> tuple[Capsule, ...]:

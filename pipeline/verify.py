@@ -421,7 +421,7 @@ class Verifier:
         dur = man.duration
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
         tau = np.linspace(0.0, dur, n)
-        sig, sd, sdd = man.state(tau)
+        sig, _, _ = man.state(tau)
         c = path.cells(sig)                       # grid cell of each sample
         c0, c1 = int(c[0]), int(c[-1])
         t_abs0 = path.t0 + man.t_k                # t_k on the recording's clock (the hand's clock)
