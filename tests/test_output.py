@@ -125,3 +125,16 @@ def test_simulate_and_conform_check_json(tmp_path, identified):
     for case_id in ids:
         anchor = "case-" + case_id
         assert f'href="#{anchor}"' in page and f'id="{anchor}"' in page and (tmp_path / "rep" / "plots" / f"{case_id}.png").is_file()
+
+
+def test_version_and_help_import_no_numerical_stack():
+    """`nmrf --version`/`--help` must start fast: no numpy, scipy, pandas, matplotlib or MCAP import."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom nmrf.cli.main import main\n"
+            "for argv in (['--version'], ['--help'], ['reach', '--help']):\n"
+            "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+            "heavy = {'numpy', 'scipy', 'pandas', 'matplotlib', 'mcap', 'pyarrow'}\n"
+            "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}), file=sys.stderr)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stderr.strip().splitlines()[-1] == "[]", r.stderr
