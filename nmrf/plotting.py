@@ -40,7 +40,7 @@ def plot_reach(bounds: ForceBounds, path: Path, title: str, limits: dict | None 
     draw_force_band(ax, bounds)
     k = int(np.argmax(np.maximum(np.abs(bounds.lo), np.abs(bounds.hi))))
     y_tra = bounds.hi[k] if abs(bounds.hi[k]) >= abs(bounds.lo[k]) else bounds.lo[k]
-    ax.plot([bounds.t_start[k] * 1e3], [y_tra], "v" if y_tra > 0 else "^", color="tab:red", ms=7,
+    ax.plot([bounds.t_start[k] * 1e3], [y_tra], "v" if y_tra > 0 else "^", color="tab:red", ms=7, clip_on=False, zorder=5,
             label=f"f_tra = {bounds.f_tra:.1f} N (sup |f| over the horizon)")
     if f_qs is not None and np.isfinite(f_qs):
         t_end = bounds.t[-1] * 1e3
