@@ -9,14 +9,25 @@ import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Any, Iterator, overload
 
+from enum import StrEnum
+
+from nmrf.conventions import KINDS
 from nmrf.errors import InputError
-from nmrf.sets import Interval
+
+#: the collision kinds as a choice for typer (``--help`` lists them; click rejects anything else)
+Kind = StrEnum("Kind", {k: k for k in KINDS})  # type: ignore[misc]  # members from conventions.KINDS
+#: what ``nmrf simulate`` can record: the two collision kinds and the LWA 4P runs
+SimulationKind = StrEnum("SimulationKind", {k: k for k in (*KINDS, "trajectory")})  # type: ignore[misc]
+
+if TYPE_CHECKING:   # numpy stays unimported until a command runs: `nmrf --help` starts fast
+    from nmrf.sets import Interval
 
 
 def parse_range(text: str, option: str) -> Interval:
     """``LO:HI`` (or a single value X meaning X:X) → Interval, with a message naming the option."""
+    from nmrf.sets import Interval
     parts = text.split(":")
     if len(parts) not in (1, 2) or any(p.strip() == "" for p in parts):
         raise InputError(f"{option}: expected LO:HI, got {text!r}")
@@ -32,6 +43,10 @@ def parse_range(text: str, option: str) -> Interval:
     return Interval(lo, hi)
 
 
+@overload
+def positive_seconds(value: float, option: str) -> float: ...
+@overload
+def positive_seconds(value: None, option: str) -> None: ...
 def positive_seconds(value: float | None, option: str) -> float | None:
     if value is None:
         return None
@@ -200,8 +215,9 @@ def _write_error(path: Path, exc: OSError) -> InputError:
 
 
 @contextmanager
-def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
-    """Yield temporary paths; rename them into place only if the block succeeds.
+def atomic_outputs(*paths: Path | None) -> Iterator[list[Any]]:
+    """Yield temporary paths (None where the path is None); rename them into place only if the
+    block succeeds.
 
     Output that exists is therefore complete: a failure leaves nothing that looks finished.
     A symlinked output is written through (its target is replaced). Temporary names are
@@ -227,7 +243,7 @@ def atomic_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
                                exc) from None
         mode = _umask_mode()
         for t, target in zip(tmps, targets):
-            if t is not None:
+            if t is not None and target is not None:
                 try:
                     os.chmod(t, mode)
                     os.replace(t, target)

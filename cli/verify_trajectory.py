@@ -5,15 +5,14 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
+from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
+                              V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -32,6 +31,20 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return a, b
 
 
+class _Reporting:
+    """The verifier, reporting how far along the path each checked maneuver starts (progress)."""
+
+    def __init__(self, verifier, report):
+        self._verifier, self._report = verifier, report
+
+    def check(self, maneuver):
+        self._report(maneuver.sig0)
+        return self._verifier.check(maneuver)
+
+    def __getattr__(self, name):
+        return getattr(self._verifier, name)
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -39,20 +52,23 @@ def verify_trajectory(
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
+    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
     tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
-    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
     not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
     when the motion completes."""
+    import numpy as np
+    import pandas as pd
+
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
     from nmrf.models.lwa4p import LWA4P
@@ -95,11 +111,13 @@ def verify_trajectory(
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
-    result = run(path, verifier, settings)
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        reporting = cast("Verifier", _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))))
+        result = run(path, reporting, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
     dist = df.hand_distance_m.to_numpy(dtype=float)
-    summary = {
+    summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
         "completed": result.completed,
         "nominal_s": path.T,
@@ -131,9 +149,8 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    console = Console(highlight=False, soft_wrap=True)
     what = "controller" if limit_speed else "check"
-    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+    current().line(f"{what} ({'with' if tracking else 'without'} hand tracking): "
                   f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
@@ -141,8 +158,11 @@ def verify_trajectory(
                   + (f"; {summary['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
                      if summary["hand_fault_cycles"] else ""))
     if result.stuck:
-        console.print(result.stuck)
-    console.print(f"report: {out}")
+        current().line(result.stuck)
+    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
+                   f"(collision model from {model}); report: {out}")
+    verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
+    current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from nmrf.conventions import STEP_S
+from nmrf.conventions import CYCLE_S_DEFAULT, STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
 from nmrf.errors import InputError
 from nmrf.models.robot import SerialRobot
 from nmrf.reach import ExactBoxSupport, SymmetricForceBound, steps_for
@@ -57,11 +57,11 @@ END_ACC_TOL = 1.02      # a stop at a path end may need at most this × the join
 
 @dataclass
 class VerifySettings:
-    cycle_s: float = 0.01
-    v_hand_max: float = 2.0          # m/s
+    cycle_s: float = CYCLE_S_DEFAULT
+    v_hand_max: float = V_HAND_MAX_MPS_DEFAULT          # m/s
     tracking: bool = True
-    e_pos: float = 0.01              # m, position tracking error bound
-    e_vel: float = 0.05              # m/s, velocity tracking error bound
+    e_pos: float = TRACKING_ERROR_DEFAULT[0]            # m, position tracking error bound
+    e_vel: float = TRACKING_ERROR_DEFAULT[1]            # m/s, velocity tracking error bound
     hand_radius: float = 0.06        # m
     hand_meas_error: float = 0.005   # m
     f_tra_lim: float = 280.0         # N
@@ -428,7 +428,7 @@ class Verifier:
         dur = man.duration
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
         tau = np.linspace(0.0, dur, n)
-        sig, sd, sdd = man.state(tau)
+        sig, _, _ = man.state(tau)
         c = path.cells(sig)                       # grid cell of each sample
         c0, c1 = int(c[0]), int(c[-1])
         t_abs0 = path.t0 + man.t_k                # t_k on the recording's clock (the hand's clock)
