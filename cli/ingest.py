@@ -8,20 +8,20 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from nmrf.cli.options import atomic_outputs, check_writable
-from nmrf.conventions import STEP_S
+from nmrf.cli.options import Kind, atomic_outputs, check_writable
+from nmrf.cli.output import current
+from nmrf.conventions import HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT, STEP_S
 from nmrf.errors import InputError
 from nmrf.limits import RATE_HZ, check_horizon
-from nmrf.models.collision import KINDS, RobotImpedance
 
+HORIZON_HELP = ("Case length after onset [s]; default "
+                + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + ".")
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
 
 
-def parse_impedance(value, where: str) -> RobotImpedance:
+def parse_impedance(value, where: str):
+    from nmrf.models.collision import RobotImpedance
     if isinstance(value, str):
         parts = value.split(",")
     elif isinstance(value, (list, tuple)):
@@ -41,6 +41,8 @@ def parse_impedance(value, where: str) -> RobotImpedance:
 
 
 def read_topics_file(path: Path) -> dict:
+    if path.exists() and not path.is_file():          # a directory, or a FIFO that would block
+        raise InputError(f"{path}: not a regular file, cannot be a topics file")
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -61,15 +63,15 @@ def read_topics_file(path: Path) -> dict:
 def ingest(
     logs: List[Path] = typer.Argument(..., metavar="LOG.mcap...", help="ROS 2 MCAP recordings."),
     out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
-    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
+    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
     impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
     wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help="WrenchStamped topic [default: /ft_sensor/wrench]."),
     hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help="Hand pose topic, TransformStamped or PoseStamped [default: /vicon/hand/hand]."),
     robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
     desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default 0.06 unconstrained, 0.5 constrained."),
-    rate: float = typer.Option(1000.0, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help=HORIZON_HELP),
+    rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
@@ -102,17 +104,16 @@ def ingest(
     settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
     for log in logs:
         if not log.is_file():
-            raise InputError(f"{log}: no such file")
+            raise InputError(f"{log}: " + ("not a regular file" if log.exists() else "no such file"))
     _refuse_repeated(logs)
     check_writable(out, "--out", inputs=[*logs, topics])
 
     results = []
     stems: dict[str, int] = {}
-    with Progress(TextColumn("reading {task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
-                  transient=True, disable=False) as bar:
-        for log in logs:
-            task = bar.add_task(log.name, total=log.stat().st_size)
-            sc = scan(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
+    for log in logs:
+        size_mb = log.stat().st_size / 1e6
+        with current().progress(f"reading {log.name}", total=size_mb, unit="MB") as update:
+            sc = scan(log, progress=lambda done, total: update(done / 1e6))
             idx = stems.get(log.stem, 0)
             stems[log.stem] = idx + 1
             results.append(ingest_scan(sc, settings, file_index=idx))
@@ -139,17 +140,22 @@ def _refuse_repeated(logs: List[Path]) -> None:
 
 
 def _summary(results, out: Path, df) -> None:
-    console = Console(highlight=False)
+    from rich.table import Table
+    say = current().say
     table = Table(title=f"nmrf ingest → {out}")
     for col in ("file", "kind", "collisions", "cases", "rejected"):
         table.add_column(col, justify="right" if col in ("collisions", "cases", "rejected") else "left")
     for r in results:
         table.add_row(r.source, r.kind, str(r.detected), str(len(r.cases)), str(len(r.rejected)))
-    console.print(table)
+    say(table)
     for r in results:
         for case_id, reason, _ in r.rejected:
-            console.print(f"  rejected {case_id}: {reason}")
+            say(f"  rejected {case_id}: {reason}")
         for note in r.notes:
-            console.print(f"  {r.source}: {note}")
+            say(f"  {r.source}: {note}")
     n_cases = df["case_id"].nunique()
-    console.print(f"{n_cases} cases, {len(df)} samples written to {out}")
+    current().line(f"{n_cases} cases, {len(df)} samples written to {out}")
+    current().result({"command": "ingest", "out": out, "cases": int(n_cases), "samples": int(len(df)),
+                      "files": [{"file": r.source, "kind": r.kind, "collisions": r.detected, "cases": len(r.cases),
+                                 "rejected": [{"case_id": c, "reason": why} for c, why, _ in r.rejected],
+                                 "notes": list(r.notes)} for r in results]})

@@ -7,22 +7,20 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import SimulationKind, atomic_outputs, check_writable
+from nmrf.cli.output import current
 from nmrf.errors import InputError
 from nmrf.limits import SEED_MAX
 
-KINDS = ("unconstrained", "constrained", "trajectory")
-
 
 def simulate(
-    kind: str = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
-    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3)."),
+    kind: SimulationKind = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
+    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", min=0, max=10000, help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3)."),
     seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Random seed; the same seed gives the same bytes."),
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N], tool speed [m/s] and hand-impactor distance [m] over time [s]."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N] over time since onset [ms], logged force and hand-impactor distance [m] over time [s]."),
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -33,26 +31,21 @@ def simulate(
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate import simulate_session
 
-    if kind not in KINDS:
-        raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
     if kind == "trajectory":
         return _trajectory(seed, out, truth, plot, cases)
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
     if cases < 1:
         raise InputError(f"--cases: need at least 1 collision, got {cases}")
-    if cases > 10000:
-        raise InputError(f"--cases: {cases} is more than this simulator is meant for (at most 10000)")
     check_writable(out, "--out")
     for path, opt in ((truth, "--truth"), (plot, "--plot")):
         if path is not None:
             check_writable(path, opt)
 
-    with Progress(TextColumn("simulating {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), transient=True) as bar:
-        task = bar.add_task(f"{kind} collisions", total=cases)
-        session = simulate_session(kind, cases, seed, progress=lambda i: bar.update(task, completed=i))
-    with atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
+    with current().progress(f"simulating {kind} collisions", total=cases, unit="cases") as update:
+        session = simulate_session(kind, cases, seed, progress=update)
+    with current().progress("writing " + ", ".join(str(p) for p in (out, truth, plot) if p is not None)), \
+            atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
         write_streams(tmp_mcap, session.streams, session.metadata)
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(session.truth, indent=1) + "\n")
@@ -61,8 +54,11 @@ def simulate(
             plot_simulated_cases(session, tmp_plot)
     peaks = [c["peak_force_N"] for c in session.truth["cases"] if "peak_force_N" in c]
     n_msgs = sum(s.stamp_ns.size for s in session.streams)
-    print(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
-          f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+    current().line(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
+                   f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+    current().result({"command": "simulate", "kind": kind, "out": out, "cases": cases, "seed": seed,
+                      "messages": n_msgs, "peak_force_min_N": min(peaks), "peak_force_max_N": max(peaks),
+                      "truth": truth, "plot": plot})
 
 
 def _trajectory(seed: int, out: Path, truth, plot, cases) -> None:
@@ -75,7 +71,8 @@ def _trajectory(seed: int, out: Path, truth, plot, cases) -> None:
     for path, opt in ((out, "--out"), (truth, "--truth"), (plot, "--plot")):
         if path is not None:
             check_writable(path, opt)
-    ses = simulate_trajectory(seed, strikes)
+    with current().progress("simulating the LWA 4P runs"):
+        ses = simulate_trajectory(seed, strikes)
     with atomic_outputs(out, truth, plot) as (tmp, tmp_truth, tmp_plot):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
@@ -84,7 +81,11 @@ def _trajectory(seed: int, out: Path, truth, plot, cases) -> None:
             from nmrf.plotting import plot_simulated_trajectory
             plot_simulated_trajectory(ses, tmp_plot)
     peaks = [s["peak_force_N"] for s in ses.truth["strikes"] if s["contact"]]
-    print(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
-          f"{len(peaks)} hand strikes in run 3"
-          + (f" (peak contact forces {min(peaks):.1f}..{max(peaks):.1f} N)" if peaks else "")
-          + f", {sum(s.stamp_ns.size for s in ses.streams)} messages" + (f"; truth in {truth}" if truth else ""))
+    n_msgs = sum(s.stamp_ns.size for s in ses.streams)
+    current().line(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
+                   f"{len(peaks)} hand strikes in run 3"
+                   + (f" (peak contact forces {min(peaks):.1f}..{max(peaks):.1f} N)" if peaks else "")
+                   + f", {n_msgs} messages" + (f"; truth in {truth}" if truth else ""))
+    current().result({"command": "simulate", "kind": "trajectory", "out": out, "seed": seed, "messages": n_msgs,
+                      "duration_s": ses.truth["duration_s"], "strikes": len(peaks),
+                      "strike_peak_forces_N": peaks, "truth": truth, "plot": plot})

@@ -6,15 +6,14 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS, TOPIC_WRENCH
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
+from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TOPIC_WRENCH, TRACKING_ERROR_DEFAULT,
+                              V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -55,6 +54,20 @@ def _hand_impact(text: str | None, v_hand_max: float) -> tuple[tuple[float, floa
     return (lo, hi), max(abs(lo), abs(hi))
 
 
+class _Reporting:
+    """The verifier, reporting how far along the path each checked maneuver starts (progress)."""
+
+    def __init__(self, verifier, report):
+        self._verifier, self._report = verifier, report
+
+    def check(self, maneuver):
+        self._report(maneuver.sig0)
+        return self._verifier.check(maneuver)
+
+    def __getattr__(self, name):
+        return getattr(self._verifier, name)
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -62,22 +75,25 @@ def verify_trajectory(
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0); must be > 0."),
+    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0); must be > 0."),
     hand_impact_speed: Optional[str] = typer.Option(None, "--hand-impact-speed", metavar="LO:HI|V", help="Hand speeds [m/s] at the impact in the unconstrained force model (its initial hand speed v_h0; V means -V:V; the bound is computed over the symmetric interval [-max|LO|,|HI|, max], which contains LO:HI). Default: -v:v with v = --v-hand-max, as in the paper. ISO/TS 15066 Annex A instead takes the body region at rest (0) and the robot's speed as the relative speed. Write negative ranges as --hand-impact-speed=-1:1."),
     wrench_topic: str = typer.Option(TOPIC_WRENCH, "--wrench-topic", metavar="T", help="WrenchStamped topic of the F/T sensor in TRAJ; in check mode the collisions found on it are compared with the transient bound of the cycle in which each began (none listed if TRAJ has no such topic)."),
     tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
-    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
     not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
     when the motion completes."""
+    import numpy as np
+    import pandas as pd
+
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
     from nmrf.models.lwa4p import LWA4P
@@ -105,11 +121,12 @@ def verify_trajectory(
     if mf.unconstrained is None or mf.constrained is None:
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
-        raise InputError(f"{traj}: no such file")
+        raise InputError(f"{traj}: " + ("not a regular file" if traj.exists() else "no such file"))
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    trajectory = read_trajectory(traj, joint_topic, sc=sc)
+    arm = LWA4P().with_tool(tool_l, tool_r)
+    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -119,16 +136,17 @@ def verify_trajectory(
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed, v_hand_impact=v_impact)
-    arm = LWA4P().with_tool(tool_l, tool_r)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
-    result = run(path, verifier, settings)
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        reporting = cast("Verifier", _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))))
+        result = run(path, reporting, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = dataclasses.replace(region, f_tra_lim=lim_tra, f_qs_lim=lim_qs).pfl_speed()   # the run's limits
     collisions, measured, coll_note = _collisions(traj, sc, wrench_topic, limit_speed, df, float(trajectory.t[0]))
     domain = domain_report(mf, result.rows, v_impact)
     dist = df.hand_distance_m.to_numpy(dtype=float)
-    summary = {
+    summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
         "completed": result.completed,
         "nominal_s": path.T,
@@ -166,24 +184,25 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png", measured=measured, t0_s=float(trajectory.t[0]))
-    console = Console(highlight=False, soft_wrap=True)
     what = "controller" if limit_speed else "check"
-    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
-                  f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified against "
-                  f"{lim_tra:g} N transient / {lim_qs:g} N quasi-static ({region.key}), "
+    current().line(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+                  f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
                      else "did not complete") + f"; ISO/TS 15066 speed for {iso['F_N']:g} N: {iso['v_max_mps']:.2f} m/s"
                   + (f"; {summary['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
                      if summary["hand_fault_cycles"] else ""))
     if result.stuck:
-        console.print(result.stuck)
-    console.print(f"force model: hand speed at impact {-v_impact if v_impact else 0.0:g}..{v_impact:g} m/s"
-                  + (" (= --v-hand-max, as in the paper)" if hand_impact_speed is None else "")
-                  + f"; occupancy: hand up to {v_hand_max:g} m/s")
-    console.print(_collision_line(collisions, coll_note))
-    console.print(domain_line(domain))
-    console.print(f"report: {out}")
+        current().line(result.stuck)
+    current().line(f"force model: hand speed at impact {-v_impact if v_impact else 0.0:g}..{v_impact:g} m/s"
+                   + (" (= --v-hand-max, as in the paper)" if hand_impact_speed is None else "")
+                   + f"; occupancy: hand up to {v_hand_max:g} m/s")
+    current().line(_collision_line(collisions, coll_note))
+    current().line(domain_line(domain))
+    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
+                   f"(collision model from {model}); report: {out}")
+    verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
+    current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)

@@ -55,7 +55,7 @@ class CaseSet:
     def initial_set(self, i: int) -> Box:
         return Box.point(self.initial_states()[i])
 
-    def subset(self, idx) -> "CaseSet":
+    def subset(self, idx) -> CaseSet:
         idx = np.asarray(idx, dtype=int)
         return CaseSet(self.kind, [self.case_ids[i] for i in idx], [self.sources[i] for i in idx], self.t,
                        self.f[idx], self.u[idx], self.v_r0[idx], self.v_h0[idx], self.robot)
@@ -116,7 +116,7 @@ def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]
     _refuse_repeated_cases(df)
     if kind is not None:
         if kind not in KINDS:
-            raise InputError(f"--kind: unknown kind {kind!r} (expected unconstrained or constrained)")
+            raise InputError(f"{{option}}: unknown kind {kind!r} (expected unconstrained or constrained)", option="kind")
         df = df[df["kind"] == kind]
     if df.empty:
         raise InputError(f"{', '.join(map(str, paths))}: no cases" + (f" of kind {kind!r}" if kind else ""))
@@ -155,7 +155,10 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
         raise InputError(f"{where}: {kind} cases of mixed robot impedance "
                          f"({'; '.join(f'{r.m_r:g},{r.d_r:g},{r.k_r:g}' for r in imp.itertuples())}); "
                          "identify them separately")
-    robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    try:
+        robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    except InputError as exc:
+        raise InputError(f"{where}: robot impedance: {exc}") from None
     key = g["_file"] + "\x00" + g["case_id"].astype(str)
     ids, srcs, fs, us, vr, vh = [], [], [], [], [], []
     t_ref = None
@@ -172,7 +175,7 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
                 raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} is not on a uniform grid")
         elif t.size != t_ref.size or np.max(np.abs(t - t_ref)) > 1e-9:
             raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} has another time grid than "
-                             f"the other {kind} cases (same --horizon and --rate needed)")
+                             f"the other {kind} cases (ingest them with the same horizon and rate)")
         ids.append(str(c["case_id"].iloc[0]))
         srcs.append(str(c["source"].iloc[0]))
         fs.append(c["f"].to_numpy(dtype=float))

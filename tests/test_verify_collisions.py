@@ -252,7 +252,7 @@ def test_sample_collisions_are_within_the_paper_models_bounds(sample_check):
         assert c["f_tra_pred_N"] == pytest.approx(df.f_tra_pred[k])
         assert c["within_bound"] and c["f_meas_peak_N"] < c["f_tra_pred_N"]
     assert s["model_domain"] == {"unconstrained": UNKNOWN, "constrained": UNKNOWN}
-    assert "220 N transient / 140 N quasi-static" in " ".join(r.stdout.split())
+    assert "f_tra 220 N, f_qs 140 N" in " ".join(r.stdout.split())
     assert f"{len(cols)} within the transient bound" in " ".join(r.stdout.split())
     # ISO/TS 15066 speed with the run's transient limit, not the region's default 280 N
     assert s["iso_ts_15066"]["F_N"] == 220.0
