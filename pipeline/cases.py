@@ -1,4 +1,7 @@
-"""Test cases (the Parquet files ``nmrf ingest`` writes) as arrays, one ``CaseSet`` per kind."""
+"""Test cases (the Parquet files ``nmrf ingest`` writes) as arrays, one ``CaseSet`` per kind.
+
+The file's column list lives here, not in ``pipeline.ingest``, so that reading cases
+(identify, conform-check) does not import the MCAP and signal-processing stack."""
 
 from __future__ import annotations
 
@@ -11,9 +14,11 @@ import pandas as pd
 from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
-from nmrf.pipeline.ingest import COLUMNS
 from nmrf.pipeline.tables import read_table
 from nmrf.sets import Box
+
+#: columns of a cases file, one row per sample (the contract other tools read)
+COLUMNS = ["case_id", "kind", "source", "onset_ns", "t", "f", "u", "v_r0", "v_h0", "m_r", "d_r", "k_r"]
 
 
 @dataclass

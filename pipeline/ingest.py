@@ -4,32 +4,61 @@ A test case is what identification needs per collision: the initial state z(0) (
 and hand velocity along the contact normal, positions 0), the input u(t) of eq. 9 along
 the normal, and the measured force f(t), on a uniform grid from the onset to the horizon.
 
-Choices, and why:
+Recordings come as labs make them (``pipeline.bags`` opens MCAP files, rosbag2 directories
+and ``.db3`` files): one continuous log per session, a log paused between trials, one bag per
+trial; the sensor may be re-tared between trials. Choices, and why:
 
 * Time base: header stamps. Log times are when the recorder received a message and
   jitter by milliseconds; the stamps are when the sensor sampled.
 * Cleaning: each stream is sorted by stamp, rows with NaN/inf fields are dropped, and
-  of duplicate stamps the first is kept; a real bag has all three.
-* Gravity: the sensor also feels the impactor's weight, which turns with the tool. Over the
-  whole log, F_sensor ≈ b + m R(t)^T g is fitted to the samples without contact (an
-  iteratively trimmed least-squares fit: samples more than 1.5 N off are dropped and the
-  fit repeated), and subtracted, so a re-orienting tool is not mistaken for a contact.
+  of duplicate stamps the first is kept; a real bag has all three. Payloads that decode to
+  implausible values (a force beyond ``FORCE_PLAUSIBLE_N``, a quaternion whose norm is off 1 by
+  more than ``QUAT_NORM_TOL``, a position beyond ``POSITION_PLAUSIBLE_M``, a stamp that
+  disagrees with the recorder's clock by more than ``STAMP_LOG_TOL_S``) are dropped and counted
+  in the notes: rosbag2 writes no CRCs, so a flipped bit reaches us as a number.
+* Segments: a pause of the force stream longer than ``GAP_PERIODS`` of its own median sample
+  period ends a segment. Fewer missing samples are ordinary drops of a loaded recorder and
+  are interpolated over; after a longer silence nothing about the force (nor the sensor's
+  bias, which may have been re-tared meanwhile) is known, so baselines and detection start
+  afresh in the next segment.
+* Gravity: the sensor also feels the impactor's weight, which turns with the tool. The tool
+  mass m is fitted to changes of the force over 50 ms within segments, ΔF ≈ m Δ(R^T g)
+  (iteratively trimmed: pairs more than 4 median residuals, at most 1.5 N, off are dropped), so that a bias that differs
+  between segments, or jumps at a re-tare, does not enter the fit. m R^T g is then
+  subtracted, so a re-orienting tool is not mistaken for a contact. When the orientation
+  hardly changes, the data cannot determine m (standard error over ``MASS_SE_MAX_KG`` = 0.03 kg:
+  the weight error over a quarter turn would exceed 0.4 N); the notes say so, nothing is subtracted,
+  and the bias window before each onset (same orientation) holds the weight.
 * Detection: a collision starts when the force, less a trailing baseline (median of the
-  sensor-frame force over the 60 ms ending 20 ms earlier), exceeds ``ONSET_THRESHOLD_N`` =
-  3 N: well above sensor noise (≈0.1–0.2 N per axis), below the smallest impacts worth
-  verifying. The short window follows slow changes of the tool's weight in the sensor frame
-  while the robot re-orients, which a collision (3 N within a few ms) cannot hide in. It ends when the force stays within 3 N of the pre-collision baseline for
-  ``QUIET_S`` = 0.15 s, so bounces and re-contacts belong to the collision that caused them.
-* Bias: the sensor-frame median over [onset − 0.30 s, onset − 0.03 s] (the contact-free
-  approach, same tool orientation) is subtracted. It holds the sensor bias and the
-  impactor's weight, which is constant while the orientation is.
+  sensor-frame force over the 60 ms ending 20 ms earlier), exceeds the onset threshold
+  (``ONSET_THRESHOLD_N`` = 3 N by default, ``--onset-threshold``): well above sensor noise
+  (≈0.1–0.2 N per axis), below the smallest impacts worth verifying. The short window follows
+  slow changes of the tool's weight in the sensor frame while the robot re-orients, which a
+  collision (3 N within a few ms) cannot hide in.
+* Bias steps: a re-tare shifts the reading within the sensor's settling time and leaves it
+  flat. A departure whose force is flat (within max(6σ, 0.5 N) of its median) for
+  ``STEP_FLAT_S`` from ``STEP_SETTLE_S`` after the crossing, at a level more than the
+  threshold away from the old baseline, is a bias step, not a collision: no impact is flat
+  10 ms after it starts (it peaks and decays, or keeps growing while a hand is clamped).
+  The new level is the baseline from then on.
+* One collision, one event: a collision ends when the force has stayed within the threshold
+  of its pre-collision baseline for the grouping time T; bounces and re-contacts before that
+  belong to it. T is the longer of the times a rebounding body needs to come back: half the
+  natural period of the robot's target impedance, π √(m_r/k_r) (0.57 s for 5 kg, 150 N/m),
+  and of a relaxed forearm holding the hand, π √(0.6 kg / 20 N/m) = 0.54 s (the softest
+  coupling of ``datasets/README.md``). A new trial needs a new approach after the robot has been
+  moved back, which takes seconds. Case ids count these collisions.
+* Bias: the sensor-frame median over the contact-free window [onset − 0.30 s, onset − 0.03 s],
+  clipped to the segment and to the last bias step or collision, is subtracted (at least
+  70 ms remain with a lead-in of 100 ms). It holds the sensor bias and the impactor's weight,
+  which is constant while the orientation is.
 * Onset: the force is projected on its own direction during the first impact, which
   leaves 1-D noise of standard deviation σ (from the baseline window). The onset is where
   the projection first exceeds L = max(4σ, 0.25 N), moved back by the time the force
   would need to reach L at the slope it has between L and 3L (never by more than 3 ms).
   A threshold crossing alone would be late by the rise time to L.
 * Frame: the wrench is rotated into ``world`` with the impactor orientation from Vicon,
-  interpolated (normalised linear interpolation of quaternions) to the wrench stamps.
+  interpolated (slerp) to the wrench stamps.
 * Normal: minus the direction of the mean world-frame force on the impactor over the
   first 20 ms of contact (or the horizon, if shorter). For a blunt, nearly frictionless
   impact the contact force is along the normal; Vicon marker positions are not on the
@@ -46,36 +75,47 @@ Choices, and why:
 
 Rejections (the case is dropped with the reason, the others are kept): fewer than 6 Vicon
 frames or a gap of more than 15 ms around the onset; no contact-free window before the
-onset because the previous collision is too close, or another collision starting within
-the horizon; the sensor saturating (three or more equal samples at the extreme of an
-axis); the log, or the desired pose, ending before the horizon; wrench gaps over 5 ms.
+onset; another collision starting within the horizon; the sensor saturating (three or more
+equal samples at the extreme of an axis); the segment, or the desired pose, ending before
+the horizon (a log that ends while a hand is still clamped is fine once the horizon is
+covered); wrench gaps over 5 ms.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import scipy.signal
+from scipy.spatial.transform import Rotation, Slerp
 
 from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND,
                               TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
-from nmrf.pipeline.mcapscan import McapScan
+from nmrf.pipeline.cases import COLUMNS
 from nmrf.pipeline.topics import POSE, WRENCH, clean, decode, find_channel
 
 ONSET_THRESHOLD_N = 3.0
-QUIET_S = 0.15
 BASELINE_S = (0.30, 0.03)
+GAP_PERIODS = 5
+ARM_HALF_PERIOD_S = math.pi * math.sqrt(0.6 / 20.0)
+STEP_SETTLE_S = 0.010
+STEP_FLAT_S = 0.10
+MASS_SE_MAX_KG = 0.03
 VEL_WINDOW_S = 0.06
 MAX_VICON_GAP_S = 0.015
 MIN_VICON_FRAMES = 6
-COLUMNS = ["case_id", "kind", "source", "onset_ns", "t", "f", "u", "v_r0", "v_h0", "m_r", "d_r", "k_r"]
+FORCE_PLAUSIBLE_N = 1e4
+TORQUE_PLAUSIBLE_NM = 1e3
+POSITION_PLAUSIBLE_M = 100.0
+QUAT_NORM_TOL = 0.05
+STAMP_LOG_TOL_S = 1.0
 DEFAULT_TOPICS = {"wrench": TOPIC_WRENCH, "hand": TOPIC_HAND, "robot": TOPIC_ROBOT, "desired": TOPIC_DESIRED}
+__all__ = ["COLUMNS", "IngestSettings", "FileResult", "Event", "detect_events", "refine_onset", "split_segments",
+           "grouping_time", "ingest_scan", "assemble"]
 
 
 @dataclass
@@ -85,6 +125,7 @@ class IngestSettings:
     impedance: RobotImpedance | None = None       # None: from the file's metadata
     horizon_s: float | None = None                # None: per kind default
     rate_hz: float = 1000.0
+    onset_threshold_n: float = ONSET_THRESHOLD_N
 
 
 @dataclass
@@ -95,9 +136,10 @@ class FileResult:
     rejected: list[tuple[str, str, int]]         # (case id, reason, onset [ns])
     detected: int
     notes: list[str] = field(default_factory=list)
+    tool_mass_kg: float | None = None             # None: the data cannot determine it
 
 
-def experiment_settings(scan: McapScan, settings: IngestSettings) -> tuple[str, RobotImpedance]:
+def experiment_settings(scan, settings: IngestSettings) -> tuple[str, RobotImpedance]:
     meta = scan.metadata.get(EXPERIMENT_METADATA, {})
     kind = settings.kind or meta.get("kind")
     if kind is None:
@@ -117,44 +159,69 @@ def experiment_settings(scan: McapScan, settings: IngestSettings) -> tuple[str, 
     return kind, imp
 
 
-# ------------------------------------------------------------------ small numeric helpers
-def _quat_interp(t_q: np.ndarray, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    flip = np.concatenate([[1.0], np.sign(np.sum(q[1:] * q[:-1], axis=1))])
-    q = q * np.cumprod(np.where(flip == 0, 1.0, flip))[:, None]
-    out = np.column_stack([np.interp(t, t_q, q[:, j]) for j in range(4)])
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+# ------------------------------------------------------------------ orientation and weight
+def _quat_interp(t_q: np.ndarray, q: np.ndarray, t: np.ndarray) -> Rotation:
+    """Orientations at times t, by slerp between the frames at t_q (held beyond the ends)."""
+    rot = Rotation.from_quat(q)
+    if t_q.size == 1:
+        return Rotation.from_quat(np.tile(q[0], (t.size, 1)))
+    return Slerp(t_q.astype(float), rot)(np.clip(t, t_q[0], t_q[-1]).astype(float))
 
 
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (K, 3) by unit quaternions q (K, 4) given as (x, y, z, w)."""
-    u, w = q[:, :3], q[:, 3:4]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+def split_segments(t_ns: np.ndarray, gap_periods: float = GAP_PERIODS) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of the stretches without a pause longer than gap_periods
+    median sample periods (see module doc)."""
+    n = t_ns.size
+    if n < 2:
+        return [(0, n)] if n else []
+    d = np.diff(t_ns)
+    period = float(np.median(d))
+    cut = np.flatnonzero(d > gap_periods * max(period, 1.0)) + 1
+    edges = np.concatenate([[0], cut, [n]])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def gravity_compensate(F: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, dict]:
-    """F less the fitted sensor offset and tool weight (see module doc); q: sensor orientation."""
-    g_s = _rotate(q * np.array([-1.0, -1.0, -1.0, 1.0]), np.tile([0.0, 0.0, -9.81], (q.shape[0], 1)))
-    A = np.zeros((3 * F.shape[0], 4))
-    A[0::3, 0] = A[1::3, 1] = A[2::3, 2] = 1.0
-    A[:, 3] = g_s.reshape(-1)
-    y = F.reshape(-1)
-    keep = np.ones(F.shape[0], dtype=bool)
-    coef = np.zeros(4)
-    for _ in range(4):
-        rows = np.repeat(keep, 3)
-        coef, *_ = np.linalg.lstsq(A[rows], y[rows], rcond=None)
-        resid = np.linalg.norm(F - coef[:3] - coef[3] * g_s, axis=1)
-        new = resid < 1.5
-        if new.sum() < 0.2 * F.shape[0] or np.array_equal(new, keep):
+def fit_tool_weight(t_ns: np.ndarray, F: np.ndarray, g_s: np.ndarray, segments) -> dict:
+    """Tool mass from force changes within segments: ΔF ≈ m Δg_s (see module doc)."""
+    dF, dg = [], []
+    for a, b in segments:
+        if b - a < 3:
+            continue
+        period = float(np.median(np.diff(t_ns[a:b])))
+        lag = max(1, int(round(0.05e9 / max(period, 1.0))))
+        i = np.arange(a, b - lag, lag)
+        if i.size:
+            dF.append(F[i + lag] - F[i])
+            dg.append(g_s[i + lag] - g_s[i])
+    angle = 0.0
+    for a, b in segments:
+        if b > a:
+            u = g_s[a:b] / np.linalg.norm(g_s[a:b], axis=1, keepdims=True)
+            angle = max(angle, float(np.degrees(np.arccos(np.clip(np.min(u @ u[0]), -1.0, 1.0)))))
+    out = {"tool_mass_kg": None, "max_turn_deg": angle, "se_kg": math.inf}
+    if not dF:
+        return out
+    dF, dg = np.concatenate(dF), np.concatenate(dg)
+    keep = np.ones(dF.shape[0], dtype=bool)
+    m = 0.0
+    for _ in range(6):
+        s = float(np.sum(dg[keep] * dg[keep]))
+        if s <= 0.0 or keep.sum() < 10:
+            return out
+        m = float(np.sum(dF[keep] * dg[keep]) / s)
+        resid = np.linalg.norm(dF - m * dg, axis=1)
+        new = resid < min(1.5, max(0.3, 4.0 * float(np.median(resid[keep]))))
+        if np.array_equal(new, keep):
             break
         keep = new
-    mass = float(coef[3])
-    if not (0.0 <= mass <= 10.0):           # implausible: leave the weight in, keep the offset only
-        mass = 0.0
-        coef[:3] = np.median(F[keep], axis=0)
-    return F - coef[:3] - mass * g_s, {"offset_N": coef[:3].tolist(), "tool_mass_kg": mass}
+    s = float(np.sum(dg[keep] * dg[keep]))
+    r = (dF - m * dg)[keep]
+    dof = max(1, 3 * int(keep.sum()) - 1)
+    se = math.sqrt(float(np.sum(r * r)) / dof / s) if s > 0 else math.inf
+    out["se_kg"] = se
+    if se <= MASS_SE_MAX_KG and 0.0 <= m <= 10.0:
+        out["tool_mass_kg"] = m
+    return out
 
 
 def _first_run(mask: np.ndarray, length: int) -> int:
@@ -167,15 +234,40 @@ def _first_run(mask: np.ndarray, length: int) -> int:
     return int(idx[0]) if idx.size else -1
 
 
+# ------------------------------------------------------------------ detection
+def grouping_time(imp: RobotImpedance | None) -> float:
+    """Time at baseline that ends a collision [s]: re-contacts sooner belong to it (module doc)."""
+    t = ARM_HALF_PERIOD_S
+    if imp is not None:
+        t = max(t, math.pi * math.sqrt(imp.m_r / imp.k_r))
+    return t
+
+
 @dataclass
 class Event:
-    i_cross: int          # first wrench sample above threshold
-    i_end: int            # first sample of the quiet run that ends it
+    """One collision in a continuous segment (indices into the segment's arrays)."""
+
+    i_cross: int          # first sample above threshold
+    i_end: int            # first sample of the quiet run that ends it (or the segment's length)
     baseline: np.ndarray  # sensor frame [N]
+    i_base: int = 0       # first sample the baseline window may use (segment start, last step or event)
+    onset_ns: float = math.nan
+    sigma: float = math.nan
 
 
-def detect_events(t_ns: np.ndarray, F: np.ndarray) -> list[Event]:
-    """Collisions in a sensor-frame force stream (see module doc)."""
+@dataclass
+class Step:
+    """A bias step (re-tare) found in a segment."""
+
+    i: int
+    jump: np.ndarray      # sensor frame [N]
+
+
+def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRESHOLD_N,
+                  quiet_s: float = ARM_HALF_PERIOD_S, steps: list | None = None) -> list[Event]:
+    """Collisions, with refined onsets, in one continuous segment of a sensor-frame force
+    stream (t_ns [ns] increasing, F (n, 3) [N]). Bias steps are skipped (appended to ``steps``
+    when given). See the module doc for the rules."""
     n = t_ns.size
     if n < 10:
         return []
@@ -184,37 +276,59 @@ def detect_events(t_ns: np.ndarray, F: np.ndarray) -> list[Event]:
     w_lag = max(1, int(round(0.02 / dt)))
     base = pd.DataFrame(F).rolling(w_len, min_periods=max(3, w_len // 3)).median().shift(w_lag).to_numpy()
     dev = np.linalg.norm(F - base, axis=1)
-    above = np.nan_to_num(dev, nan=0.0) > ONSET_THRESHOLD_N
-    quiet = max(1, int(round(QUIET_S / dt)))
+    above = np.nan_to_num(dev, nan=0.0) > threshold
+    quiet = max(1, int(round(quiet_s / dt)))
+    settle = max(1, int(round(STEP_SETTLE_S / dt)))
+    flat = max(3, int(round(STEP_FLAT_S / dt)))
     events: list[Event] = []
     i = 0
+    i_base = 0                                   # the baseline may use samples from here on
+    last_b = None
     while i < n:
         nxt = np.flatnonzero(above[i:])
         if nxt.size == 0:
             break
         i0 = i + int(nxt[0])
-        t_lo, t_hi = t_ns[i0] - BASELINE_S[0] * 1e9, t_ns[i0] - BASELINE_S[1] * 1e9
-        if events and t_ns[events[-1].i_end - 1] > t_lo:
-            t_lo = t_ns[events[-1].i_end - 1]          # never take the baseline from a contact
+        t_lo = max(t_ns[i0] - BASELINE_S[0] * 1e9, t_ns[i_base])
+        t_hi = t_ns[i0] - BASELINE_S[1] * 1e9
         win = (t_ns >= t_lo) & (t_ns <= t_hi)
         if np.count_nonzero(win) >= 3:
             b = np.median(F[win], axis=0)
+            res = F[win] - b
+            sigma = float(1.4826 * np.median(np.abs(res))) if res.size else 0.1
         else:
-            b = events[-1].baseline if events else base[i0]
-        if not np.all(np.isfinite(b)) or np.linalg.norm(F[i0] - b) <= ONSET_THRESHOLD_N:
+            b = last_b if last_b is not None else base[i0]
+            sigma = 0.1
+        if not np.all(np.isfinite(b)) or np.linalg.norm(F[i0] - b) <= threshold:
             i = i0 + 1          # a drift of the short baseline, not a departure from the long one
             continue
-        calm = np.linalg.norm(F[i0:] - b, axis=1) <= ONSET_THRESHOLD_N
+        a, z = i0 + settle, i0 + settle + flat
+        if z <= n:
+            lvl = np.median(F[a:z], axis=0)
+            spread = np.max(np.linalg.norm(F[a:z] - lvl, axis=1))
+            if spread <= max(6.0 * sigma, 0.5) and np.linalg.norm(lvl - b) > threshold:
+                if steps is not None:
+                    steps.append(Step(i0, lvl - b))
+                last_b = lvl
+                i_base = a
+                i = z
+                continue
+        calm = np.linalg.norm(F[i0:] - b, axis=1) <= threshold
         k = _first_run(calm, quiet)
         end = n if k < 0 else i0 + k
-        events.append(Event(i0, end, b))
+        events.append(Event(i0, end, b, i_base))
+        last_b = b
+        i_base = min(end, n - 1)
         i = max(end, i0 + 1) + w_len + w_lag    # the short baseline must first forget the contact
+    for ev in events:
+        ev.onset_ns, ev.sigma = refine_onset(t_ns, F, ev)
     return events
 
 
 def refine_onset(t_ns: np.ndarray, F: np.ndarray, ev: Event) -> tuple[float, float]:
     """Onset time [ns, float] and noise σ [N] (see module doc)."""
-    t_lo, t_hi = t_ns[ev.i_cross] - BASELINE_S[0] * 1e9, t_ns[ev.i_cross] - BASELINE_S[1] * 1e9
+    t_lo = max(t_ns[ev.i_cross] - BASELINE_S[0] * 1e9, t_ns[min(ev.i_base, ev.i_cross)])
+    t_hi = t_ns[ev.i_cross] - BASELINE_S[1] * 1e9
     win = (t_ns >= t_lo) & (t_ns <= t_hi)
     d_first = F[ev.i_cross:min(ev.i_end, ev.i_cross + 20)] - ev.baseline
     direction = d_first.sum(axis=0)
@@ -273,56 +387,104 @@ def _saturated(raw: np.ndarray, extremes: np.ndarray) -> bool:
     return False
 
 
-# ------------------------------------------------------------------ one file
-def ingest_scan(scan: McapScan, settings: IngestSettings, file_index: int = 0) -> FileResult:
-    kind, imp = experiment_settings(scan, settings)
-    horizon = settings.horizon_s or HORIZON_DEFAULT_S[kind]
-    topics = settings.topics
+# ------------------------------------------------------------------ implausible payloads
+def _implausible(role: str, st: np.ndarray, val: np.ndarray, logs: np.ndarray | None) -> np.ndarray:
+    """Rows that decode to values no sensor of this role delivers (see module doc)."""
+    bad = np.zeros(st.size, dtype=bool)
+    if role == "wrench":
+        bad |= np.any(np.abs(val[:, :3]) > FORCE_PLAUSIBLE_N, axis=1)
+        bad |= np.any(np.abs(val[:, 3:6]) > TORQUE_PLAUSIBLE_NM, axis=1)
+    else:
+        bad |= np.any(np.abs(val[:, :3]) > POSITION_PLAUSIBLE_M, axis=1)
+        qn = np.linalg.norm(val[:, 3:7], axis=1)
+        bad |= ~(np.abs(qn - 1.0) <= QUAT_NORM_TOL)
+    if logs is not None and logs.size == st.size and st.size:
+        lag = (logs - st).astype(float)
+        bad |= np.abs(lag - np.median(lag)) > STAMP_LOG_TOL_S * 1e9
+    return bad
+
+
+def _read_streams(scan, topics, kind):
     ch_w = find_channel(scan, topics["wrench"], WRENCH, "wrench")
     ch_r = find_channel(scan, topics["robot"], POSE, "robot")
     ch_d = find_channel(scan, topics["desired"], POSE, "desired")
     ch_h = find_channel(scan, topics["hand"], POSE, "hand") if kind == "unconstrained" else None
-
-    notes = []
-    streams = {}
+    notes, streams = [], {}
     for role, ch in (("wrench", ch_w), ("robot", ch_r), ("desired", ch_d), ("hand", ch_h)):
         if ch is None:
             continue
-        st, val, bad = decode(scan, ch)
+        st, val, bad, logs = decode(scan, ch, with_log_times=True)
+        finite = np.all(np.isfinite(val), axis=1)
+        odd = _implausible(role, st, np.where(finite[:, None], val, 0.0), logs) & finite
+        st, val = st[~odd], val[~odd]
         st, val, info = clean(st, val)
         if bad or info["non_finite"] or info["duplicates"]:
             notes.append(f"{role}: dropped {bad} undecodable, {info['non_finite']} non-finite, "
                          f"{info['duplicates']} duplicate-stamp messages")
+        if odd.any():
+            what = ("a force or torque beyond any F/T sensor's range" if role == "wrench"
+                    else "a non-unit quaternion or a position far outside any lab")
+            notes.append(f"{role}: dropped {int(odd.sum())} messages with implausible values ({what}, "
+                         "or a stamp off the recorder's clock by over 1 s): corrupt payloads")
         if st.size < 2:
             raise InputError(f"{scan.path}: {role} topic {ch.topic!r} has fewer than 2 usable messages")
         streams[role] = (st, val)
+    return streams, notes, ch_w
+
+
+# ------------------------------------------------------------------ one file
+def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResult:
+    """Cases of one recording (an ``McapScan`` or ``bags.BagScan``)."""
+    kind, imp = experiment_settings(scan, settings)
+    horizon = settings.horizon_s or HORIZON_DEFAULT_S[kind]
+    thr = settings.onset_threshold_n
+    streams, notes, ch_w = _read_streams(scan, settings.topics, kind)
 
     tw, W = streams["wrench"]
     tr, R = streams["robot"]
-    qn = np.linalg.norm(R[:, 3:], axis=1)
-    valid_q = (qn > 0.5) & (qn < 1.5)
-    if np.count_nonzero(valid_q) < 2:
-        raise InputError(f"{scan.path}: robot topic {ch_r.topic!r} has no valid orientation (needed to rotate the wrench)")
-    tr, R = tr[valid_q], R[valid_q]
-    q_w = _quat_interp(tr, R[:, 3:], tw)
-    F, grav = gravity_compensate(W[:, :3], q_w)
-    notes.append(f"tool weight fitted: {grav['tool_mass_kg']:.3f} kg")
-    events = detect_events(tw, F)
+    rot_w = _quat_interp(tr, R[:, 3:], tw)
+    segments = split_segments(tw)
+    g_s = rot_w.inv().apply(np.array([0.0, 0.0, -9.81]))
+    grav = fit_tool_weight(tw, W[:, :3], g_s, segments)
+    if grav["tool_mass_kg"] is None:
+        notes.append(f"tool weight: not determined (the impactor turns by at most {grav['max_turn_deg']:.1f}° "
+                     "within a continuous stretch); not subtracted, the bias before each onset holds it")
+        F = W[:, :3].copy()
+    else:
+        notes.append(f"tool weight fitted: {grav['tool_mass_kg']:.3f} kg (± {grav['se_kg']:.3f})")
+        F = W[:, :3] - grav["tool_mass_kg"] * g_s
+    if len(segments) > 1:
+        notes.append(f"{len(segments)} segments: the force stream pauses {len(segments) - 1} time(s) "
+                     f"(gaps over {GAP_PERIODS} sample periods); detection restarts after each")
+    quiet = grouping_time(imp)
+    events, seg_of, steps = [], [], []
+    for k, (a, b) in enumerate(segments):
+        seg_steps: list[Step] = []
+        for ev in detect_events(tw[a:b], F[a:b], thr, quiet, seg_steps):
+            events.append(Event(ev.i_cross + a, ev.i_end + a, ev.baseline, ev.i_base + a, ev.onset_ns, ev.sigma))
+            seg_of.append(k)
+        steps.extend(seg_steps)
+    if steps:
+        notes.append(f"{len(steps)} bias step(s) (re-tare) of "
+                     f"{min(np.linalg.norm(s.jump) for s in steps):.1f}–{max(np.linalg.norm(s.jump) for s in steps):.1f} N; "
+                     "the baseline restarts after each")
     if not events:
         raise InputError(f"{scan.path}: no collision found on {ch_w.topic!r} "
-                         f"(no force rise above {ONSET_THRESHOLD_N:g} N)")
+                         f"(no force rise above {thr:g} N)")
     td, D = streams["desired"]
     extremes = np.max(np.abs(W[:, :3]), axis=0)
     grid = np.arange(int(round(horizon * settings.rate_hz)) + 1) / settings.rate_hz
     source = scan.path.name
-    stem = scan.path.stem if file_index == 0 else f"{scan.path.stem}.{file_index}"
-    onsets = [refine_onset(tw, F, ev) for ev in events]
+    stem = (scan.path.name if scan.path.is_dir() else scan.path.stem)
+    stem = stem if file_index == 0 else f"{stem}.{file_index}"
     cases, rejected = [], []
-    for n_ev, (ev, (onset, _sigma)) in enumerate(zip(events, onsets)):
+    for n_ev, ev in enumerate(events):
+        onset = ev.onset_ns
         case_id = f"{stem}-{n_ev:03d}"
-        reason = _check_case(n_ev, events, onsets, tw, tr, td, streams, horizon, onset, W[:, :3], extremes, ev)
+        seg = segments[seg_of[n_ev]]
+        reason = _check_case(n_ev, events, seg_of, seg, len(segments), tw, td, horizon, onset, W[:, :3], extremes)
         if reason is None:
-            result = _build_case(onset, ev, tw, F, q_w, tr, R, td, D, streams.get("hand"), kind, imp, grid)
+            result = _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, streams.get("hand"), kind, imp, grid)
             if isinstance(result, str):
                 reason = result
         if reason is not None:
@@ -335,18 +497,24 @@ def ingest_scan(scan: McapScan, settings: IngestSettings, file_index: int = 0) -
             "onset_ns": np.full(n, int(round(onset)), dtype=np.int64), "t": grid, "f": f, "u": u,
             "v_r0": np.full(n, v_r0), "v_h0": np.full(n, v_h0),
             "m_r": np.full(n, imp.m_r), "d_r": np.full(n, imp.d_r), "k_r": np.full(n, imp.k_r)}))
-    return FileResult(source, kind, cases, rejected, len(events), notes)
+    return FileResult(source, kind, cases, rejected, len(events), notes, grav["tool_mass_kg"])
 
 
-def _check_case(n_ev, events, onsets, tw, tr, td, streams, horizon, onset, F, extremes, ev) -> str | None:
+def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes) -> str | None:
     end_ns = onset + horizon * 1e9
-    if n_ev > 0 and tw[events[n_ev - 1].i_end - 1] > onset - BASELINE_S[0] * 1e9:
+    a, b = seg
+    prev = events[n_ev - 1] if n_ev > 0 and seg_of[n_ev - 1] == seg_of[n_ev] else None
+    if prev is not None and tw[prev.i_end - 1] > onset - BASELINE_S[0] * 1e9:
         return "overlaps the previous collision (no contact-free window before the onset)"
-    if n_ev + 1 < len(events) and onsets[n_ev + 1][0] < end_ns:
+    nxt = events[n_ev + 1] if n_ev + 1 < len(events) and seg_of[n_ev + 1] == seg_of[n_ev] else None
+    if nxt is not None and nxt.onset_ns < end_ns:
         return "another collision starts within the horizon"
-    if tw[-1] < end_ns:
-        return "the log ends before the horizon (mid-collision)"
-    if np.count_nonzero((tw >= onset - BASELINE_S[0] * 1e9) & (tw <= onset - BASELINE_S[1] * 1e9)) < 10:
+    if tw[b - 1] < end_ns:
+        if b == tw.size:
+            return "the log ends before the horizon (mid-collision)"
+        return "the recording pauses before the horizon (force samples missing)"
+    lo = max(onset - BASELINE_S[0] * 1e9, tw[events[n_ev].i_base])
+    if np.count_nonzero((tw >= lo) & (tw <= onset - BASELINE_S[1] * 1e9)) < 10:
         return "no force samples in the contact-free window before the onset"
     in_case = (tw >= onset - 1e6) & (tw <= end_ns + 1e6)
     ts = tw[in_case]
@@ -362,11 +530,11 @@ def _check_case(n_ev, events, onsets, tw, tr, td, streams, horizon, onset, F, ex
     return None
 
 
-def _build_case(onset, ev, tw, F, q_w, tr, R, td, D, hand, kind, imp, grid):
+def _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, hand, kind, imp, grid):
     # bias-free force, rotated to world with the interpolated impactor orientation
     sel = (tw >= onset - 2e6) & (tw <= onset + grid[-1] * 1e9 + 2e6)
     fb = F[sel] - ev.baseline
-    fw = _rotate(q_w[sel], fb)
+    fw = rot_w[np.flatnonzero(sel)].apply(fb)
     t_rel = (tw[sel] - onset) * 1e-9
     first = (t_rel >= 0) & (t_rel <= min(0.02, grid[-1]))
     mean_f = fw[first].mean(axis=0) if np.any(first) else fw.mean(axis=0)
@@ -390,6 +558,10 @@ def _build_case(onset, ev, tw, F, q_w, tr, R, td, D, hand, kind, imp, grid):
     f = np.interp(grid, t_rel, np.linalg.norm(fb, axis=1))
     # desired position along the normal, relative to the robot at onset, and its derivatives
     dsel = (td >= onset - 0.1e9) & (td <= onset + grid[-1] * 1e9 + 0.1e9)
+    for a, b in split_segments(td):                 # never interpolate x_d across a pause
+        if td[a] <= onset <= td[b - 1]:
+            dsel[:a] = False
+            dsel[b:] = False
     t_d = (td[dsel] - onset) * 1e-9
     x_d = (D[dsel, :3] - p_r0) @ normal
     h = float(np.median(np.diff(t_d)))

@@ -72,3 +72,40 @@ def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: 
             w.add_message(int(chan[i]), int(log[i]), blobs[i], int(log[i]), int(seq[i]))
         w.add_metadata(metadata_name, {k: str(v) for k, v in metadata.items()})
         w.finish()
+
+
+def write_bag(path: Path, streams, metadata: dict[str, str], storage: str = "mcap",
+              metadata_name: str = EXPERIMENT_METADATA) -> None:
+    """Write streams as a rosbag2 bag directory ``path`` (``metadata.yaml`` + one storage file),
+    as ``ros2 bag record`` does, with the rosbags library. ``storage``: ``mcap`` or ``sqlite3``.
+
+    The experiment metadata goes into the bag's ``custom_data`` as ``<metadata_name>.<key>``
+    (rosbag2 has no metadata records); ``pipeline.bags`` reads it back from there.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    blobs, logs, conns, seqs = [], [], [], []
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        for k, v in metadata.items():
+            w.set_custom_data(f"{metadata_name}.{k}", str(v))
+        by_type: dict[str, object] = {}
+        for s in streams:
+            conn = w.add_connection(s.topic, s.datatype, msgdef=SCHEMAS[s.datatype],
+                                    rihs01=store.hash_rihs01(s.datatype))
+            pre = getattr(s, "payloads", None)
+            if pre is not None:
+                blobs.extend(pre)
+            else:
+                blobs.extend(FixedLayout.build(s.datatype, s.frame_id, s.child_frame_id).encode(s.stamp_ns, s.values))
+            logs.append(np.asarray(s.log_ns, dtype=np.int64))
+            conns.extend([conn] * s.stamp_ns.size)
+            seqs.append(np.arange(s.stamp_ns.size, dtype=np.int64))
+            by_type[s.datatype] = conn
+        log = np.concatenate(logs) if logs else np.zeros(0, dtype=np.int64)
+        seq = np.concatenate(seqs) if seqs else np.zeros(0, dtype=np.int64)
+        order = np.lexsort((seq, log))
+        for i in order.tolist():
+            w.write(conns[i], int(log[i]), blobs[i])

@@ -213,7 +213,11 @@ def _free_approach(prof: Profile, arm: dict, t_end: float) -> tuple[np.ndarray, 
     return xs, vs
 
 
-def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=None) -> CaseResult:
+def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=None,
+                  resting: bool = False) -> CaseResult:
+    """One collision. ``resting`` (free hand only): after the reaction time the forearm stops
+    instead of retreating, so the hand stays on the impactor, pressed by its arm, until the
+    robot stops and beyond (a hand resting on the impactor after the impact)."""
     arm = _arm_params(rng)
     tissue = _tissue_params(rng, kind)
     horizon = HORIZON_S[kind]
@@ -261,6 +265,9 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=
         hand = {"mass_kg": m_h, "radius_m": r_h, "arm_stiffness_N_per_m": float(rng.uniform(20, 200)),
                 "arm_damping_Ns_per_m": float(rng.uniform(4, 12)), "reaction_time_s": float(rng.uniform(0.1, 0.25)),
                 "retreat_speed_mps": vr_n + float(rng.uniform(0.15, 0.4))}   # outruns the robot
+        if resting:
+            hand["retreat_speed_mps"] = 0.0
+            hand["resting"] = True
     else:
         xh0 = p_contact_r + normal * IMPACTOR_RADIUS      # the point of the hand surface hit first
         vh = np.zeros(3)
@@ -455,6 +462,7 @@ class Session:
     metadata: dict
     cases: list = field(default_factory=list)        # CaseResult per collision (for plots)
     case_start_ns: list = field(default_factory=list)
+    recordings: list = field(default_factory=list)   # Recording: what the recorder wrote
 
 
 TOPICS = {
@@ -539,11 +547,44 @@ class _RestSegment:
         return self.robot(t)
 
 
-def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Session:
-    """All collisions of one recording, as sensor streams plus the ground truth."""
+RECORDINGS = ("continuous", "paused", "per-trial")
+#: header-stamp clock relative to the recorder's (log-time) clock: (stamp epoch [ns], log offset [ns])
+CLOCKS = {"synced": (EPOCH_NS, 0),                       # both on the PC's clock (PTP or NTP synced)
+          "boot": (3_600 * 1_000_000_000, 0),            # sensor stamps count from the sensor's boot
+          "skewed": (EPOCH_NS + 2_500_000_000, 0)}       # the stamping PC runs 2.5 s ahead of the recorder
+
+
+@dataclass
+class Recording:
+    """What was written during one stretch of recording (all of a continuous log, or one trial)."""
+
+    name: str | None          # bag name of a per-trial recording; None for the session's one log
+    streams: list[Stream]
+    windows: list[tuple[int, int]]     # recorded [start, end) in header-stamp time [ns]
+
+
+def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recording: str = "continuous",
+                     retare: bool = False, resting_fraction: float = 0.0, clock: str = "synced",
+                     early_end_fraction: float = 0.0) -> Session:
+    """All collisions of one recording, as sensor streams plus the ground truth.
+
+    recording: ``continuous`` (one log of the whole session), ``paused`` (the recorder runs from a
+    lead-in of 0.1–1.2 s before each onset to shortly after the trial and is paused in between,
+    for 1–4 s more than the robot needs to get ready) or ``per-trial`` (the same windows, one bag
+    each). retare: the F/T sensor is re-tared before each trial, 0.15–0.45 s before its approach
+    starts, while the tool is still: the bias jumps to a new value of up to ±3 N per axis.
+    resting_fraction: share of free-hand collisions after which the hand stays on the impactor.
+    clock: header stamps against log times (``CLOCKS``). early_end_fraction: share of paused or
+    per-trial windows that stop 30–200 ms after the horizon, while the force has not vanished.
+    With the defaults, the same seed gives the same session as before these options existed.
+    """
     if kind not in HORIZON_S:
         raise ValueError(f"unknown kind {kind!r}")
+    if recording not in RECORDINGS:
+        raise ValueError(f"unknown recording style {recording!r}")
     rng = np.random.default_rng(seed)
+    srng = np.random.default_rng([seed, 12])            # style draws: the default session is unchanged
+    stamp_epoch, log_offset = CLOCKS[clock]
     base = np.array([0.55, 0.0, 0.35])
     sensor = {"bias_force_N": rng.uniform(-3, 3, 3).tolist(),
               "bias_torque_Nm": rng.uniform(-0.15, 0.15, 3).tolist(),
@@ -552,23 +593,26 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
               "bandwidth_Hz": float(rng.uniform(300, 600)),
               "vicon_noise_m": 0.00025}
     filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
+    resting = srng.random(n_cases) < resting_fraction if kind == "unconstrained" else np.zeros(n_cases, bool)
 
-    segments, cases_truth, starts_ns = [], [], []
+    segments, cases_truth, starts_ms = [], [], []
     t_ms = 1500                                          # initial contact-free stretch
-    prev = None
     cases = []
     prev_R = None
     for i in range(n_cases):
         home = base + rng.uniform(-0.08, 0.08, 3)
-        case = simulate_case(rng, kind, home, prev_R)
+        case = simulate_case(rng, kind, home, prev_R, resting=bool(resting[i]))
         prev_R = case.R_tool
         cases.append(case)
         if progress is not None:
             progress(i + 1)
     # lay out the timeline: rest, case, rest, case, ..., rest
     r_prev, q_prev, h_prev = cases[0].xr[0], quat_from_matrix(cases[0].R_tool), cases[0].xh[0]
+    ends_ms = []
     for i, case in enumerate(cases):
         rest_ms = 1500 if i == 0 else int(rng.integers(1000, 1800))
+        if recording != "continuous" and i > 0:
+            rest_ms += int(srng.integers(1000, 4000))   # the recorder is paused: nobody hurries
         # re-orienting takes time: at most 2.5 rad/s at the peak of the cosine profile
         turn = rotation_angle(q_prev, quat_from_matrix(case.R_tool))
         rest_ms = max(rest_ms, int(800 + 1000 * (math.pi / 2) * turn / 2.5))
@@ -578,16 +622,18 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
         t_case = t0 + rest_ms
         dur_ms = int(math.floor(case.t[-1] * 1e3))
         segments.append(_CaseSegment(t_case, case, filt))
-        starts_ns.append(EPOCH_NS + t_case * 1_000_000)
+        starts_ms.append(t_case)
         tr = dict(case.truth)
         tr["case_index"] = i
         if "onset_index" in tr:
-            tr["onset_ns"] = int(EPOCH_NS + t_case * 1_000_000 + tr.pop("onset_index") * 100_000)
+            tr["onset_ns"] = int(stamp_epoch + t_case * 1_000_000 + tr.pop("onset_index") * 100_000)
         cases_truth.append(tr)
         r_prev, q_prev, h_prev = case.xr[dur_ms * SIM_PER_MS], quat_from_matrix(case.R_tool), case.xh[dur_ms * SIM_PER_MS]
         t_ms = t_case + dur_ms
+        ends_ms.append(t_ms)
     segments.append(_RestSegment(t_ms, t_ms + 800, r_prev, r_prev, q_prev, q_prev, h_prev, h_prev))
     t_total_ms = t_ms + 800
+    starts_ns = [stamp_epoch + t * 1_000_000 for t in starts_ms]
 
     def sample(name, ticks_s):
         out = None
@@ -603,19 +649,35 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
             out[sel] = vals
         return out
 
+    def stream(name, t_s, values, latency_ms):
+        return _stream(name, t_s, values, rng, latency_ms, stamp_epoch, log_offset)
+
     streams = []
     # F/T sensor, 1 kHz
     t_w = np.arange(t_total_ms) * 1e-3
     w = sample("wrench", t_w)
-    w[:, :3] += np.asarray(sensor["bias_force_N"]) + rng.normal(0, sensor["noise_force_N"], (t_w.size, 3))
-    w[:, 3:] += np.asarray(sensor["bias_torque_Nm"]) + rng.normal(0, sensor["noise_torque_Nm"], (t_w.size, 3))
+    tares = []
+    if retare:                                   # a new bias from each tare on (before every trial)
+        bias_f = np.tile(np.asarray(sensor["bias_force_N"]), (t_w.size, 1))
+        bias_t = np.tile(np.asarray(sensor["bias_torque_Nm"]), (t_w.size, 1))
+        for t_case in starts_ms:
+            t_tare = t_case * 1e-3 - float(srng.uniform(0.15, 0.45))
+            b_f, b_t = srng.uniform(-3, 3, 3), srng.uniform(-0.15, 0.15, 3)
+            after = t_w >= t_tare
+            bias_f[after], bias_t[after] = b_f, b_t
+            tares.append({"t_ns": int(stamp_epoch + round(t_tare * 1e9)), "bias_force_N": b_f.tolist(),
+                          "bias_torque_Nm": b_t.tolist()})
+    else:
+        bias_f, bias_t = np.asarray(sensor["bias_force_N"]), np.asarray(sensor["bias_torque_Nm"])
+    w[:, :3] += bias_f + rng.normal(0, sensor["noise_force_N"], (t_w.size, 3))
+    w[:, 3:] += bias_t + rng.normal(0, sensor["noise_torque_Nm"], (t_w.size, 3))
     w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -FT_RANGE, FT_RANGE)
     w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
-    streams.append(_stream("wrench", t_w, w, rng, latency_ms=(0.3, 0.7)))
+    streams.append(stream("wrench", t_w, w, latency_ms=(0.3, 0.7)))
 
     # Vicon, 200 Hz with a phase offset, noise, dropped frames, occlusion bursts
     t_v = (VICON_PHASE_MS + np.arange(int((t_total_ms - VICON_PHASE_MS) // VICON_PERIOD_MS)) * VICON_PERIOD_MS) * 1e-3
-    onsets = np.array([(c["onset_ns"] - EPOCH_NS) * 1e-9 for c in cases_truth if "onset_ns" in c])
+    onsets = np.array([(c["onset_ns"] - stamp_epoch) * 1e-9 for c in cases_truth if "onset_ns" in c])
     for name in ("hand", "robot"):
         v = sample(name, t_v)
         v[:, :3] += rng.normal(0, sensor["vicon_noise_m"], (t_v.size, 3))
@@ -631,34 +693,80 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None) -> Sessi
             if rng.random() < 0.015:
                 t_occ = t_on + rng.uniform(-0.04, 0.0)
                 keep &= ~((t_v >= t_occ) & (t_v < t_occ + rng.uniform(0.03, 0.08)))
-        streams.append(_stream(name, t_v[keep], v[keep], rng, latency_ms=(2.0, 1.5)))
+        streams.append(stream(name, t_v[keep], v[keep], latency_ms=(2.0, 1.5)))
 
     # desired pose from the controller, 500 Hz
     t_d = np.arange(t_total_ms // DESIRED_PERIOD_MS) * DESIRED_PERIOD_MS * 1e-3
-    streams.append(_stream("desired", t_d, _quantize(sample("desired", t_d), 2.0 ** -20, 2.0 ** -20), rng,
-                           latency_ms=(0.2, 0.3)))
+    streams.append(stream("desired", t_d, _quantize(sample("desired", t_d), 2.0 ** -20, 2.0 ** -20),
+                          latency_ms=(0.2, 0.3)))
 
     occluded = {name: _gaps(s.stamp_ns) for name, s in zip(("wrench", "hand", "robot", "desired"), streams)}
     for c in cases_truth:
         if "onset_ns" in c:
             c["vicon_gap_near_onset"] = bool(any(_gap_near(occluded[n], c["onset_ns"]) for n in ("hand", "robot")))
+
+    # what the recorder wrote: everything, or one window per trial
+    if recording == "continuous":
+        recordings = [Recording(None, streams, [(int(stamp_epoch), int(stamp_epoch + t_total_ms * 1_000_000))])]
+    else:
+        windows = []
+        prev_end = 0
+        for i, (c, t_case, t_end) in enumerate(zip(cases_truth, starts_ms, ends_ms)):
+            on = c.get("onset_ns", stamp_epoch + t_case * 1_000_000)
+            lead = 0.1 if srng.random() < 0.3 else float(srng.uniform(0.1, 1.2))
+            start = max(int(on - round(lead * 1e9)), prev_end + 50_000_000)
+            if "onset_ns" in c and srng.random() < early_end_fraction:
+                stop = int(on + round((HORIZON_S[kind] + float(srng.uniform(0.03, 0.2))) * 1e9))
+                c["log_ends_after_onset_s"] = (stop - on) * 1e-9
+            else:
+                stop = int(stamp_epoch + (t_end + float(srng.uniform(50, 500))) * 1_000_000)
+            c["lead_in_s"] = (on - start) * 1e-9
+            windows.append((start, stop))
+            prev_end = stop
+        if recording == "paused":
+            recordings = [Recording(None, [_window(s, windows) for s in streams], windows)]
+        else:
+            recordings = []
+            for i, win in enumerate(windows):
+                name = f"trial_{i:03d}"
+                cases_truth[i]["recording"] = name
+                recordings.append(Recording(name, [_window(s, [win]) for s in streams], [win]))
+    for c, r in zip(cases_truth, resting):
+        if r:
+            c["resting_hand"] = True
     truth = {"format": "nmrf-truth/1", "kind": kind, "seed": seed, "n_cases": n_cases,
              "robot": {"m_r": ROBOT.m_r, "d_r": ROBOT.d_r, "k_r": ROBOT.k_r},
              "horizon_s": HORIZON_S[kind], "sensor": sensor, "cases": cases_truth}
+    if recording != "continuous" or retare or clock != "synced":
+        truth["recording"] = {"style": recording, "retare": retare, "clock": clock,
+                              "stamp_epoch_ns": int(stamp_epoch), "log_offset_ns": int(log_offset),
+                              "windows_ns": [list(w) for r in recordings for w in r.windows]}
+        if tares:
+            truth["sensor"]["tares"] = tares
     meta = {"kind": kind, "m_r": f"{ROBOT.m_r:g}", "d_r": f"{ROBOT.d_r:g}", "k_r": f"{ROBOT.k_r:g}",
             "generator": "nmrf simulate", "seed": str(seed)}
-    return Session(kind, seed, streams, truth, meta, cases, starts_ns)
+    ses = Session(kind, seed, streams, truth, meta, cases, starts_ns)
+    ses.recordings = recordings
+    return ses
 
 
-def _stream(name, t_s, values, rng, latency_ms):
+def _window(s: Stream, windows) -> Stream:
+    keep = np.zeros(s.stamp_ns.size, dtype=bool)
+    for a, b in windows:
+        keep |= (s.stamp_ns >= a) & (s.stamp_ns < b)
+    return Stream(s.topic, s.datatype, s.frame_id, s.child_frame_id, s.stamp_ns[keep], s.values[keep], s.log_ns[keep])
+
+
+def _stream(name, t_s, values, rng, latency_ms, stamp_epoch=EPOCH_NS, log_offset=0):
     topic, datatype, frame, child = TOPICS[name]
-    stamp = EPOCH_NS + np.round(t_s * 1e9).astype(np.int64)
+    stamp = stamp_epoch + np.round(t_s * 1e9).astype(np.int64)
     base, scale = latency_ms
     lat = (base + rng.exponential(scale, stamp.size)) * 1e6
     spikes = rng.random(stamp.size) < 0.002                      # occasional scheduling hiccup
     lat[spikes] += rng.uniform(3, 8, int(spikes.sum())) * 1e6
     # the recorder's clock ticks in microseconds
-    return Stream(topic, datatype, frame, child, stamp, values, stamp + np.round(lat, -3).astype(np.int64))
+    log = EPOCH_NS + log_offset + (stamp - stamp_epoch)
+    return Stream(topic, datatype, frame, child, stamp, values, log + np.round(lat, -3).astype(np.int64))
 
 
 def _quantize(v, pos_lsb, quat_lsb):

@@ -46,10 +46,11 @@ def find_channel(scan: McapScan, topic: str, accepted: tuple[str, ...], role: st
     return ch
 
 
-def decode(scan: McapScan, ch: Channel) -> tuple[np.ndarray, np.ndarray, int]:
-    """(stamp_ns, values (K, n_floats), number of messages that could not be decoded)."""
+def decode(scan: McapScan, ch: Channel, with_log_times: bool = False):
+    """(stamp_ns, values (K, n_floats), number of messages that could not be decoded), and the
+    log times [ns] of the decoded messages as a fourth item if ``with_log_times``."""
     datatype = normalise_type(ch.schema_name)
-    payloads, lengths, _ = scan.payloads(ch.id)
+    payloads, lengths, log_times = scan.payloads(ch.id)
     n_fields = len(FLOAT_FIELDS[datatype])
     stamps = np.empty(len(payloads), dtype=np.int64)
     values = np.full((len(payloads), n_fields), np.nan)
@@ -82,13 +83,21 @@ def decode(scan: McapScan, ch: Channel) -> tuple[np.ndarray, np.ndarray, int]:
                 done[i] = True
             except Exception:  # a malformed message is dropped, not fatal
                 bad += 1
+    if with_log_times:
+        return stamps[done], values[done], bad, log_times[done]
     return stamps[done], values[done], bad
 
 
 def generic_decoder(ch: Channel):
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
-    schema = Schema(id=1, name=normalise_type(ch.schema_name), encoding=ch.schema_encoding, data=ch.schema_data)
+
+    from nmrf.pipeline.ros2msg import SCHEMAS
+    name = normalise_type(ch.schema_name)
+    data = ch.schema_data
+    if not data and name in SCHEMAS:        # sqlite3 bags before Iron store no definitions
+        data = SCHEMAS[name].encode()
+    schema = Schema(id=1, name=name, encoding=ch.schema_encoding or "ros2msg", data=data)
     dec = DecoderFactory().decoder_for("cdr", schema)
     if dec is None:
         raise InputError(f"{ch.topic}: no decoder for schema {ch.schema_name!r}")
