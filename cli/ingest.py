@@ -1,4 +1,4 @@
-"""``nmrf ingest``: collision test cases (Parquet) from ROS 2 MCAP recordings."""
+"""``nmrf ingest``: collision test cases (Parquet) from ROS 2 recordings (MCAP, rosbag2, .db3)."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def read_topics_file(path: Path) -> dict:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., metavar="LOG.mcap...", help="ROS 2 MCAP recordings."),
+    logs: List[Path] = typer.Argument(..., metavar="LOG...", help="ROS 2 recordings, in any mix: MCAP files, rosbag2 bag directories (metadata.yaml; mcap or sqlite3 storage, split files) or .db3 files; e.g. trials/*/."),
     out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
     kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
     impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
@@ -66,15 +66,19 @@ def ingest(
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
     horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default 0.06 unconstrained, 0.5 constrained."),
     rate: float = typer.Option(1000.0, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+    onset_threshold: float = typer.Option(3.0, "--onset-threshold", metavar="N", help="Force rise over the trailing baseline that starts a collision [N]; well above sensor noise (about 0.1-0.2 N per axis), below the smallest impact worth verifying."),
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
     Each case holds, on a uniform grid from the onset to the horizon: time t [s], the
     measured force magnitude f [N], the input u of eq. 9 along the contact normal [m/s^2],
-    and the robot and hand velocities at onset v_r0, v_h0 [m/s].
+    and the robot and hand velocities at onset v_r0, v_h0 [m/s]. Rejected collisions are
+    printed and written to OUT.rejected.csv (source, case_id, onset_ns, reason).
     """
+    import pandas as pd
+
+    from nmrf.pipeline.bags import open_recording, recording_size
     from nmrf.pipeline.ingest import DEFAULT_TOPICS, IngestSettings, assemble, ingest_scan
-    from nmrf.pipeline.mcapscan import scan
 
     conf = read_topics_file(topics) if topics is not None else {}
     chosen_kind = kind or conf.get("kind")
@@ -90,37 +94,46 @@ def ingest(
         raise InputError(f"--horizon: must be a positive number of seconds, got {horizon:g}")
     if not math.isfinite(rate) or rate <= 0:
         raise InputError(f"--rate: must be a positive number of Hz, got {rate:g}")
+    if not math.isfinite(onset_threshold) or onset_threshold <= 0:
+        raise InputError(f"--onset-threshold: must be a positive force in N, got {onset_threshold:g}")
     if horizon is not None and abs(round(horizon * rate) - horizon * rate) > 1e-6:
         raise InputError(f"--horizon: {horizon:g} s is not a whole number of samples at {rate:g} Hz")
     names = dict(DEFAULT_TOPICS)
     for key, flag in (("wrench", wrench_topic), ("hand", hand_topic), ("robot", robot_topic), ("desired", desired_topic)):
         names[key] = flag or conf.get(key) or names[key]
-    settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
+    settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate,
+                              onset_threshold_n=onset_threshold)
     check_writable(out, "--out")
+    rejected_csv = out.with_name(out.name + ".rejected.csv")
     for log in logs:
-        if not log.is_file():
-            raise InputError(f"{log}: no such file")
+        if not log.exists():
+            raise InputError(f"{log}: no such file or bag directory")
 
     results = []
     stems: dict[str, int] = {}
     with Progress(TextColumn("reading {task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
                   transient=True, disable=False) as bar:
         for log in logs:
-            task = bar.add_task(log.name, total=log.stat().st_size)
-            sc = scan(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
-            idx = stems.get(log.stem, 0)
-            stems[log.stem] = idx + 1
+            task = bar.add_task(log.name or str(log), total=recording_size(log))
+            sc = open_recording(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
+            stem = log.name if log.is_dir() else log.stem
+            idx = stems.get(stem, 0)
+            stems[stem] = idx + 1
             results.append(ingest_scan(sc, settings, file_index=idx))
     df = assemble(results)
     if df.empty:
         raise InputError("no usable collision in " + ", ".join(str(p) for p in logs)
-                         + "; every detected collision was rejected (see reasons above)")
-    with atomic_outputs(out) as (tmp,):
+                         + "; every detected collision was rejected: "
+                         + "; ".join(f"{c}: {why}" for r in results for c, why, _ in r.rejected[:3]))
+    rej = pd.DataFrame([(r.source, c, int(on), why) for r in results for c, why, on in r.rejected],
+                       columns=["source", "case_id", "onset_ns", "reason"]).astype({"onset_ns": "int64"})
+    with atomic_outputs(out, rejected_csv) as (tmp, tmp_rej):
         df.to_parquet(tmp, index=False)
-    _summary(results, out, df)
+        rej.to_csv(tmp_rej, index=False)
+    _summary(results, out, df, rejected_csv)
 
 
-def _summary(results, out: Path, df) -> None:
+def _summary(results, out: Path, df, rejected_csv: Path) -> None:
     console = Console(highlight=False)
     table = Table(title=f"nmrf ingest → {out}")
     for col in ("file", "kind", "collisions", "cases", "rejected"):
@@ -133,5 +146,6 @@ def _summary(results, out: Path, df) -> None:
             console.print(f"  rejected {case_id}: {reason}")
         for note in r.notes:
             console.print(f"  {r.source}: {note}")
-    n_cases = df["case_id"].nunique()
-    console.print(f"{n_cases} cases, {len(df)} samples written to {out}")
+    n_cases = df.groupby(["source", "case_id"]).ngroups
+    n_rej = sum(len(r.rejected) for r in results)
+    console.print(f"{n_cases} cases, {len(df)} samples written to {out}; {n_rej} rejected listed in {rejected_csv}")

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import atomic_directory, atomic_outputs, check_output_dir, check_writable
 from nmrf.errors import InputError
 
 KINDS = ("unconstrained", "constrained", "trajectory")
@@ -19,9 +19,14 @@ def simulate(
     kind: str = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
     cases: Optional[int] = typer.Option(None, "--cases", metavar="N", help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Random seed; the same seed gives the same bytes."),
-    out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
+    out: Path = typer.Option(..., "--out", metavar="FILE.mcap|DIR", help="ROS 2 MCAP log to write; a rosbag2 bag directory with --storage sqlite3; a directory of per-trial bags with --recording per-trial."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]."),
+    recording: str = typer.Option("continuous", "--recording", metavar="STYLE", help="continuous (one log), paused (the recorder paused between trials, lead-ins of 0.1-1.2 s) or per-trial (one rosbag2 bag per trial in the directory --out)."),
+    retare: bool = typer.Option(False, "--retare", help="Re-tare the F/T sensor before each trial (its bias jumps by a few N)."),
+    storage: str = typer.Option("mcap", "--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory)."),
+    clock: str = typer.Option("synced", "--clock", metavar="C", help="Header-stamp clock against the recorder's: synced, boot (sensor time since boot) or skewed (2.5 s ahead)."),
+    resting_hands: float = typer.Option(0.0, "--resting-hands", metavar="FRACTION", help="Share of free-hand collisions after which the hand rests on the impactor (0..1)."),
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -29,8 +34,8 @@ def simulate(
     (200 Hz), /impedance_controller/desired_pose (500 Hz), plus the metadata record
     nmrf.experiment (kind, m_r, d_r, k_r).
     """
-    from nmrf.pipeline.mcaplog import write_streams
-    from nmrf.pipeline.simulate import simulate_session
+    from nmrf.pipeline.mcaplog import write_bag, write_streams
+    from nmrf.pipeline.simulate import CLOCKS, RECORDINGS, simulate_session
 
     if kind not in KINDS:
         raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
@@ -42,7 +47,20 @@ def simulate(
         raise InputError(f"--cases: need at least 1 collision, got {cases}")
     if cases > 10000:
         raise InputError(f"--cases: {cases} is more than this simulator is meant for (at most 10000)")
-    check_writable(out, "--out")
+    if recording not in RECORDINGS:
+        raise InputError(f"--recording: unknown style {recording!r} (expected {', '.join(RECORDINGS)})")
+    if storage not in ("mcap", "sqlite3"):
+        raise InputError(f"--storage: unknown storage {storage!r} (expected mcap or sqlite3)")
+    if clock not in CLOCKS:
+        raise InputError(f"--clock: unknown clock {clock!r} (expected {', '.join(CLOCKS)})")
+    if not 0.0 <= resting_hands <= 1.0:
+        raise InputError(f"--resting-hands: must be a fraction in [0, 1], got {resting_hands:g}")
+    as_dir = recording == "per-trial" or storage == "sqlite3"
+    if as_dir:
+        check_output_dir(out, {f"trial_{i:03d}" for i in range(cases)} | {"metadata.yaml", f"{out.name}_0.db3",
+                                                                         f"{out.name}_0.mcap"}, "nmrf simulate")
+    else:
+        check_writable(out, "--out")
     for path, opt in ((truth, "--truth"), (plot, "--plot")):
         if path is not None:
             check_writable(path, opt)
@@ -50,18 +68,43 @@ def simulate(
     with Progress(TextColumn("simulating {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task(f"{kind} collisions", total=cases)
-        session = simulate_session(kind, cases, seed, progress=lambda i: bar.update(task, completed=i))
-    with atomic_outputs(out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
-        write_streams(tmp_mcap, session.streams, session.metadata)
+        session = simulate_session(kind, cases, seed, progress=lambda i: bar.update(task, completed=i),
+                                   recording=recording, retare=retare, resting_fraction=resting_hands,
+                                   clock=clock, early_end_fraction=0.0 if recording == "continuous" else 0.3)
+    with atomic_outputs(None if as_dir else out, truth, plot) as (tmp_mcap, tmp_truth, tmp_plot):
+        if as_dir:
+            with atomic_directory(out) as tmp_dir:
+                for rec in session.recordings:
+                    if rec.name is None:     # one bag: the directory itself (rosbags creates it)
+                        tmp_dir.rmdir()
+                        write_bag(tmp_dir, rec.streams, session.metadata, storage)
+                        _rename_storage(tmp_dir, out.name)
+                    else:
+                        write_bag(tmp_dir / rec.name, rec.streams, session.metadata, storage)
+                        _rename_storage(tmp_dir / rec.name, rec.name)
+        else:
+            write_streams(tmp_mcap, session.recordings[0].streams, session.metadata)
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(session.truth, indent=1) + "\n")
         if tmp_plot is not None:
             from nmrf.plotting import plot_simulated_cases
             plot_simulated_cases(session, tmp_plot)
     peaks = [c["peak_force_N"] for c in session.truth["cases"] if "peak_force_N" in c]
-    n_msgs = sum(s.stamp_ns.size for s in session.streams)
-    print(f"wrote {out}: {cases} {kind} collisions, {n_msgs} messages, "
+    n_msgs = sum(s.stamp_ns.size for r in session.recordings for s in r.streams)
+    where = f"{len(session.recordings)} bags in {out}" if recording == "per-trial" else str(out)
+    print(f"wrote {where}: {cases} {kind} collisions, {n_msgs} messages, "
           f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
+
+
+def _rename_storage(bag: Path, name: str) -> None:
+    """rosbags names the storage file after the directory it wrote to (a temporary one here):
+    rename it to the bag's final name, as ``ros2 bag record`` would, and say so in metadata.yaml."""
+    meta = bag / "metadata.yaml"
+    for f in bag.iterdir():
+        if f.suffix in (".db3", ".mcap") and f.stem != f"{name}_0":
+            new = f.with_name(f"{name}_0{f.suffix}")
+            f.rename(new)
+            meta.write_text(meta.read_text().replace(f.name, new.name))
 
 
 def _trajectory(seed: int, out: Path, truth) -> None:
