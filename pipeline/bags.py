@@ -85,8 +85,9 @@ def recording_size(path: Path) -> int:
 def _rosbags_error(path: Path, exc: BaseException) -> InputError:
     text = str(exc).strip().rstrip(".") or exc.__class__.__name__
     if "database files are missing" in text:
-        text = f"{BAG_METADATA} lists storage files that are missing ({text.split(':', 1)[-1].strip()})"
-    return InputError(f"{path}: cannot read rosbag2 bag ({text})")
+        names = [Path(x.strip(" '\"")).name for x in text.split(":", 1)[-1].strip(" []").split(",")]
+        return InputError(f"{path}: {BAG_METADATA} lists storage files that are missing: {', '.join(names)}")
+    return InputError(f"{path}: cannot read rosbag2 bag ({_short(exc)})")
 
 
 def _open_bag_dir(path: Path, progress) -> McapScan | BagScan:

@@ -14,7 +14,8 @@ trial; the sensor may be re-tared between trials. Choices, and why:
   of duplicate stamps the first is kept; a real bag has all three. Payloads that decode to
   implausible values (a force beyond ``FORCE_PLAUSIBLE_N``, a quaternion whose norm is off 1 by
   more than ``QUAT_NORM_TOL``, a position beyond ``POSITION_PLAUSIBLE_M``, a stamp that
-  disagrees with the recorder's clock by more than ``STAMP_LOG_TOL_S``) are dropped and counted
+  disagrees with the recorder's clock by more than ``STAMP_LOG_TOL_S`` where 99 % of the stamps
+  agree with it to a tenth of that) are dropped and counted
   in the notes: rosbag2 writes no CRCs, so a flipped bit reaches us as a number.
 * Segments: a pause of the force stream longer than ``GAP_PERIODS`` of its own median sample
   period ends a segment. Fewer missing samples are ordinary drops of a loaded recorder and
@@ -37,9 +38,10 @@ trial; the sensor may be re-tared between trials. Choices, and why:
   collision (3 N within a few ms) cannot hide in.
 * Bias steps: a re-tare shifts the reading within the sensor's settling time and leaves it
   flat. A departure whose force is flat (within max(6σ, 0.5 N) of its median) for
-  ``STEP_FLAT_S`` from ``STEP_SETTLE_S`` after the crossing, at a level more than the
-  threshold away from the old baseline, is a bias step, not a collision: no impact is flat
-  10 ms after it starts (it peaks and decays, or keeps growing while a hand is clamped).
+  ``STEP_FLAT_S`` from ``STEP_SETTLE_S`` after the crossing, at a level more than that
+  tolerance away from the old baseline, is a bias step, not a collision: no impact is flat
+  10 ms after it starts (it peaks and decays, or keeps growing while a hand is clamped), and
+  a tap that is over within 10 ms returns to the old level.
   The new level is the baseline from then on.
 * One collision, one event: a collision ends when the force has stayed within the threshold
   of its pre-collision baseline for the grouping time T; bounces and re-contacts before that
@@ -306,7 +308,8 @@ def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRE
         if z <= n:
             lvl = np.median(F[a:z], axis=0)
             spread = np.max(np.linalg.norm(F[a:z] - lvl, axis=1))
-            if spread <= max(6.0 * sigma, 0.5) and np.linalg.norm(lvl - b) > threshold:
+            tol = max(6.0 * sigma, 0.5)
+            if spread <= tol and np.linalg.norm(lvl - b) > tol:
                 if steps is not None:
                     steps.append(Step(i0, lvl - b))
                 last_b = lvl
@@ -399,8 +402,9 @@ def _implausible(role: str, st: np.ndarray, val: np.ndarray, logs: np.ndarray | 
         qn = np.linalg.norm(val[:, 3:7], axis=1)
         bad |= ~(np.abs(qn - 1.0) <= QUAT_NORM_TOL)
     if logs is not None and logs.size == st.size and st.size:
-        lag = (logs - st).astype(float)
-        bad |= np.abs(lag - np.median(lag)) > STAMP_LOG_TOL_S * 1e9
+        dev = np.abs((logs - st).astype(float) - float(np.median(logs - st)))
+        if np.quantile(dev, 0.99) < 0.1 * STAMP_LOG_TOL_S * 1e9:   # a recorder with a steady latency
+            bad |= dev > STAMP_LOG_TOL_S * 1e9
     return bad
 
 

@@ -13,8 +13,10 @@ import pandas as pd
 import pytest
 
 from nmrf.cli.main import main as nmrf_main
-from nmrf.pipeline.ingest import COLUMNS, IngestSettings, ingest_scan
-from nmrf.pipeline.mcaplog import write_streams
+from nmrf.pipeline.bags import open_recording
+from nmrf.pipeline.cases import COLUMNS
+from nmrf.pipeline.ingest import IngestSettings, detect_events, ingest_scan
+from nmrf.pipeline.mcaplog import write_bag, write_streams
 from nmrf.pipeline.mcapscan import scan
 from nmrf.pipeline.simulate import simulate_session
 from nmrf.pipeline.topics import decode, find_channel, POSE, WRENCH
@@ -47,6 +49,7 @@ def test_accuracy_against_truth(sample_cases, kind):
     df, stdout = sample_cases
     truth = json.loads((SAMPLE / f"{kind}.truth.json").read_text())["cases"]
     res = ingest_scan(scan(SAMPLE / f"{kind}.mcap"), IngestSettings())
+    assert res.detected == len(truth)                      # one collision, one event: bounces belong to it
     detected = np.array([c.onset_ns.iloc[0] for c in res.cases] + [r[2] for r in res.rejected])
     cases = df[df.kind == kind].groupby("case_id").first()
     ok = 0
@@ -56,6 +59,7 @@ def test_accuracy_against_truth(sample_cases, kind):
         match = cases[np.abs(cases.onset_ns - tc["onset_ns"]) <= 2_000_000]
         if len(match):
             row = match.iloc[0]
+            assert row.name == f"{kind}-{tc['case_index']:03d}"    # case ids count collisions
             good = abs(row.v_r0 - tc["v_r0"]) <= 0.03
             if kind == "unconstrained":
                 good &= abs(row.v_h0 - tc["v_h0"]) <= 0.03
@@ -288,3 +292,193 @@ def test_every_corpus_file_ends_cleanly(tmp_path, capsys):
             assert not out.exists()
         outcomes[code] += 1
     assert outcomes[2] == len(files)      # none of them holds collision data
+
+
+# ---------------------------------------------------------------- recordings as labs make them
+STYLES = ("continuous", "paused", "per-trial")
+STORAGES = ("mcap", "sqlite3")
+
+
+def _record(tmp: Path, ses, storage: str) -> list[Path]:
+    """Write a simulated session as the recorder would: one MCAP file, one bag, or a bag per trial."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for rec in ses.recordings:
+        if rec.name is None and storage == "mcap":
+            paths.append(tmp / "session.mcap")
+            write_streams(paths[-1], rec.streams, ses.metadata)
+        else:
+            paths.append(tmp / (rec.name or "session"))
+            write_bag(paths[-1], rec.streams, ses.metadata, storage)
+    return paths
+
+
+def _score(truth: dict, results) -> dict:
+    """Found, onset and velocity accuracy of ingest against the simulator's truth."""
+    accepted = [(c.onset_ns.iloc[0], c.v_r0.iloc[0], c.v_h0.iloc[0]) for r in results for c in r.cases]
+    onsets = np.array([a[0] for a in accepted] + [x[2] for r in results for x in r.rejected], dtype=float)
+    out = {"n": 0, "found": 0, "accepted": 0, "onset_3ms": 0, "v_ok": 0,
+           "events": sum(r.detected for r in results)}
+    for tc in truth["cases"]:
+        out["n"] += 1
+        if onsets.size and np.min(np.abs(onsets - tc["onset_ns"])) <= 20e6:
+            out["found"] += 1
+        match = [a for a in accepted if abs(a[0] - tc["onset_ns"]) <= 20e6]
+        if match:
+            on, vr, vh = match[0]
+            out["accepted"] += 1
+            out["onset_3ms"] += abs(on - tc["onset_ns"]) <= 3e6
+            out["v_ok"] += abs(vr - tc["v_r0"]) <= 0.03 and (tc["v_h0"] is None or abs(vh - tc["v_h0"]) <= 0.03)
+    return out
+
+
+@pytest.fixture(scope="module")
+def style_sessions():
+    """One short session per kind and recording style, re-tared, with resting hands and another
+    clock; simulated once and written in both storages by the tests."""
+    out = {}
+    for kind, seed in (("unconstrained", 31), ("constrained", 32)):
+        for i, style in enumerate(STYLES):
+            out[kind, style] = simulate_session(kind, 3, seed + 10 * i, recording=style, retare=True,
+                                                resting_fraction=0.5, clock=("boot", "skewed", "synced")[i],
+                                                early_end_fraction=0.5 if style != "continuous" else 0.0)
+    return out
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+@pytest.mark.parametrize("style", STYLES)
+@pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
+def test_recording_styles_against_truth(tmp_path, style_sessions, kind, style, storage):
+    ses = style_sessions[kind, style]
+    paths = _record(tmp_path, ses, storage)
+    results = [ingest_scan(open_recording(p), IngestSettings()) for p in paths]
+    s = _score(ses.truth, results)
+    assert s["events"] == s["n"]                                 # one collision, one event
+    assert s["found"] >= 0.95 * s["n"]
+    assert s["onset_3ms"] >= 0.9 * s["accepted"] and s["v_ok"] >= 0.95 * s["accepted"]
+    assert s["accepted"] >= s["n"] - sum(c["vicon_gap_near_onset"] for c in ses.truth["cases"])
+    assert {r.source for r in results} == {p.name for p in paths}
+    if style != "continuous":
+        assert any("segments" in n for r in results for n in r.notes) or style == "per-trial"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("retare", [False, True])
+@pytest.mark.parametrize("style", STYLES)
+@pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
+def test_recording_styles_many_cases(tmp_path, kind, style, retare):
+    ses = simulate_session(kind, 12, 50 + STYLES.index(style) + 3 * retare, recording=style, retare=retare,
+                           resting_fraction=0.3, clock="boot", early_end_fraction=0.3)
+    for storage in STORAGES:
+        results = [ingest_scan(open_recording(p), IngestSettings()) for p in _record(tmp_path / storage, ses, storage)]
+        s = _score(ses.truth, results)
+        assert s["events"] == s["n"] and s["found"] >= 0.95 * s["n"]
+        assert s["onset_3ms"] >= 0.9 * s["accepted"] and s["v_ok"] >= 0.95 * s["accepted"]
+
+
+def test_bias_step_is_not_a_collision():
+    """A re-tare (a jump of the bias, flat at once) between two taps: two events, one step."""
+    rng = np.random.default_rng(4)
+    t = np.arange(3000) * 1_000_000
+    F = rng.normal(0, 0.1, (3000, 3)) + [1.0, -2.0, 0.5]
+    F[1500:] += [4.0, 1.0, -3.0]                                  # the re-tare
+    for i0 in (800, 2400):                                         # two 20 ms taps of 30 N
+        k = np.arange(20)
+        F[i0:i0 + 20, 2] += 30 * np.sin(np.pi * k / 20)
+    steps = []
+    ev = detect_events(t, F, 3.0, steps=steps)
+    assert [e.i_cross for e in ev] == [pytest.approx(801, abs=2), pytest.approx(2401, abs=2)]
+    assert len(steps) == 1 and abs(steps[0].i - 1500) <= 1
+    assert abs(ev[1].onset_ns - 2400e6) < 1.5e6
+    np.testing.assert_allclose(ev[1].baseline, [5.0, -1.0, -2.5], atol=0.1)
+
+
+def test_per_trial_bags_through_the_cli(tmp_path):
+    trials = tmp_path / "trials"
+    r = run("simulate", "--kind", "constrained", "--cases", "2", "--seed", "8", "--recording", "per-trial",
+            "--retare", "--storage", "sqlite3", "--out", trials, "--truth", tmp_path / "t.json")
+    assert r.returncode == 0, r.stderr
+    bags = sorted(trials.iterdir())
+    assert [b.name for b in bags] == ["trial_000", "trial_001"]
+    assert all((b / "metadata.yaml").is_file() and list(b.glob("*.db3")) for b in bags)
+    out = tmp_path / "c.parquet"
+    mcap = tmp_path / "session.mcap"
+    ses = simulate_session("constrained", 1, 3)
+    write_streams(mcap, ses.streams, ses.metadata)
+    mixed = [*bags, mcap]                                          # bags and an MCAP file in one call
+    r = run("ingest", *mixed, "--out", out, "--onset-threshold", "2.5")
+    assert r.returncode == 0, r.stderr
+    df = pd.read_parquet(out)
+    assert set(df.source) == {"trial_000", "trial_001", "session.mcap"}
+    assert set(df[df.source == "trial_001"].case_id) == {"trial_001-000"}
+    rej = pd.read_csv(out.with_name(out.name + ".rejected.csv"))
+    assert list(rej.columns) == ["source", "case_id", "onset_ns", "reason"]
+    assert set(rej.source) <= {"session.mcap"}
+    assert "not determined" in r.stdout                                      # a still tool in every trial
+
+
+def test_tool_weight_fit_says_when_undetermined(sample_cases, tmp_path):
+    import re
+    fitted = [float(x) for x in re.findall(r"tool weight fitted: ([0-9.]+) kg", sample_cases[1])]
+    assert len(fitted) == 2 and all(abs(m - 0.15) < 0.03 for m in fitted)      # the truth is 0.15 kg
+    ses = simulate_session("unconstrained", 2, 9, recording="per-trial")
+    res = ingest_scan(open_recording(_record(tmp_path, ses, "mcap")[0]), IngestSettings())
+    assert res.tool_mass_kg is None and any("not determined" in n for n in res.notes)
+
+
+def test_implausible_payloads_are_dropped_with_a_note(tmp_path, small_session):
+    """A flipped exponent bit (force ×2^±512), a non-unit quaternion, a stamp off by 2^33 ns."""
+    import struct
+    clean = _ingest(_write(tmp_path, small_session, name="clean.mcap"))
+    streams = copy.deepcopy(small_session.streams)
+    w = next(s for s in streams if s.topic.endswith("wrench"))
+    rng = np.random.default_rng(3)
+    for i in rng.choice(w.values.shape[0], 5, replace=False):
+        bits = struct.unpack("<Q", struct.pack("<d", w.values[i, 2]))[0] ^ (1 << 62)
+        w.values[i, 2] = struct.unpack("<d", struct.pack("<Q", bits))[0]
+    w.stamp_ns[rng.choice(w.stamp_ns.size, 3, replace=False)] ^= 1 << 33
+    r = next(s for s in streams if s.topic.endswith("impactor"))
+    r.values[rng.choice(r.values.shape[0], 5, replace=False), 3:] *= 1.7
+    res = _ingest(_write(tmp_path, small_session, streams, name="flipped.mcap"))
+    assert any("wrench: dropped" in n and "implausible" in n for n in res.notes)
+    assert any("robot: dropped 5" in n and "implausible" in n for n in res.notes)
+    assert res.detected == clean.detected and len(res.cases) == len(clean.cases)
+    for a, b in zip(clean.cases, res.cases):
+        assert abs(a.onset_ns.iloc[0] - b.onset_ns.iloc[0]) < 1e6 and a.f.max() < 1e3 and b.f.max() < 1e3
+
+
+def _bad_inputs(tmp_path, small_session):
+    notabag = tmp_path / "notabag"
+    notabag.mkdir()
+    (notabag / "readme.txt").write_text("x")
+    bag = tmp_path / "bag"
+    write_bag(bag, small_session.streams, small_session.metadata, "sqlite3")
+    missing = tmp_path / "missing"
+    write_bag(missing, small_session.streams, small_session.metadata, "mcap")
+    for f in missing.glob("*.mcap"):
+        f.unlink()
+    corrupt = tmp_path / "corrupt.db3"
+    data = bytearray(next(bag.glob("*.db3")).read_bytes())
+    data[100:4100] = b"\xab" * 4000
+    corrupt.write_bytes(bytes(data))
+    notopics = tmp_path / "notopics"
+    write_bag(notopics, [s for s in small_session.streams if "wrench" not in s.topic], small_session.metadata, "mcap")
+    return [(notabag, "not a rosbag2 bag"), (missing, "missing"), (corrupt, "sqlite3"),
+            (notopics, "'/ft_sensor/wrench' not found"), (tmp_path / "nothing", "no such")]
+
+
+def test_bad_bags_end_in_one_line(tmp_path, small_session):
+    for path, needle in _bad_inputs(tmp_path, small_session):
+        out = tmp_path / "c.parquet"
+        r = run("ingest", path, "--out", out)
+        _one_line_error(r.returncode, r.stderr, str(path), needle)
+        assert not out.exists() and not out.with_name(out.name + ".rejected.csv").exists()
+
+
+def test_onset_threshold_option(tmp_path):
+    out = tmp_path / "c.parquet"
+    r = run("ingest", SAMPLE / "constrained.mcap", "--out", out, "--onset-threshold", "0")
+    _one_line_error(r.returncode, r.stderr, "--onset-threshold")
+    r = run("ingest", SAMPLE / "constrained.mcap", "--out", out, "--onset-threshold", "1000")
+    _one_line_error(r.returncode, r.stderr, "no collision", "1000 N")
+    assert not out.exists()
