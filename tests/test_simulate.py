@@ -152,3 +152,53 @@ def test_bad_arguments(tmp_path, args, needle):
 def test_unwritable_output(tmp_path):
     r = nmrf("simulate", "--kind", "constrained", "--cases", "1", "--out", str(tmp_path / "nope" / "x.mcap"))
     assert r.returncode == 2 and "--out" in r.stderr
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_per_trial_bags_read_by_rosbags(tmp_path, storage):
+    """Each trial is a rosbag2 bag an independent reader opens; messages inside a trial window only."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out = tmp_path / "trials"
+    r = nmrf("simulate", "--kind", "unconstrained", "--cases", "2", "--seed", "4", "--recording", "per-trial",
+             "--retare", "--storage", storage, "--clock", "boot", "--resting-hands", "1", "--out", out,
+             "--truth", tmp_path / "t.json")
+    assert r.returncode == 0, r.stderr
+    truth = json.loads((tmp_path / "t.json").read_text())
+    assert [c["recording"] for c in truth["cases"]] == ["trial_000", "trial_001"]
+    assert all(c.get("resting_hand") for c in truth["cases"]) and len(truth["sensor"]["tares"]) == 2
+    for case, (a, b) in zip(truth["cases"], truth["recording"]["windows_ns"]):
+        bag = out / case["recording"]
+        with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+            conns = {c.topic: c for c in reader.connections}
+            assert {t: c.msgtype for t, c in conns.items()} == TYPES
+            stamps = []
+            for conn, _, raw in reader.messages(connections=[conns["/ft_sensor/wrench"]]):
+                m = reader.deserialize(raw, conn.msgtype)
+                stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+        assert a <= min(stamps) and max(stamps) < b and a < case["onset_ns"] < b
+        assert case["onset_ns"] < 2 * 10**13                      # the sensor's boot clock, not the PC's
+
+
+def test_retare_and_pauses_in_a_session():
+    from nmrf.pipeline.simulate import simulate_session
+    ses = simulate_session("constrained", 3, 5, recording="paused", retare=True)
+    w = ses.recordings[0].streams[0]
+    gaps = np.diff(w.stamp_ns)
+    assert np.sum(gaps > 5_000_000) == 2 and gaps.max() > 1e9        # two pauses of over a second
+    tares = ses.truth["sensor"]["tares"]
+    for tare, c in zip(tares, ses.truth["cases"]):
+        assert 0.5e9 < c["onset_ns"] - tare["t_ns"] < 1.2e9           # tared while still, before the approach
+    default = simulate_session("constrained", 1, 5)
+    assert "recording" not in default.truth and "tares" not in default.truth["sensor"]
+
+
+@pytest.mark.parametrize("args,needle", [(["--recording", "sometimes"], "--recording"),
+                                         (["--storage", "floppy"], "--storage"),
+                                         (["--clock", "sundial"], "--clock"),
+                                         (["--resting-hands", "2"], "--resting-hands")])
+def test_bad_style_options(tmp_path, args, needle):
+    r = nmrf("simulate", "--kind", "constrained", "--cases", "1", *args, "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
+    assert not (tmp_path / "x").exists()
