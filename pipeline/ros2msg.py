@@ -123,12 +123,18 @@ class FixedLayout:
         return len(data) == n and data[:4] == CDR_LE and data[12:self.float_offset + 4] == \
             self.template()[12:self.float_offset + 4]
 
-    def decode(self, blobs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-        """(stamp_ns, values) for messages that all match this layout."""
-        arr = np.frombuffer(b"".join(blobs), dtype=self.dtype)
+    def decode(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bulk decoding of K messages of this layout's length given as a (K, 4 + size) uint8
+        matrix: (ok, stamp_ns, values) where ok marks the rows whose encapsulation header and
+        frame strings match this layout (stamps and values are only those rows')."""
+        template = np.frombuffer(self.template(), dtype=np.uint8)
+        head = slice(12, self.float_offset + 4)
+        ok = np.all(raw[:, head] == template[head], axis=1) & np.all(raw[:, :4] == template[:4], axis=1)
+        arr = raw[ok].copy().view(self.dtype).reshape(-1)
         stamps = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nanosec"].astype(np.int64)
-        values = np.column_stack([arr[name] for name in FLOAT_FIELDS[self.datatype]])
-        return stamps, values
+        values = np.column_stack([arr[name] for name in FLOAT_FIELDS[self.datatype]]) if arr.size else \
+            np.empty((0, len(FLOAT_FIELDS[self.datatype])))
+        return ok, stamps, values
 
 
 def layout_of(datatype: str, data: bytes) -> FixedLayout | None:

@@ -63,14 +63,11 @@ def decode(scan: McapScan, ch: Channel, with_log_times: bool = False):
         if lay is None:
             continue
         raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(len(idx), n)
-        template = np.frombuffer(lay.template(), dtype=np.uint8)
-        head = slice(12, lay.float_offset + 4)
-        ok = np.all(raw[:, head] == template[head], axis=1) & np.all(raw[:, :4] == template[:4], axis=1)
+        ok, st, val = lay.decode(raw)
         sel = np.asarray(idx)[ok]
         if sel.size:
-            arr = raw[ok].copy().view(lay.dtype).reshape(-1)
-            stamps[sel] = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nanosec"].astype(np.int64)
-            values[sel] = np.column_stack([arr[f] for f in FLOAT_FIELDS[datatype]])
+            stamps[sel] = st
+            values[sel] = val
             done[sel] = True
     bad = 0
     rest = np.flatnonzero(~done)
