@@ -91,29 +91,23 @@ def _rosbags_error(path: Path, exc: BaseException) -> InputError:
 
 
 def _open_bag_dir(path: Path, progress) -> McapScan | BagScan:
-    from rosbags.rosbag2 import Reader, ReaderError
+    from rosbags.rosbag2 import Reader
     try:
         reader = Reader(path)
         reader.open()
-    except (ReaderError, FileNotFoundError, PermissionError, OSError, KeyError, TypeError, ValueError) as exc:
-        raise _rosbags_error(path, exc) from None
-    except Exception as exc:      # apsw errors (corrupt database), YAML problems
+    except Exception as exc:      # ReaderError, OSError, apsw errors (corrupt database), YAML problems
         raise _rosbags_error(path, exc) from None
     try:
-        storage = reader.storage
-        files = [path / Path(f).name for f in storage_paths(storage)]
+        files = [path / Path(f).name for f in storage_paths(reader.storage)]
         custom = dict(reader.storage.metadata.custom or {})
-        ident = "mcap" if all(f.suffix == ".mcap" for f in files) else "sqlite3"
-        conns = list(reader.connections)
-    finally:
-        try:
-            reader.close()
-        except Exception:
-            pass
+    except Exception:
+        reader.close()
+        raise
     meta = _custom_metadata(custom)
-    if ident == "mcap":
+    if all(f.suffix == ".mcap" for f in files):
+        reader.close()
         return _merge_mcap(path, files, meta, progress)
-    return _open_sqlite(path, path, meta, conns_hint=conns)
+    return _sqlite_scan(path, reader, meta)
 
 
 def storage_paths(dir_reader) -> list[str]:
@@ -157,37 +151,53 @@ def _merge_mcap(path: Path, files: list[Path], meta: dict, progress) -> McapScan
     return McapScan(path, channels, metadata, blocks, profile)
 
 
-def _open_sqlite(path: Path, where: Path, meta: dict, conns_hint=None) -> BagScan:
-    from rosbags.rosbag2 import Reader, ReaderError
+def _open_sqlite(path: Path, where: Path, meta: dict) -> BagScan:
+    from rosbags.rosbag2 import Reader
     try:
         reader = Reader(path)
         reader.open()
     except Exception as exc:      # ReaderError, apsw.Error (not a database, corrupt), OSError
         raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
+    return _sqlite_scan(where, reader, meta)
+
+
+def _sqlite_scan(where: Path, reader, meta: dict) -> BagScan:
+    """A BagScan over an opened rosbags Reader; the messages are read (and the reader closed)
+    on the first request for payloads, in one pass for every channel."""
     try:
         conns = list(reader.connections)
-    finally:
+    except Exception as exc:
         reader.close()
+        raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
     channels, counts, by_id = {}, {}, {}
     for i, c in enumerate(conns, start=1):
         fmt = getattr(c.ext, "serialization_format", "cdr")
         channels[i] = Channel(i, c.topic, fmt, c.msgtype, "ros2msg", (c.msgdef.data or "").encode())
         counts[i] = int(c.msgcount)
         by_id[i] = c
+    cache: dict[int, tuple[list[bytes], list[int]]] = {}
 
     def load(cid: int) -> tuple[list[bytes], list[int]]:
-        data, logs = [], []
-        try:
-            with Reader(path) as rd:
-                want = [c for c in rd.connections if c.topic == by_id[cid].topic and c.msgtype == by_id[cid].msgtype]
-                for _c, ts, raw in rd.messages(connections=want):
-                    data.append(bytes(raw))
-                    logs.append(ts)
-        except Exception as exc:
-            raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
-        return data, logs
+        # one pass over the messages table for every channel: each query of rosbags scans it
+        if not cache:
+            key = {(c.topic, c.msgtype): i for i, c in by_id.items()}
+            for i in by_id:
+                cache[i] = ([], [])
+            try:
+                ids = {c.id: key[(c.topic, c.msgtype)] for c in conns}
+                for c, ts, raw in reader.messages(connections=conns):
+                    d, t = cache[ids[c.id]]
+                    d.append(raw)
+                    t.append(ts)
+            except Exception as exc:
+                cache.clear()
+                raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
+            finally:
+                if reader.is_open:
+                    reader.close()
+        return cache[cid]
 
-    return BagScan(path, channels, meta, counts, load, storage="sqlite3")
+    return BagScan(where, channels, meta, counts, load, storage="sqlite3")
 
 
 def _short(exc: BaseException) -> str:

@@ -44,3 +44,61 @@ def test_generic_decoder_reference(benchmark):
 def test_whole_ingest_of_one_sample(benchmark):
     res = benchmark.pedantic(lambda: ingest_scan(scan(SAMPLE), IngestSettings()), rounds=3, iterations=1)
     assert len(res.cases) > 30
+
+
+# ---------------------------------------------------------------- rosbag2 sqlite3 storage (.db3)
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def db3_bag(tmp_path_factory):
+    """The sample session as a rosbag2 bag with sqlite3 storage (the same raw CDR payloads)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from nmrf.pipeline.ros2msg import SCHEMAS
+    from nmrf.pipeline.topics import normalise_type
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    sc = scan(SAMPLE)
+    bag = tmp_path_factory.mktemp("bench") / "session"
+    rows = []
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        for ch in sc.channels.values():
+            t = normalise_type(ch.schema_name)
+            conn = w.add_connection(ch.topic, t, msgdef=SCHEMAS[t], rihs01=store.hash_rihs01(t))
+            data, _, logs = sc.payloads(ch.id)
+            rows.extend((int(lt), conn, d) for lt, d in zip(logs, data))
+        rows.sort(key=lambda r: r[0])
+        for lt, conn, d in rows:
+            w.write(conn, lt, d)
+    return bag, len(rows)
+
+
+def test_db3_nmrf_every_topic(benchmark, db3_bag):
+    """nmrf: open the bag and decode every message of its four topics into arrays."""
+    from nmrf.pipeline.bags import open_recording
+    bag, n = db3_bag
+
+    def read():
+        sc = open_recording(bag)
+        return sum(decode(sc, ch)[0].size for ch in sc.channels.values())
+    assert benchmark.pedantic(read, rounds=3, iterations=1) == n
+    benchmark.extra_info["messages_per_s"] = n / benchmark.stats.stats.median
+
+
+def test_db3_rosbags_deserialise_every_message(benchmark, db3_bag):
+    """Reference: rosbags reading the same bag and deserialising every message."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    bag, n = db3_bag
+
+    def read():
+        k = 0
+        with Reader(bag) as rd:
+            for conn, _, raw in rd.messages():
+                store.deserialize_cdr(raw, conn.msgtype)
+                k += 1
+        return k
+    assert benchmark.pedantic(read, rounds=2, iterations=1) == n
+    benchmark.extra_info["messages_per_s"] = n / benchmark.stats.stats.median
