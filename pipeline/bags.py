@@ -66,7 +66,10 @@ def open_recording(path: str | Path, progress: Callable[[int, int], None] | None
     path = Path(path)
     if path.is_dir():
         if not (path / BAG_METADATA).is_file():
-            raise InputError(f"{path}: not a rosbag2 bag directory (no {BAG_METADATA})")
+            inner = sorted(p.name for p in path.iterdir() if (p / BAG_METADATA).is_file())
+            hint = f"; it holds bags ({', '.join(inner[:3])}{' …' if len(inner) > 3 else ''}): pass them, " \
+                   f"e.g. {path}/*/" if inner else ""
+            raise InputError(f"{path}: not a rosbag2 bag directory (no {BAG_METADATA}){hint}")
         return _open_bag_dir(path, progress)
     if not path.exists():
         raise InputError(f"{path}: no such file or bag directory")
