@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 import typer
 
@@ -18,10 +19,12 @@ from nmrf import __version__
 from nmrf.cli.conform_check import conform_check
 from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
+from nmrf.cli.occupancy import occupancy
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
-from nmrf.errors import InputError
+from nmrf.cli.options import release_outputs
+from nmrf.errors import InputError, VerificationError
 
 app = typer.Typer(
     name="nmrf",
@@ -53,6 +56,7 @@ app.command("ingest")(ingest)
 app.command("identify")(identify)
 app.command("conform-check")(conform_check)
 app.command("verify-trajectory")(verify_trajectory)
+app.command("occupancy")(occupancy)
 
 USAGE = "usage: nmrf [--version] COMMAND [ARGS]... (see 'nmrf --help')"
 
@@ -73,7 +77,19 @@ def _silence_stdout() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     try:
-        rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
+        _main(argv)
+    finally:
+        release_outputs()
+
+
+def _main(argv: list[str] | None) -> None:
+    try:
+        with warnings.catch_warnings():
+            # a floating-point overflow means a result built on inf: fail with the reason instead of
+            # printing a RuntimeWarning above an exit code 0 (the inputs that cause it are refused
+            # up front by nmrf.limits; this catches what slips through)
+            warnings.filterwarnings("error", message=r"overflow encountered", category=RuntimeWarning)
+            rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
     except InputError as exc:
         _fail(str(exc))
     except typer.Exit as exc:
@@ -93,6 +109,10 @@ def main(argv: list[str] | None = None) -> None:
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         _fail(" ".join(message.split()) + hint)
+    except VerificationError as exc:
+        _fail(f"numerical failure: {' '.join(str(exc).split())}; nothing was verified")
+    except (OverflowError, FloatingPointError, RuntimeWarning) as exc:
+        _fail(f"numerical overflow ({' '.join(str(exc).split())}): an input is too large; nothing was verified")
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
               "number of steps)")

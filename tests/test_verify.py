@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from nmrf.errors import InputError
 from nmrf.models import iso, modelfile
 from nmrf.models.lwa4p import LWA4P
 from nmrf.pipeline.simulate_traj import Q1, Q2, trapezoid
@@ -29,8 +30,8 @@ PAPER = modelfile.load("paper")
 
 
 def test_forward_kinematics_known_poses():
-    np.testing.assert_allclose(ARM.tool_point(Q1), [-0.075, 0.439, 0.356], atol=1e-3)
-    np.testing.assert_allclose(ARM.tool_point(np.zeros(6)), [0, 0, 0.935], atol=1e-12)   # stretched up
+    np.testing.assert_allclose(ARM.frames(Q1)[6, :3, 3], [-0.075, 0.439, 0.356], atol=1e-3)   # DH flange frame
+    np.testing.assert_allclose(ARM.frames(np.zeros(6))[6, :3, 3], [0, 0, 0.935], atol=1e-12)  # stretched up
 
 
 @settings(max_examples=30, deadline=None)
@@ -43,9 +44,9 @@ def test_jacobian_matches_finite_differences(q):
     np.testing.assert_allclose(J, num, atol=1e-7)
 
 
-def test_tool_offset_and_limits():
-    arm = LWA4P(tool=(0.0, 0.0, 0.1))
-    assert np.linalg.norm(arm.tool_point(np.zeros(6)) - [0, 0, 1.035]) < 1e-12
+def test_tool_and_limits():
+    arm = LWA4P().with_tool(0.1, 0.04)
+    assert np.linalg.norm(arm.tool_point(np.zeros(6)) - [0, 0, 1.045]) < 1e-12      # flange face 0.085 + 0.1
     assert ARM.within_limits(Q1) and not ARM.within_limits([0, 0, math.radians(160), 0, 0, 0])
 
 
@@ -107,20 +108,26 @@ def _verifier(path, hand, **kw):
     return Verifier(path, PAPER, s, hand), s
 
 
+def _still(p, t0, t1, rate=200.0):
+    """A hand track holding still at p from t0 to t1 [s] at ``rate`` [Hz]."""
+    t = np.arange(t0, t1, 1.0 / rate)
+    return HandTrack(t, np.tile(np.asarray(p, dtype=float), (t.size, 1)), "x")
+
+
 def test_far_hand_means_no_interaction_and_no_tracking_means_t_c_now(path):
-    far = HandTrack(np.array([path.t0 - 1.0, path.t0 + 100.0]), np.array([[3.0, 3.0, 3.0]] * 2), "x")
+    far = _still([2.5, 2.5, 1.0], path.t0 - 1.0, path.t0 + 10.0)
     v, _ = _verifier(path, far)
     man = Maneuver(0.5, 0.5, 1.0, 1.0, 0.01, path.brake_rate(0.51, 1.0), path.rest_sigma(0.51))
     res = v.check(man)
-    assert res.verified and math.isnan(res.t_c) and res.f_tra == 0.0 and res.hand_distance > 3.0
+    assert res.verified and math.isnan(res.t_c) and res.f_tra == 0.0 and res.hand_distance > 2.5
     v2, _ = _verifier(path, None, tracking=False)
     res2 = v2.check(man)
     assert res2.t_c == pytest.approx(0.5) and math.isnan(res2.hand_distance) and res2.f_tra > 0
 
 
 def test_hand_on_the_path_at_speed_is_not_verified(path):
-    p = path.interp(path.P, 1.2)[7]
-    near = HandTrack(np.array([path.t0, path.t0 + 100.0]), np.array([p, p]), "x")
+    p = ARM.tool_point(path.spline(1.2))
+    near = _still(p, path.t0, path.t0 + 10.0)
     v, _ = _verifier(path, near)
     man = Maneuver(1.0, 1.0, 1.0, 1.0, 0.01, path.brake_rate(1.01, 1.0), path.rest_sigma(1.01))
     res = v.check(man)
@@ -135,27 +142,96 @@ def test_numerical_failure_is_not_verified(path, monkeypatch):
     assert not v.check(man).verified
 
 
-def test_occupancy_is_sound_against_dense_sampling(path):
-    """If the robot ever comes within reach of the hand ball during the maneuver (checked every
-    0.25 ms), contact must have been declared possible at or before that time."""
-    rng = np.random.default_rng(5)
-    for _ in range(25):
-        sig0 = rng.uniform(0.3, 2.3)
-        t_meas = path.t0 + 0.0
-        p = path.interp(path.P, min(sig0 + rng.uniform(0, 0.4), path.T))[rng.integers(3, 8)] + rng.normal(0, 0.15, 3)
-        hand = HandTrack(np.array([t_meas - 1.0, t_meas]), np.array([p, p]), "x")
-        v, s = _verifier(path, hand, v_hand_max=rng.uniform(0.0, 1.0))
-        man = Maneuver(0.0, sig0, 1.0, 1.0, 0.01, path.brake_rate(sig0 + 0.01, 1.0), path.rest_sigma(sig0 + 0.01))
-        res = v.check(man)
-        tau = np.linspace(0, man.duration, int(man.duration / 0.00025) + 2)
-        sig, _, _ = man.state(tau)
-        P = ARM.points(path.interp(path.q, sig))[:, 1:, :]
-        from nmrf.pipeline.verify import _segment_distance
-        d = _segment_distance(p, P[:, :-1], P[:, 1:]) - np.asarray(ARM.radii)[1:]
-        reach = s.hand_radius + s.hand_meas_error + s.v_hand_max * tau
-        hit = np.flatnonzero(d.min(axis=1) <= reach)
+def _body_points(arm, n_per=6, seed=0):
+    """Points fixed in the link frames: every capsule's end points and random points inside it."""
+    rng = np.random.default_rng(seed)
+    a = arm._arrays()
+    frames, local = [], []
+    for f, p1, p2, r in zip(a["frame"], a["p1"], a["p2"], a["r"]):
+        e = rng.normal(size=(n_per, 3))
+        e *= (r / np.linalg.norm(e, axis=1))[:, None]
+        t = rng.uniform(0, 1, n_per)[:, None]
+        pts = np.concatenate([[p1, p2], p1 + t * (p2 - p1) + e])
+        frames += [f] * len(pts)
+        local.append(pts)
+    return np.array(frames), np.concatenate(local)
+
+
+def dense_truth(path, man, arm, dt=1e-4):
+    """The maneuver evaluated every dt, independent of the verifier's bounds: τ, body points (N, M, 3),
+    their velocities and accelerations (finite differences), and the capsules (N, k, 3) ×2."""
+    tau = np.arange(0.0, man.duration + 0.5 * dt, dt)
+    sig, _, _ = man.state(tau)
+    q = path.spline(np.clip(sig, 0.0, path.T))
+    F = arm.frames(q)
+    fr, loc = _body_points(arm)
+    p = np.einsum("nmij,mj->nmi", F[:, fr, :3, :3], loc) + F[:, :, :3, 3][:, fr]
+    v = np.gradient(p, tau, axis=0)
+    a = np.gradient(v, tau, axis=0)
+    c1, c2, r = arm.capsules_from_frames(F)
+    return tau, p, v, a, c1, c2, r
+
+
+def _check_against_truth(path, v, s, man, res, hand_p=None, t_m=None):
+    """Zero misses: contact never possible before t_c, and the speed and input bounds hold on [t_c, t_b]."""
+    from nmrf.pipeline.verify import _segment_distance
+    tau, p, vel, acc, c1, c2, r = dense_truth(path, man, path.arm)
+    if hand_p is not None:
+        d = (_segment_distance(hand_p, c1, c2) - r).min(axis=1)
+        reach = s.hand_radius + s.hand_meas_error + s.e_pos + s.v_hand_max * np.maximum(path.t0 + man.t_k + tau - t_m, 0)
+        hit = np.flatnonzero(d <= reach)
         if hit.size:
-            assert not math.isnan(res.t_c) and res.t_c <= tau[hit[0]] + 1e-9
+            assert not math.isnan(res.t_c), "contact possible but declared no interaction"
+            assert res.t_c <= man.t_k + tau[hit[0]] + 1e-9
+        if math.isnan(res.t_c):
+            return 0
+    if not res.verified and math.isnan(res.v_r):
+        return 0
+    sel = tau >= res.t_c - man.t_k - 1e-12
+    speed = np.linalg.norm(vel[sel], axis=2)
+    assert speed.max() <= res.v_r - s.e_vel + 1e-6, (speed.max(), res.v_r)
+    rob = v.robot
+    seg = np.linalg.norm(np.diff(p[sel], axis=0), axis=2)
+    travelled = np.concatenate([np.zeros((1, seg.shape[1])), np.cumsum(seg, axis=0)])
+    u = np.linalg.norm(acc[sel], axis=2) + rob.d_r / rob.m_r * speed + rob.k_r / rob.m_r * travelled
+    assert u.max() <= res.u_bar - rob.k_r / rob.m_r * s.e_pos + 1e-3, (u.max(), res.u_bar)
+    return 1
+
+
+@pytest.fixture(scope="module")
+def sample_path():
+    from nmrf.pipeline.trajectory import read_hand, read_trajectory
+    tr = read_trajectory(RUNS)
+    return PathKinematics(tr.t, tr.q, LWA4P().with_tool(0.1, 0.04)), read_hand(RUNS)
+
+
+def test_bounds_hold_against_dense_evaluation_of_sample_maneuvers(sample_path):
+    """Random candidate maneuvers on the sample path (ramps, brakes, coasts), evaluated every 0.1 ms:
+    no contact before t_c, robot speed and input never above their bounds."""
+    path, _ = sample_path
+    rng = np.random.default_rng(5)
+    with_contact = without = 0
+    for _ in range(30):
+        sig0 = rng.uniform(0.4, path.T - 0.5)
+        sd0 = rng.choice([0.0, rng.uniform(0, 1), 1.0])
+        lo, hi = path.accel_range(sig0, max(sd0, 1e-3), ahead=False)
+        sd1 = float(np.clip(sd0 + rng.uniform(min(lo, 0) * 0.5, max(hi, 0)) * 0.01, 0.0, 1.0))
+        if sd0 == 0 and sd1 == 0:
+            sd1 = 0.05
+        sig1 = sig0 + 0.5 * (sd0 + sd1) * 0.01
+        man = Maneuver(sig0, sig0, sd0, sd1, 0.01, path.brake_rate(sig1, sd1), path.rest_sigma(sig1))
+        tip = path.arm.tool_point(path.spline(min(sig1 + rng.uniform(0, 0.3), path.T)))
+        p_h = tip + rng.normal(0, 0.12, 3)
+        t_m = path.t0 + sig0 - rng.uniform(0, 0.05)
+        hand = HandTrack(np.array([t_m - 0.01, t_m]), np.array([p_h, p_h]), "x")
+        s = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, v_hand_max=float(rng.uniform(0.2, 2.0)))
+        v = Verifier(path, PAPER, s, hand)
+        res = v.check(man)
+        with_contact += _check_against_truth(path, v, s, man, res, p_h, t_m)
+        s2 = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, tracking=False)
+        v2 = Verifier(path, PAPER, s2, None)
+        without += _check_against_truth(path, v2, s2, man, v2.check(man))
+    assert with_contact >= 8 and without == 30      # both branches really exercised
 
 
 def test_controller_on_the_sample_runs_is_faster_with_tracking():
@@ -185,10 +261,11 @@ def test_cli_check_mode_and_outputs(tmp_path):
     assert r.returncode == 1, r.stderr          # the recorded run 3 hits the hand: not all verified
     df = pd.read_csv(out / "verification.csv")
     assert list(df.columns) == ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c",
-                                "hand_distance_m", "verified"]
+                                "hand_distance_m", "verified", "hand_fault"]
     summary = json.loads((out / "summary.json").read_text())
     for key in ("completion_s", "nominal_s", "min_hand_distance_m", "max_f_tra_pred", "max_f_qs_pred",
-                "failsafe_activations", "verified_share", "limits", "iso_ts_15066"):
+                "failsafe_activations", "verified_share", "limits", "iso_ts_15066", "hand_fault_cycles",
+                "hand_faults", "assumptions"):
         assert key in summary
     assert summary["limits"]["f_tra_lim_N"] == 220.0 and summary["min_hand_distance_m"] < 0.0
     assert (out / "verification.png").read_bytes()[:4] == b"\x89PNG"
@@ -236,3 +313,177 @@ def test_cli_joint_limit_and_bad_csv(tmp_path):
     bad.write_text("time,a\n0,1\n")
     r = nmrf("verify-trajectory", bad, "--out", tmp_path / "v")
     assert r.returncode == 2 and "columns" in r.stderr
+
+
+# ---------------------------------------------------------------- faults and refusals
+def _traj_csv(tmp_path, pre=0.3, post=0.3, rate=100.0, name="traj.csv"):
+    T, f = trapezoid(Q1, Q2, ARM)
+    t = np.arange(0, T + pre + post, 1.0 / rate)
+    q, _ = f(t - pre)
+    df = pd.DataFrame(np.column_stack([t, q]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"])
+    df.to_csv(tmp_path / name, index=False)
+    return tmp_path / name, df
+
+
+def _hand_csv(tmp_path, t, p, name="hand.csv"):
+    p = np.broadcast_to(np.asarray(p, dtype=float), (len(t), 3))
+    pd.DataFrame({"t": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}).to_csv(tmp_path / name, index=False)
+    return tmp_path / name
+
+
+def test_hand_monitor_flags_jumps_dropouts_and_implausible_frames():
+    from nmrf.pipeline.verify import HandMonitor
+    s = VerifySettings()
+    t = np.arange(0.0, 2.0, 0.005)
+    p = np.tile([0.5, 0.5, 0.5], (t.size, 1))
+    p[200:] += [0.3, 0.0, 0.0]               # a 0.3 m jump within 5 ms at t = 1.0 s (2 m/s allows 1 cm)
+    p[300:] = [500.0, 500.0, 500.0]          # millimetres from t = 1.5 s
+    keep = (t < 0.5) | (t > 0.7)             # a 0.2 s dropout
+    m = HandMonitor(t[keep], p[keep], s)
+    assert m.at(-0.1)[1] == "no_frame"
+    assert m.at(0.2)[1] is None
+    assert m.at(0.65)[1] == "dropout"
+    assert m.at(0.72)[1] is None             # after the dropout the hand could have moved anywhere the ball allows
+    assert m.at(1.0)[1] == "jump" and m.at(1.09)[1] == "jump" and m.at(1.11)[1] is None   # trusted again after 0.1 s
+    assert m.at(1.6)[1] == "implausible" and m.at(1.99)[1] == "implausible"
+
+
+def test_faulty_track_is_verified_as_without_tracking(path):
+    """A jump that puts the hand far away must not make the next cycles 'no interaction'."""
+    p_on = ARM.tool_point(path.spline(1.2))
+    t = np.arange(path.t0 - 1.0, path.t0 + 5.0, 0.005)
+    p = np.tile(p_on, (t.size, 1))
+    jump_at = path.t0 + 0.995
+    p[t >= jump_at] = [1.5, 1.5, 1.5]        # the tracker jumps 2 m away within one frame
+    v, _ = _verifier(path, HandTrack(t, p, "x"))
+    man = Maneuver(1.0, 1.0, 1.0, 1.0, 0.01, path.brake_rate(1.01, 1.0), path.rest_sigma(1.01))
+    res = v.check(man)
+    assert res.hand_fault == "jump" and not res.verified and res.t_c == pytest.approx(1.0)
+    v2, _ = _verifier(path, None, tracking=False)
+    assert res.f_tra == pytest.approx(v2.check(man).f_tra)
+    mm = HandTrack(t, np.tile([500.0, 300.0, 200.0], (t.size, 1)), "x")   # a track in millimetres
+    res = _verifier(path, mm)[0].check(man)
+    assert res.hand_fault == "implausible" and not res.verified
+
+
+def test_cli_hand_faults_in_csv_summary_and_plot(tmp_path):
+    traj, _ = _traj_csv(tmp_path)
+    th = np.arange(0.0, 10.0, 0.005)
+    p = np.tile([1.5, 1.5, 1.0], (th.size, 1))
+    p[th > 1.0] = [100.0, 100.0, 100.0]                  # 173 m in 5 ms, then implausible
+    hand = _hand_csv(tmp_path, th, p)
+    out = tmp_path / "v"
+    r = nmrf("verify-trajectory", traj, "--out", out, "--human", hand, "--f-tra-lim", "220", "--f-qs-lim", "140")
+    df = pd.read_csv(out / "verification.csv")
+    assert df.columns[-1] == "hand_fault"
+    faulty = df[df.t > 1.0]
+    assert faulty.hand_fault.all() and not df[df.t < 0.9].hand_fault.any()
+    assert faulty.t_c.notna().all()                      # contact assumed possible: never "no interaction"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["hand_fault_cycles"] == int(df.hand_fault.sum()) > 0 and set(s["hand_faults"]) <= {"jump", "implausible"}
+    assert r.returncode == 1 and "hand-track faults" in r.stdout
+
+
+@pytest.mark.parametrize("value", ["0", "-1"])
+def test_cli_v_hand_max_must_be_positive(tmp_path, value):
+    traj, _ = _traj_csv(tmp_path)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", f"--v-hand-max={value}")
+    assert r.returncode == 2 and "--v-hand-max" in r.stderr and not (tmp_path / "v").exists()
+
+
+def test_horizon_not_a_whole_number_of_steps_is_refused(tmp_path):
+    m = {"format": "nmrf-model/1", "robot": {"m_r": 5.0, "d_r": 50.0, "k_r": 150.0},
+         "unconstrained": {"m_h": 0.29, "d_h": 55.05, "k_h": 5434.0, "W": {"lo": [0.196, 19.2, 0, 0], "hi": [0.196, 19.2, 0, 0]},
+                           "V": {"lo": -79.27, "hi": 85.33}, "horizon_s": 0.06},
+         "constrained": {"d_h": 719.3, "k_h": 29900.0, "W": {"lo": [-0.498, 5.459], "hi": [-0.498, 5.459]},
+                         "V": {"lo": -69.67, "hi": 38.37}, "horizon_s": 0.5}}
+    m["unconstrained"]["horizon_s"] = 0.0605
+    (tmp_path / "m.json").write_text(json.dumps(m))
+    traj, _ = _traj_csv(tmp_path)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--model", tmp_path / "m.json", "--no-tracking")
+    assert r.returncode == 2 and "horizon" in r.stderr and "m.json" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "v").exists()
+
+
+def test_recording_that_ends_or_starts_in_motion_is_refused(tmp_path):
+    traj, df = _traj_csv(tmp_path, post=0.0)
+    cut = df[df.t <= df.t.max() * 0.6]                       # stops in the middle of the move
+    cut.to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "ends in motion" in r.stderr and "rad/s" in r.stderr, r.stderr
+    df[df.t >= df.t.max() * 0.4].to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "starts in motion" in r.stderr, r.stderr
+    # at rest at both ends: accepted, and no fail-safe stop is harder than the joint limits
+    traj, df = _traj_csv(tmp_path)
+    tr = PathKinematics(df.t.to_numpy(), df[["q1", "q2", "q3", "q4", "q5", "q6"]].to_numpy(), ARM)
+    assert tr.T > 0
+
+
+@pytest.mark.parametrize("kind", ["missing", "nan"])
+def test_gap_in_the_joint_data_is_refused(tmp_path, kind):
+    traj, df = _traj_csv(tmp_path)
+    gap = (df.t > 1.0) & (df.t < 1.6)
+    if kind == "missing":
+        df = df[~gap]
+    else:
+        df.loc[gap, "q1"] = np.nan
+    df.to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking")
+    assert r.returncode == 2 and "gap" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "v").exists()
+
+
+def test_one_dropped_sample_is_tolerated_relative_to_the_data_rate(tmp_path):
+    for rate in (100.0, 500.0):
+        traj, df = _traj_csv(tmp_path, rate=rate)
+        df.drop(index=[len(df) // 2]).to_csv(traj, index=False)
+        from nmrf.pipeline.trajectory import read_trajectory
+        assert read_trajectory(traj).t.size == len(df) - 1
+        df.drop(index=[len(df) // 2, len(df) // 2 + 1, len(df) // 2 + 2]).to_csv(traj, index=False)
+        with pytest.raises(InputError, match="gap"):
+            read_trajectory(traj)
+
+
+def _joint_mcap(path, t, q, names, pause=None):
+    from nmrf.conventions import TOPIC_JOINTS
+    from nmrf.pipeline.mcaplog import write_streams
+    from nmrf.pipeline.ros2msg import encode_joint_state
+    from nmrf.pipeline.simulate import EPOCH_NS, Stream
+    keep = np.ones(t.size, bool) if pause is None else ~((t > pause[0]) & (t < pause[1]))
+    t, q = t[keep], q[keep]
+    stamps = EPOCH_NS + np.round(t * 1e9).astype(np.int64)
+    s = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps)
+    s.payloads = [encode_joint_state(int(st), "", list(names), qq, [], []) for st, qq in zip(stamps, q)]
+    write_streams(path, [s], {"kind": "trajectory"}, metadata_name="nmrf.trajectory")
+
+
+def test_joint_states_by_name_reordered_renamed_and_paused(tmp_path):
+    from nmrf.models.lwa4p import JOINT_NAMES
+    from nmrf.pipeline.trajectory import read_trajectory
+    T, f = trapezoid(Q1, Q2, ARM)
+    t = np.arange(0, T + 0.6, 0.01)
+    q, _ = f(t - 0.3)
+    order = [3, 0, 5, 1, 4, 2]
+    _joint_mcap(tmp_path / "re.mcap", t, q[:, order], [JOINT_NAMES[i] for i in order])
+    np.testing.assert_allclose(read_trajectory(tmp_path / "re.mcap").q, q)      # reordered by name
+    renamed = [n.replace("arm_", "lwa_") for n in JOINT_NAMES]
+    _joint_mcap(tmp_path / "rn.mcap", t, q, renamed)
+    r = nmrf("verify-trajectory", tmp_path / "rn.mcap", "--out", tmp_path / "v")
+    assert r.returncode == 2 and "missing arm_1_joint" in r.stderr and "lwa_1_joint" in r.stderr, r.stderr
+    _joint_mcap(tmp_path / "pz.mcap", t, q, JOINT_NAMES, pause=(1.0, 2.0))
+    r = nmrf("verify-trajectory", tmp_path / "pz.mcap", "--out", tmp_path / "v")
+    assert r.returncode == 2 and "gap" in r.stderr, r.stderr
+    assert not (tmp_path / "v").exists()
+
+
+def test_nothing_verifiable_stops_early_with_the_numbers(tmp_path):
+    traj, _ = _traj_csv(tmp_path)
+    out = tmp_path / "v"
+    r = nmrf("verify-trajectory", traj, "--out", out, "--limit-speed", "--no-tracking", "--f-tra-lim", "150")
+    assert r.returncode == 1
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("nothing can be verified")]
+    assert len(line) == 1 and "150 N" in line[0] and "f_tra = 198.2 N" in line[0], r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and s["stopped_early"] == line[0]
+    assert len(pd.read_csv(out / "verification.csv")) == 1          # stopped at once, not after the time cap
