@@ -482,3 +482,17 @@ def test_onset_threshold_option(tmp_path):
     r = run("ingest", SAMPLE / "constrained.mcap", "--out", out, "--onset-threshold", "1000")
     _one_line_error(r.returncode, r.stderr, "no collision", "1000 N")
     assert not out.exists()
+
+
+def test_paused_retared_sample_against_truth():
+    """The committed paused, re-tared session: every collision found, case ids count them."""
+    truth = json.loads((SAMPLE / "paused_retared.truth.json").read_text())
+    res = ingest_scan(open_recording(SAMPLE / "paused_retared.mcap"), IngestSettings())
+    s = _score(truth, [res])
+    assert s["events"] == s["found"] == s["n"] == 24
+    assert s["onset_3ms"] >= 0.9 * s["accepted"] and s["v_ok"] >= 0.95 * s["accepted"]
+    assert s["accepted"] == 24 - sum(c["vicon_gap_near_onset"] for c in truth["cases"])
+    assert any("bias step" in n for n in res.notes) and any("segments" in n for n in res.notes)
+    for c in res.cases:
+        i = int(c.case_id.iloc[0].rsplit("-", 1)[1])
+        assert abs(c.onset_ns.iloc[0] - truth["cases"][i]["onset_ns"]) < 3e6
