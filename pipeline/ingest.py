@@ -44,8 +44,9 @@ trial; the sensor may be re-tared between trials. Choices, and why:
   a tap that is over within 10 ms returns to the old level.
   The new level is the baseline from then on.
 * One collision, one event: a collision ends when the force has stayed within the threshold
-  of its pre-collision baseline for the grouping time T; bounces and re-contacts before that
-  belong to it. T is the longer of the times a rebounding body needs to come back: half the
+  of its pre-collision baseline for the grouping time T, or steady (every axis within
+  max(10σ, 0.5 N)) at another level for T, which a re-tare soon after a collision leaves and
+  which then is the baseline; bounces and re-contacts before that belong to it. T is the longer of the times a rebounding body needs to come back: half the
   natural period of the robot's target impedance, π √(m_r/k_r) (0.57 s for 5 kg, 150 N/m),
   and of a relaxed forearm holding the hand, π √(0.6 kg / 20 N/m) = 0.54 s (the softest
   coupling of ``datasets/README.md``). A new trial needs a new approach after the robot has been
@@ -228,12 +229,21 @@ def fit_tool_weight(t_ns: np.ndarray, F: np.ndarray, g_s: np.ndarray, segments) 
 
 def _first_run(mask: np.ndarray, length: int) -> int:
     """Index of the first position where mask is True for `length` samples in a row, or -1."""
-    if length <= 1:
-        idx = np.flatnonzero(mask)
-        return int(idx[0]) if idx.size else -1
-    c = np.convolve(mask.astype(np.int32), np.ones(length, dtype=np.int32), mode="valid")
-    idx = np.flatnonzero(c == length)
-    return int(idx[0]) if idx.size else -1
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    ok = np.flatnonzero(ends - starts >= max(1, length))
+    return int(starts[ok[0]]) if ok.size else -1
+
+
+def _first_steady(F: np.ndarray, length: int, tol: float) -> int:
+    """First index from which every axis of F stays within a range of tol for `length` samples, or -1."""
+    if F.shape[0] < length:
+        return -1
+    df = pd.DataFrame(F)
+    roll = df.rolling(length)
+    spread = (roll.max() - roll.min()).to_numpy()[length - 1:]
+    ok = np.flatnonzero(np.all(spread <= tol, axis=1))
+    return int(ok[0]) if ok.size else -1
 
 
 # ------------------------------------------------------------------ detection
@@ -319,8 +329,16 @@ def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRE
         calm = np.linalg.norm(F[i0:] - b, axis=1) <= threshold
         k = _first_run(calm, quiet)
         end = n if k < 0 else i0 + k
+        # a re-tare while the force was back at rest but before the grouping time had passed:
+        # the force is then steady at another level for the grouping time (see module doc)
+        stop = n if k < 0 else min(n, end + quiet)
+        j = _first_steady(F[i0:stop], quiet, max(10.0 * sigma, 0.5))
+        new_b = b
+        if j >= 0 and i0 + j < end:
+            end = i0 + j
+            new_b = np.median(F[end:end + quiet], axis=0)
         events.append(Event(i0, end, b, i_base))
-        last_b = b
+        last_b = new_b
         i_base = min(end, n - 1)
         i = max(end, i0 + 1) + w_len + w_lag    # the short baseline must first forget the contact
     for ev in events:

@@ -496,3 +496,18 @@ def test_paused_retared_sample_against_truth():
     for c in res.cases:
         i = int(c.case_id.iloc[0].rsplit("-", 1)[1])
         assert abs(c.onset_ns.iloc[0] - truth["cases"][i]["onset_ns"]) < 3e6
+
+
+def test_retare_soon_after_a_collision_ends_it():
+    """A re-tare 0.2 s after a tap (before the grouping time has passed): the tap ends there and
+    the next tap, 1 s later at the new bias, is a collision of its own."""
+    rng = np.random.default_rng(5)
+    t = np.arange(4000) * 1_000_000
+    F = rng.normal(0, 0.1, (4000, 3))
+    k = np.arange(20)
+    for i0 in (800, 2400):
+        F[i0:i0 + 20, 0] += 25 * np.sin(np.pi * k / 20)
+    F[1020:] += [0.0, 5.0, 0.0]
+    ev = detect_events(t, F, 3.0)
+    assert len(ev) == 2 and ev[0].i_end <= 1025 and abs(ev[1].onset_ns - 2400e6) < 1.5e6
+    np.testing.assert_allclose(ev[1].baseline, [0.0, 5.0, 0.0], atol=0.1)
