@@ -235,6 +235,24 @@ def _first_run(mask: np.ndarray, length: int) -> int:
     return int(starts[ok[0]]) if ok.size else -1
 
 
+def _span(t: np.ndarray, lo: float, hi: float) -> slice:
+    """Indices of the sorted stamps t within [lo, hi] (a slice: no pass over the whole log)."""
+    return slice(int(np.searchsorted(t, lo, side="left")), int(np.searchsorted(t, hi, side="right")))
+
+
+def _calm_run(F: np.ndarray, i0: int, b: np.ndarray, threshold: float, quiet: int) -> int:
+    """Offset from i0 of the first run of `quiet` samples within threshold of b, or -1; the search
+    window doubles, so a collision costs time in proportion to its length, not the log's."""
+    n = F.shape[0]
+    size = max(4 * quiet, 1024)
+    while True:
+        stop = min(n, i0 + size)
+        k = _first_run(np.linalg.norm(F[i0:stop] - b, axis=1) <= threshold, quiet)
+        if k >= 0 or stop == n:
+            return k
+        size *= 2
+
+
 def _first_steady(F: np.ndarray, length: int, tol: float) -> int:
     """First index from which every axis of F stays within a range of tol for `length` samples, or -1."""
     if F.shape[0] < length:
@@ -303,8 +321,8 @@ def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRE
         i0 = i + int(nxt[0])
         t_lo = max(t_ns[i0] - BASELINE_S[0] * 1e9, t_ns[i_base])
         t_hi = t_ns[i0] - BASELINE_S[1] * 1e9
-        win = (t_ns >= t_lo) & (t_ns <= t_hi)
-        if np.count_nonzero(win) >= 3:
+        win = _span(t_ns, t_lo, t_hi)
+        if win.stop - win.start >= 3:
             b = np.median(F[win], axis=0)
             res = F[win] - b
             sigma = float(1.4826 * np.median(np.abs(res))) if res.size else 0.1
@@ -326,8 +344,7 @@ def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRE
                 i_base = a
                 i = z
                 continue
-        calm = np.linalg.norm(F[i0:] - b, axis=1) <= threshold
-        k = _first_run(calm, quiet)
+        k = _calm_run(F, i0, b, threshold, quiet)
         end = n if k < 0 else i0 + k
         # a re-tare while the force was back at rest but before the grouping time had passed:
         # the force is then steady at another level for the grouping time (see module doc)
@@ -350,26 +367,33 @@ def refine_onset(t_ns: np.ndarray, F: np.ndarray, ev: Event) -> tuple[float, flo
     """Onset time [ns, float] and noise σ [N] (see module doc)."""
     t_lo = max(t_ns[ev.i_cross] - BASELINE_S[0] * 1e9, t_ns[min(ev.i_base, ev.i_cross)])
     t_hi = t_ns[ev.i_cross] - BASELINE_S[1] * 1e9
-    win = (t_ns >= t_lo) & (t_ns <= t_hi)
+    win = _span(t_ns, t_lo, t_hi)
     d_first = F[ev.i_cross:min(ev.i_end, ev.i_cross + 20)] - ev.baseline
     direction = d_first.sum(axis=0)
     direction /= max(np.linalg.norm(direction), 1e-12)
-    proj = (F - ev.baseline) @ direction
-    sigma = float(np.std(proj[win])) if np.count_nonzero(win) >= 5 else 0.1
+    # the projection only where it is used: the baseline window, 25 ms before the crossing, 100 ms after
+    lo = max(0, min(win.start, int(np.searchsorted(t_ns, t_ns[ev.i_cross] - 25e6))) - 1)
+    hi = max(ev.i_cross + 1, min(ev.i_end, int(np.searchsorted(t_ns, t_ns[ev.i_cross] + 0.1e9))))
+    local = (F[lo:hi] - ev.baseline) @ direction
+
+    def proj(i):
+        return local[i - lo]
+    n_win = win.stop - win.start
+    sigma = float(np.std(local[win.start - lo:win.stop - lo])) if n_win >= 5 else 0.1
     level = max(4.0 * sigma, 0.25)
     j = ev.i_cross
-    while j > 0 and proj[j - 1] >= level and t_ns[ev.i_cross] - t_ns[j - 1] < 20e6:
+    while j > lo and proj(j - 1) >= level and t_ns[ev.i_cross] - t_ns[j - 1] < 20e6:
         j -= 1
     # crossing of `level` between samples j-1 and j
     if j == 0:
         return float(t_ns[0]), sigma
-    p0, p1 = proj[j - 1], proj[j]
+    p0, p1 = proj(j - 1), proj(j)
     t_level = t_ns[j - 1] + (t_ns[j] - t_ns[j - 1]) * (level - p0) / max(p1 - p0, 1e-12)
     k = j
-    while k < ev.i_end - 1 and proj[k] < 3 * level:
+    while k < hi - 1 and proj(k) < 3 * level:
         k += 1
-    if k > j and proj[k] > level:
-        q0, q1 = proj[k - 1], proj[k]
+    if k > j and proj(k) > level:
+        q0, q1 = proj(k - 1), proj(k)
         t_3 = t_ns[k - 1] + (t_ns[k] - t_ns[k - 1]) * (3 * level - q0) / max(q1 - q0, 1e-12)
         slope = 2 * level / max(t_3 - t_level, 1.0)           # N per ns
         back = min(level / slope, 3e6)
@@ -387,11 +411,10 @@ def _line_fit(t_s: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _track_at_onset(t_ns, pos, onset, what) -> tuple[np.ndarray, np.ndarray] | str:
     lo, hi = onset - VEL_WINDOW_S * 1e9, onset
-    sel = (t_ns >= lo) & (t_ns <= hi)
-    around = (t_ns >= lo) & (t_ns <= onset + 5e6)
-    ts = t_ns[around]
+    sel = _span(t_ns, lo, hi)
+    ts = t_ns[_span(t_ns, lo, onset + 5e6)]
     edges = np.concatenate([[lo], ts, [onset + 5e6]])
-    if np.count_nonzero(sel) < MIN_VICON_FRAMES or np.max(np.diff(edges)) > MAX_VICON_GAP_S * 1e9:
+    if sel.stop - sel.start < MIN_VICON_FRAMES or np.max(np.diff(edges)) > MAX_VICON_GAP_S * 1e9:
         return f"{what} Vicon frames drop out around the onset"
     return _line_fit((t_ns[sel] - onset) * 1e-9, pos[sel])
 
@@ -536,9 +559,10 @@ def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F
             return "the log ends before the horizon (mid-collision)"
         return "the recording pauses before the horizon (force samples missing)"
     lo = max(onset - BASELINE_S[0] * 1e9, tw[events[n_ev].i_base])
-    if np.count_nonzero((tw >= lo) & (tw <= onset - BASELINE_S[1] * 1e9)) < 10:
+    win = _span(tw, lo, onset - BASELINE_S[1] * 1e9)
+    if win.stop - win.start < 10:
         return "no force samples in the contact-free window before the onset"
-    in_case = (tw >= onset - 1e6) & (tw <= end_ns + 1e6)
+    in_case = _span(tw, onset - 1e6, end_ns + 1e6)
     ts = tw[in_case]
     if ts.size < 2 or np.max(np.diff(np.concatenate([[onset], ts, [end_ns]]))) > 5e6:
         return "force samples missing within the horizon (gap over 5 ms)"
@@ -546,7 +570,7 @@ def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F
         return "the force sensor saturates (clipped samples)"
     if td[-1] < end_ns + 20e6 or td[0] > onset - 0.05e9:
         return "the desired pose does not cover the horizon"
-    dsel = td[(td >= onset - 0.05e9) & (td <= end_ns + 20e6)]
+    dsel = td[_span(td, onset - 0.05e9, end_ns + 20e6)]
     if dsel.size < 2 or np.max(np.diff(dsel)) > 20e6:
         return "desired-pose messages missing within the horizon (gap over 20 ms)"
     return None
@@ -554,9 +578,9 @@ def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F
 
 def _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, hand, kind, imp, grid):
     # bias-free force, rotated to world with the interpolated impactor orientation
-    sel = (tw >= onset - 2e6) & (tw <= onset + grid[-1] * 1e9 + 2e6)
+    sel = _span(tw, onset - 2e6, onset + grid[-1] * 1e9 + 2e6)
     fb = F[sel] - ev.baseline
-    fw = rot_w[np.flatnonzero(sel)].apply(fb)
+    fw = rot_w[sel].apply(fb)
     t_rel = (tw[sel] - onset) * 1e-9
     first = (t_rel >= 0) & (t_rel <= min(0.02, grid[-1]))
     mean_f = fw[first].mean(axis=0) if np.any(first) else fw.mean(axis=0)
@@ -579,11 +603,10 @@ def _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, hand, kind, imp, grid):
 
     f = np.interp(grid, t_rel, np.linalg.norm(fb, axis=1))
     # desired position along the normal, relative to the robot at onset, and its derivatives
-    dsel = (td >= onset - 0.1e9) & (td <= onset + grid[-1] * 1e9 + 0.1e9)
-    for a, b in split_segments(td):                 # never interpolate x_d across a pause
-        if td[a] <= onset <= td[b - 1]:
-            dsel[:a] = False
-            dsel[b:] = False
+    dsel = _span(td, onset - 0.1e9, onset + grid[-1] * 1e9 + 0.1e9)
+    seg = [(a, b) for a, b in split_segments(td[dsel]) if td[dsel][a] <= onset <= td[dsel][b - 1]]
+    if seg:                                         # never interpolate x_d across a pause
+        dsel = slice(dsel.start + seg[0][0], dsel.start + seg[0][1])
     t_d = (td[dsel] - onset) * 1e-9
     x_d = (D[dsel, :3] - p_r0) @ normal
     h = float(np.median(np.diff(t_d)))
