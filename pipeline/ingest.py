@@ -94,7 +94,7 @@ import pandas as pd
 import scipy.signal
 from scipy.spatial.transform import Rotation, Slerp
 
-from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND,
+from nmrf.conventions import (EXPERIMENT_METADATA, HORIZON_DEFAULT_S, RATE_HZ_DEFAULT, TOPIC_DESIRED, TOPIC_HAND,
                               TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.models.collision import KINDS, RobotImpedance
@@ -127,7 +127,7 @@ class IngestSettings:
     kind: str | None = None                      # None: from the file's metadata
     impedance: RobotImpedance | None = None       # None: from the file's metadata
     horizon_s: float | None = None                # None: per kind default
-    rate_hz: float = 1000.0
+    rate_hz: float = RATE_HZ_DEFAULT
     onset_threshold_n: float = ONSET_THRESHOLD_N
 
 
@@ -147,7 +147,7 @@ def experiment_settings(scan, settings: IngestSettings) -> tuple[str, RobotImped
     kind = settings.kind or meta.get("kind")
     if kind is None:
         raise InputError(f"{scan.path}: collision kind unknown: no 'nmrf.experiment' metadata with 'kind'; "
-                         "pass --kind unconstrained|constrained")
+                         "set {option} to unconstrained or constrained", option="kind")
     if kind not in KINDS:
         raise InputError(f"{scan.path}: collision kind {kind!r} in metadata is not unconstrained or constrained")
     imp = settings.impedance
@@ -156,7 +156,7 @@ def experiment_settings(scan, settings: IngestSettings) -> tuple[str, RobotImped
             imp = RobotImpedance(float(meta["m_r"]), float(meta["d_r"]), float(meta["k_r"]))
         except KeyError:
             raise InputError(f"{scan.path}: robot impedance unknown: no m_r, d_r, k_r in 'nmrf.experiment' "
-                             "metadata; pass --impedance M,D,K") from None
+                             "metadata; set {option} to M,D,K", option="impedance") from None
         except (ValueError, InputError) as exc:
             raise InputError(f"{scan.path}: bad impedance in metadata ({exc})") from None
     return kind, imp

@@ -84,11 +84,13 @@ def env(tmp_path):
         "F_STR": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"].map(repr))),
         "F_1E300": lambda p: write_cases(p, mutate=lambda df: df.assign(f=df["f"] * 1e298)),
         "DUP_ROWS": lambda p: write_cases(p, mutate=lambda df: pd.concat([df, df.iloc[:3]], ignore_index=True)),
+        "MR_ZERO": lambda p: write_cases(p, mutate=lambda df: df.assign(m_r=0.0)),
         "TRAJ_HEADER": lambda p: p.write_text("t,q1,q2,q3,q4,q5,q6\n"),
         "TOML_DIR": lambda p: p.mkdir(),
         "DIR": lambda p: p.mkdir(),
         "FILE": lambda p: p.write_text("x"),
         "FIFO": lambda p: os.mkfifo(p),
+        "NULL": lambda p: p.symlink_to("/dev/null"),
     }
 
     def path(name: str) -> str:
@@ -96,7 +98,7 @@ def env(tmp_path):
         p = d / (name.lower() if "." in name else name.lower() + {"TRAJ_HEADER": ".csv", "TOML_DIR": ""}.get(
             base, ".json" if base in ("MODEL", "KH300", "KH300U", "MR300", "MH300", "HOR6", "HORM6", "V308",
                                       "W308", "STIFF", "NESTED") else ".parquet" if base in (
-                "CASES", "CASES_COPY", "KIND_NULL", "F_STR", "F_1E300", "DUP_ROWS") else ""))
+                "CASES", "CASES_COPY", "KIND_NULL", "F_STR", "F_1E300", "DUP_ROWS", "MR_ZERO") else ""))
         if base in made and not os.path.lexists(p):
             made[base](p)
         return str(p)
@@ -159,7 +161,7 @@ TABLE = [
     ("ingest-rate-0.001", ["ingest", "@log.mcap", "--out", "@c.parquet", "--rate", "0.001"], ["--rate"]),
     ("ingest-horizon-1e6", ["ingest", "@log.mcap", "--out", "@c.parquet", "--horizon", "1e6"], ["--horizon"]),
     ("ingest-topics-is-a-directory", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@TOML_DIR"],
-     ["toml_dir", "directory"]),
+     ["toml_dir", "not a regular file"]),
     ("identify-out-is-the-cases", ["identify", "@CASES", "--out", "@CASES"], ["--out", "also an input"]),
     ("identify-seed-negative", ["identify", "@CASES", "--out", "@m.json", "--seed", "-1"], ["--seed"]),
     ("identify-seed-2**70", ["identify", "@CASES", "--out", "@m.json", "--seed", str(2**70)], ["--seed"]),
@@ -182,8 +184,21 @@ TABLE = [
      ["f_1e300.parquet", "implausible"]),
     ("conform-check-duplicate-rows", ["conform-check", "paper", "@DUP_ROWS", "--out", "@cc"],
      ["dup_rows.parquet", "two rows"]),
+    ("conform-check-robot-mass-zero", ["conform-check", "paper", "@MR_ZERO", "--out", "@cc"],
+     ["mr_zero.parquet", "m_r"]),
     ("conform-check-same-cases-twice", ["conform-check", "paper", "@CASES", "@CASES", "--out", "@cc"], ["twice"]),
     ("conform-check-out-is-the-cases", ["conform-check", "paper", "@CASES", "--out", "@CASES"], ["--out"]),
+    ("ingest-topics-is-a-fifo", ["ingest", "@log.mcap", "--out", "@c.parquet", "--topics", "@FIFO"],
+     ["fifo", "not a regular file"]),
+    ("ingest-log-is-a-fifo", ["ingest", "@FIFO", "--out", "@c.parquet"], ["fifo", "not a regular file"]),
+    ("reach-model-is-a-fifo", ["reach", "@FIFO", *REACH], ["fifo", "not a regular file"]),
+    ("conform-check-cases-is-a-fifo", ["conform-check", "paper", "@FIFO", "--out", "@cc"],
+     ["fifo", "not a regular file"]),
+    ("verify-trajectory-is-a-fifo", ["verify-trajectory", "@FIFO", "--out", "@v"], ["fifo", "not a regular file"]),
+    ("simulate-truth-same-as-out", ["simulate", "--kind", "unconstrained", "--cases", "1", "--out", "@s.mcap",
+                                    "--truth", "@s.mcap"], ["--truth", "--out"]),
+    ("identify-out-device-through-symlink", ["identify", "@CASES", "--out", "@NULL"], ["device"]),
+    ("reach-dt-1e-300", ["reach", "paper", *REACH, "--dt", "1e-300"], ["--horizon/--dt", "memory"]),
     ("verify-broken-model-horizon", ["verify-trajectory", "@traj.csv", "--model", "@HORM6", "--out", "@v"],
      ["horm6.json", "horizon_s"]),
     ("verify-header-only-csv", ["verify-trajectory", "@TRAJ_HEADER", "--out", "@v"], ["traj_header.csv"]),
@@ -198,7 +213,8 @@ def test_bad_input_one_line_exit_2_nothing_written(env, argv, words):
     if any("traj.csv" in a for a in argv):
         (d / "traj.csv").write_text("t,q1,q2,q3,q4,q5,q6\n0,0,0,0,0,0,0\n1,0.1,0,0,0,0,0\n")
     args = _resolve(argv, path)
-    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()}
+    existing = set(d.rglob("*"))
+    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in existing if p.is_file() and not p.is_symlink()}
     r = nmrf(*args)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr)
@@ -206,8 +222,7 @@ def test_bad_input_one_line_exit_2_nothing_written(env, argv, words):
     assert "Traceback" not in r.stderr and "internal error" not in r.stderr, r.stderr
     for w in words:
         assert w in lines[0], (w, lines[0])
-    after = {p for p in d.rglob("*") if not p.is_dir() or p.name in ("cc", "v", "plots")}
-    new = sorted(str(p.relative_to(d)) for p in after if p not in before and not p.is_fifo())
+    new = sorted(str(p.relative_to(d)) for p in set(d.rglob("*")) - existing)
     assert new == [], new                      # no output, no temporary, no lock file
     for p, sig in before.items():               # and every input untouched
         assert (p.stat().st_size, p.stat().st_mtime_ns) == sig, p
@@ -411,3 +426,37 @@ def test_library_refuses_tables_that_cannot_fit_before_allocating():
     assert check_substep_budget(m.system(), 1e-3, 60) == 240
     with pytest.raises(InputError, match="fit in memory"):
         SubstepTables.build(m.system(), 1e-3, 10**7)
+
+
+# ---------------------------------------------------------------- numerical faults that slip through
+def test_overflow_inside_a_command_ends_in_its_own_line_not_warnings(monkeypatch, tmp_path):
+    """A floating-point overflow the limits did not foresee: one line naming it, exit 2, no output,
+    instead of RuntimeWarnings above a result built on inf."""
+    import nmrf.cli.reach as cli_reach
+
+    real = cli_reach.solve
+
+    def overflowing(problem):
+        b = real(problem)
+        np.multiply(np.float64(1e308), 10.0)
+        return b
+    monkeypatch.setattr(cli_reach, "solve", overflowing)
+    out = tmp_path / "r.csv"
+    r = nmrf("reach", "paper", *REACH, "--out", str(out))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "numerical overflow" in r.stderr and "Warning" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_numerical_failure_in_a_check_is_named_and_verifies_nothing(monkeypatch, tmp_path):
+    from nmrf.errors import VerificationError
+    from nmrf.pipeline import conformance
+
+    def failing(*a, **k):
+        raise VerificationError("impulse response overflowed")
+    monkeypatch.setattr(conformance, "check", failing)
+    cases = write_cases(tmp_path / "a.parquet")
+    r = nmrf("conform-check", "paper", str(cases), "--out", str(tmp_path / "cc"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "numerical failure: impulse response overflowed; nothing was verified" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.parquet"]
