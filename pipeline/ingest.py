@@ -105,6 +105,7 @@ ONSET_THRESHOLD_N = 3.0
 BASELINE_S = (0.30, 0.03)
 GAP_PERIODS = 5
 ARM_HALF_PERIOD_S = math.pi * math.sqrt(0.6 / 20.0)
+QUIET_S = ARM_HALF_PERIOD_S          # default grouping time of detect_events [s] (see grouping_time)
 STEP_SETTLE_S = 0.010
 STEP_FLAT_S = 0.10
 MASS_SE_MAX_KG = 0.03
@@ -117,8 +118,8 @@ POSITION_PLAUSIBLE_M = 100.0
 QUAT_NORM_TOL = 0.05
 STAMP_LOG_TOL_S = 1.0
 DEFAULT_TOPICS = {"wrench": TOPIC_WRENCH, "hand": TOPIC_HAND, "robot": TOPIC_ROBOT, "desired": TOPIC_DESIRED}
-__all__ = ["COLUMNS", "IngestSettings", "FileResult", "Event", "detect_events", "refine_onset", "split_segments",
-           "grouping_time", "ingest_scan", "assemble"]
+__all__ = ["COLUMNS", "IngestSettings", "FileResult", "Event", "Step", "detect_events", "refine_onset",
+           "split_segments", "grouping_time", "ingest_scan", "assemble", "ONSET_THRESHOLD_N", "QUIET_S"]
 
 
 @dataclass
@@ -294,7 +295,7 @@ class Step:
 
 
 def detect_events(t_ns: np.ndarray, F: np.ndarray, threshold: float = ONSET_THRESHOLD_N,
-                  quiet_s: float = ARM_HALF_PERIOD_S, steps: list | None = None) -> list[Event]:
+                  quiet_s: float = QUIET_S, steps: list | None = None) -> list[Event]:
     """Collisions, with refined onsets, in one continuous segment of a sensor-frame force
     stream (t_ns [ns] increasing, F (n, 3) [N]). Bias steps are skipped (appended to ``steps``
     when given). See the module doc for the rules."""
