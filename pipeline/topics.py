@@ -46,33 +46,64 @@ def find_channel(scan: McapScan, topic: str, accepted: tuple[str, ...], role: st
     return ch
 
 
+def _rows_by_length(scan, ch: Channel):
+    """Messages of one channel grouped by payload length: {length: (indices, (k, length) uint8)},
+    plus the log times, in file order. An MCAP scan's payloads are cut out of their chunk
+    buffers by one numpy gather per chunk and length, not one bytes object per message; other
+    recordings (bags) hand over a list of payloads."""
+    groups: dict[int, list] = defaultdict(list)
+    blocks = getattr(scan, "blocks", None)
+    if blocks is None:
+        payloads, lengths, log_times = scan.payloads(ch.id)
+        by_len: dict[int, list[int]] = defaultdict(list)
+        for i, n in enumerate(lengths.tolist()):
+            by_len[n].append(i)
+        for n, idx in by_len.items():
+            raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(len(idx), n)
+            groups[n].append((np.asarray(idx, dtype=np.int64), raw))
+        return groups, log_times, len(payloads)
+    base = 0
+    logs = []
+    for b in blocks.get(ch.id, []):
+        offs = np.asarray(b.offsets, dtype=np.int64)
+        lens = np.asarray(b.lengths, dtype=np.int64)
+        buf = np.frombuffer(b.buf, dtype=np.uint8)
+        for n in np.unique(lens).tolist():
+            sel = np.flatnonzero(lens == n)
+            raw = buf[offs[sel, None] + np.arange(n, dtype=np.int64)] if n else np.zeros((sel.size, 0), np.uint8)
+            groups[n].append((sel + base, raw))
+        logs.append(np.asarray(b.log_times, dtype=np.int64))
+        base += offs.size
+    return groups, (np.concatenate(logs) if logs else np.zeros(0, dtype=np.int64)), base
+
+
 def decode(scan: McapScan, ch: Channel, with_log_times: bool = False):
     """(stamp_ns, values (K, n_floats), number of messages that could not be decoded), and the
     log times [ns] of the decoded messages as a fourth item if ``with_log_times``."""
     datatype = normalise_type(ch.schema_name)
-    payloads, lengths, log_times = scan.payloads(ch.id)
+    groups, log_times, count = _rows_by_length(scan, ch)
     n_fields = len(FLOAT_FIELDS[datatype])
-    stamps = np.empty(len(payloads), dtype=np.int64)
-    values = np.full((len(payloads), n_fields), np.nan)
-    done = np.zeros(len(payloads), dtype=bool)
-    by_len: dict[int, list[int]] = defaultdict(list)
-    for i, n in enumerate(lengths.tolist()):
-        by_len[n].append(i)
-    for n, idx in by_len.items():
-        lay = layout_of(datatype, payloads[idx[0]])
+    stamps = np.empty(count, dtype=np.int64)
+    values = np.full((count, n_fields), np.nan)
+    done = np.zeros(count, dtype=bool)
+    for n, parts in groups.items():
+        idx = np.concatenate([p[0] for p in parts])
+        raw = parts[0][1] if len(parts) == 1 else np.concatenate([p[1] for p in parts])
+        lay = layout_of(datatype, raw[0].tobytes())
         if lay is None:
             continue
-        raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(len(idx), n)
         ok, st, val = lay.decode(raw)
-        sel = np.asarray(idx)[ok]
+        sel = idx[ok]
         if sel.size:
             stamps[sel] = st
             values[sel] = val
             done[sel] = True
+    payloads = None
     bad = 0
     rest = np.flatnonzero(~done)
     if rest.size:
         dec = generic_decoder(ch)
+        payloads = scan.payloads(ch.id)[0]
         for i in rest.tolist():
             try:
                 msg = dec(payloads[i])
