@@ -29,6 +29,38 @@ parameters are taken as fixed, then with confidence 1 - beta the probability tha
 collision leaves its reachable set is at most epsilon, where
 sum_{i<d} C(N, i) eps^i (1-eps)^(N-i) = beta, N cases, d = 2n + 2 inner decision variables.
 The outer search also looks at the data, so for the whole procedure the figure is optimistic.
+
+Calibrated sets (``coverage``): eq. 12 makes the *training* cases conform and nothing more; a
+new collision often leaves the set, mostly at the onset, where the model's force jumps by
+d_h·(v_r0 − v_h0) and only V can absorb the jump (W acts through the dynamics and has no effect
+at t = 0), so V covers the training speeds only. ``SplitConformal`` targets a coverage 1 − α on
+new cases instead, by split conformal prediction (Vovk, Gammerman & Shafer 2005; Lei et al. 2018),
+chosen because it is the one conformal method whose result is a single model of the paper's
+class, which the model file and the verification need:
+
+1. The cases are shuffled (seeded) and split into a fit part F and a calibration part C of
+   n_c cases (half, and at least ⌈1/α⌉ − 1 when the cases allow it).
+2. Eq. 12 is solved on F alone: m_h, d_h, k_h, W, V. F is then split into folds, each refitted
+   on the rest (Nelder–Mead from F's optimum) and checked on its fold: how far held-out cases
+   leave the set above (s⁺) and below (s⁻) gives the shape of the inflation, a⁺ and a⁻ with
+   a⁺ + a⁻ = 2, each at least 0.1 (0.5/0.5 would be symmetric). Only F is used so far.
+3. Score of a case: s = max over its samples of max((f − hi)/a⁺, (lo − f)/a⁻, 0), in N; the case
+   conforms to the model with V widened to [V.lo − a⁻·δ, V.hi + a⁺·δ] exactly when s ≤ δ.
+   δ is the k-th smallest score of the n_c calibration cases, k = ⌈(n_c + 1)(1 − α)⌉ (if k > n_c,
+   k = n_c, and the guarantee below is n_c/(n_c + 1), less than asked: identify says so).
+
+Guarantee (marginal, finite-sample): if the calibration cases and the new case are exchangeable
+(e.g. independent draws from the same experiment distribution: same robot, controller, subjects,
+speeds and sensor chain), then P(the new case conforms) ≥ k/(n_c + 1) ≥ 1 − α, the probability
+taken over the calibration draw and the new case together, for the F that was drawn; "conforms"
+means every sample of the case, as ingested, lies in its time-point reachable force set
+(``conformance.check``). It says nothing about a single calibration draw (it is not conditional:
+about one in twenty calibrated models may cover a bit less), nothing about collisions outside the
+experiment distribution (other speeds, subjects, robots), and it needs no assumption on the model
+being right. The calibration cases need not conform: with k = n_c all do. W is not inflated: its
+effect is zero at the onset, where new cases leave the set. The parameters in force are F's,
+fitted on about half of the cases; the plain fit on all cases is kept in the model file for
+comparison.
 """
 
 from __future__ import annotations
@@ -44,6 +76,7 @@ import scipy.stats
 from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError, VerificationError
 from nmrf.models.collision import ConstrainedCollision, UnconstrainedCollision
+from nmrf.models.modelfile import Validity
 from nmrf.pipeline import conformance
 from nmrf.pipeline.cases import CaseSet
 from nmrf.reach import PointKernel
@@ -185,6 +218,7 @@ class ConformantIdentification:
     folds: int = 5
     beta: float = 1e-3
     bounds: dict = field(default_factory=lambda: dict(BOUNDS))
+    coverage: float | None = None      # None: the plain fit of eq. 12; else SplitConformal(coverage)
 
     def _x_to_params(self, x) -> dict:
         return {name: float(10.0 ** v) for name, v in zip(PARAMS[self.kind], x)}
@@ -255,10 +289,17 @@ class ConformantIdentification:
         self.n_inner_solves_ = 0
         self._progress = progress
         x, params, inner, model = self._search(cases)
-        self.params_, self.model_ = params, model
-        self.W_, self.V_ = model.W, model.V
-        self.cost_ = InnerLP(cases).solve(model).cost
+        self.plain_model_ = model
+        self.plain_cost_ = InnerLP(cases).solve(model).cost
         self.n_cases_, self.n_samples_ = cases.m, int(cases.f.size)
+        self.validity_ = validity_of(cases)
+        self.calibration_ = None
+        if self.coverage is not None:
+            self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
+            model = self.calibration_.model_
+        self.params_, self.model_ = _params_of(model), model
+        self.W_, self.V_ = model.W, model.V
+        self.cost_ = self.plain_cost_ if self.calibration_ is None else width_cost(model, cases)
         # cross-validation
         self.cv_conformant_share_, self.cv_worst_violation_N_ = None, None
         if self.folds >= 2:
@@ -279,14 +320,177 @@ class ConformantIdentification:
         self._progress = None
         return self
 
+    @property
+    def guaranteed_coverage_(self) -> float | None:
+        """Finite-sample lower bound on the chance that a new exchangeable case conforms (None: plain fit)."""
+        return None if self.calibration_ is None else self.calibration_.guaranteed_coverage_
+
+    def generalisation_share_(self) -> float | None:
+        """The share that decides whether the model generalises: the guarantee when calibrated,
+        else the cross-validated share of held-out cases inside."""
+        return self.guaranteed_coverage_ if self.calibration_ is not None else self.cv_conformant_share_
+
     def fit_record(self, cases: CaseSet) -> dict:
-        return {"cost": self.cost_, "cost_units": "N*s", "n_cases": self.n_cases_, "n_samples": self.n_samples_,
+        T = float(cases.t[-1])
+        plain = {"description": "paper eq. 12 on all training cases: every training case conforms",
+                 "params": _params_of(self.plain_model_), "W": _box_dict(self.plain_model_.W),
+                 "V": {"lo": self.plain_model_.V.lo, "hi": self.plain_model_.V.hi},
+                 "cost": self.plain_cost_, "mean_width_N": self.plain_cost_ / (cases.m * T)}
+        rec = {"sets_in_force": "in_sample" if self.calibration_ is None else "calibrated",
+               "in_sample": plain,
+               "calibrated": None if self.calibration_ is None else self.calibration_.record(cases),
+               "coverage_target": self.coverage,
+               "guaranteed_coverage": self.guaranteed_coverage_,
+               "guarantee": (self.calibration_.guarantee_text() if self.calibration_ is not None else
+                             "none: the plain fit contains its training cases only; see cv_conformant_share "
+                             "and scenario_epsilon for estimates of its behaviour on new cases"),
+               "assumptions": (SplitConformal.ASSUMPTIONS if self.calibration_ is not None else []),
+               "mean_width_N": self.cost_ / (cases.m * T)}
+        return {**rec, "cost": self.cost_, "cost_units": "N*s", "n_cases": self.n_cases_, "n_samples": self.n_samples_,
                 "dt": cases.dt, "solver": "HiGHS LP (scipy.optimize.linprog) inside differential evolution + Nelder-Mead",
                 "seconds": round(self.seconds_, 3), "outer_evaluations": self.n_evaluations_,
                 "inner_solves": self.n_inner_solves_, "folds": self.folds,
                 "cv_conformant_share": self.cv_conformant_share_, "cv_worst_violation_N": self.cv_worst_violation_N_,
                 "scenario_epsilon": self.scenario_epsilon_, "scenario_beta": self.beta,
                 "scenario_decision_variables": self.scenario_d_, "seed": self.seed}
+
+
+def width_cost(model, cases: CaseSet, chk: conformance.Conformance | None = None) -> float:
+    """Eq. 12a for a given model: summed integral of the reachable force sets' widths over the
+    horizon of every case [N·s] (trapezoidal, as the inner LP)."""
+    chk = chk or conformance.check(model, cases)
+    w = np.full(cases.t.size, cases.dt)
+    w[0] = w[-1] = 0.5 * cases.dt
+    return float(((chk.hi - chk.lo) @ w).sum())
+
+
+def side_scores(model, cases: CaseSet) -> tuple[np.ndarray, np.ndarray]:
+    """Per case: how far the measurement rises above (s⁺) and falls below (s⁻) its set [N], 0 inside."""
+    chk = conformance.check(model, cases)
+    up = np.where(np.isfinite(chk.hi), cases.f - chk.hi, np.inf).max(axis=1)
+    dn = np.where(np.isfinite(chk.lo), chk.lo - cases.f, np.inf).max(axis=1)
+    return np.maximum(up, 0.0), np.maximum(dn, 0.0)
+
+
+def validity_of(cases: CaseSet) -> Validity:
+    """The training domain: v_r0 and v_h0 at the onset, u over the horizon (SI units)."""
+    rng = lambda a: (float(np.min(a)), float(np.max(a)))  # noqa: E731
+    return Validity(cases.m, rng(cases.v_r0), rng(cases.u),
+                    rng(cases.v_h0) if cases.kind == "unconstrained" else None)
+
+
+def _box_dict(b: Box) -> dict:
+    return {"lo": b.lo.tolist(), "hi": b.hi.tolist()}
+
+
+@dataclass
+class SplitConformal:
+    """Split conformal calibration of V to a target coverage (see the module doc).
+
+    ``fit(identification, cases)`` uses the identification's search settings (seed, popsize, ...)
+    for the fit on the fit part, and returns self with ``model_`` (the calibrated sets in force),
+    ``delta_N_``, ``shape_``, ``rank_``, ``guaranteed_coverage_`` and the split.
+    """
+
+    coverage: float
+    calibration_share: float = 0.5
+    shape_folds: int = 4
+    min_shape: float = 0.1
+
+    ASSUMPTIONS = [
+        "the calibration cases and the new case are exchangeable (e.g. independent draws from one experiment "
+        "distribution: same robot and controller, subjects, speeds, inputs, sensor chain and ingest settings)",
+        "the guarantee is marginal: over the draw of the calibration cases and the new case together, not for "
+        "every calibration draw",
+        "a case conforms when every ingested force sample lies in the time-point reachable force set at its "
+        "instant, from its measured onset velocities and recorded input (nmrf conform-check)",
+        "it does not extend to conditions outside the training domain (section 'validity')",
+    ]
+
+    def __post_init__(self):
+        if not (0.0 < self.coverage < 1.0):
+            raise InputError(f"coverage must lie in (0, 1), got {self.coverage:g}")
+
+    @property
+    def alpha(self) -> float:
+        return 1.0 - self.coverage
+
+    def n_calibration(self, n: int) -> int:
+        """Calibration cases out of n: half, and at least ⌈1/α⌉ − 1 (the fewest with which k ≤ n_c),
+        leaving at least max(3, n/3) cases to fit on."""
+        need = math.ceil(1.0 / self.alpha - 1e-9) - 1
+        keep = max(3, math.ceil(n / 3))
+        return max(1, min(max(need, int(round(self.calibration_share * n))), n - keep))
+
+    def rank(self, n_cal: int) -> int:
+        return min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
+
+    def fit(self, ident: "ConformantIdentification", cases: CaseSet) -> "SplitConformal":
+        n = cases.m
+        n_cal = self.n_calibration(n)
+        if n - n_cal < 3 or n_cal < 1:
+            raise InputError(f"{cases.kind}: {n} case(s) are too few to calibrate (need at least 4)")
+        order = np.random.default_rng(ident.seed + 1).permutation(n)
+        cal, fit = np.sort(order[:n_cal]), np.sort(order[n_cal:])
+        F, C = cases.subset(fit), cases.subset(cal)
+        # the fit part alone: eq. 12, then its own folds for the shape of the inflation
+        x_f, params, _, model_f = ident._search(F)
+        up, dn = [], []
+        folds = min(self.shape_folds, F.m)
+        for fold in np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds):
+            _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f)
+            a, b = side_scores(m_k, F.subset(fold))
+            up.append(a), dn.append(b)
+        up_max, dn_max = float(np.max(np.concatenate(up))), float(np.max(np.concatenate(dn)))
+        if not (np.isfinite(up_max) and np.isfinite(dn_max)) or up_max + dn_max <= 0.0:
+            a_up = a_dn = 1.0
+        else:
+            a_up = max(self.min_shape, 2.0 * up_max / (up_max + dn_max))
+            a_dn = max(self.min_shape, 2.0 * dn_max / (up_max + dn_max))
+            a_up, a_dn = 2.0 * a_up / (a_up + a_dn), 2.0 * a_dn / (a_up + a_dn)
+        # calibration: scores of the held-out part, k-th smallest
+        s_up, s_dn = side_scores(model_f, C)
+        scores = np.maximum(s_up / a_up, s_dn / a_dn)
+        if not np.all(np.isfinite(scores)):
+            raise VerificationError(f"{cases.kind}: non-finite reachable sets on calibration cases")
+        k = self.rank(n_cal)
+        delta = float(np.sort(scores)[k - 1])
+        delta += 1e-9 * (1.0 + float(np.max(np.abs(cases.f))))      # so that score == delta conforms after rounding
+        V = Interval(model_f.V.lo - a_dn * delta, model_f.V.hi + a_up * delta)
+        self.model_ = make_model(cases.kind, cases.robot, params, model_f.W, V, model_f.horizon_s)
+        self.fit_model_ = model_f
+        self.fit_ids_ = [cases.case_ids[i] for i in fit]
+        self.calibration_ids_ = [cases.case_ids[i] for i in cal]
+        self.scores_N_ = scores
+        self.shape_ = (a_up, a_dn)
+        self.delta_N_ = delta
+        self.n_fit_, self.n_calibration_, self.rank_ = F.m, n_cal, k
+        self.guaranteed_coverage_ = k / (n_cal + 1)
+        self.calibration_conformant_share_ = float(np.mean(scores <= delta))
+        return self
+
+    def guarantee_text(self) -> str:
+        return (f"P(a new case conforms) >= {self.guaranteed_coverage_:.4f} = {self.rank_}/({self.n_calibration_}+1) "
+                f"(target {self.coverage:g}) for a case exchangeable with the {self.n_calibration_} calibration cases; "
+                "split conformal calibration of V, marginal over the calibration draw")
+
+    def record(self, cases: CaseSet) -> dict:
+        T = float(cases.t[-1])
+        cost = width_cost(self.model_, cases)
+        fit_cost = width_cost(self.fit_model_, cases)
+        return {"method": "split conformal: eq. 12 on the fit part, V widened by the k-th smallest calibration score",
+                "coverage_target": self.coverage, "guaranteed_coverage": self.guaranteed_coverage_,
+                "n_fit": self.n_fit_, "n_calibration": self.n_calibration_, "rank_k": self.rank_,
+                "delta_N": self.delta_N_, "shape_up": self.shape_[0], "shape_down": self.shape_[1],
+                "V_widening_N": {"lo": -self.shape_[1] * self.delta_N_, "hi": self.shape_[0] * self.delta_N_},
+                "calibration_scores_N": sorted(float(v) for v in self.scores_N_),
+                "fit_part": {"params": _params_of(self.fit_model_), "W": _box_dict(self.fit_model_.W),
+                             "V": {"lo": self.fit_model_.V.lo, "hi": self.fit_model_.V.hi},
+                             "cost_on_all_cases": fit_cost, "mean_width_N": fit_cost / (cases.m * T)},
+                "params": _params_of(self.model_), "W": _box_dict(self.model_.W),
+                "V": {"lo": self.model_.V.lo, "hi": self.model_.V.hi},
+                "cost": cost, "mean_width_N": cost / (cases.m * T),
+                "fit_case_ids": self.fit_ids_, "calibration_case_ids": self.calibration_ids_}
 
 
 def _params_of(model) -> dict:
