@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import List, Optional
 
@@ -22,12 +23,16 @@ def identify(
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
+    coverage: Optional[float] = typer.Option(None, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal; fits on about half of the cases, calibrates on the rest). Default: the plain fit of eq. 12."),
+    require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 
-    Every measured sample of every case lies in its reachable force set, and the summed
-    width of the sets [N·s] is as small as the search can make it. Also reports k-fold
-    cross-validation and a scenario bound on the chance that a new collision is not contained.
+    Plain fit (default): every measured sample of every case lies in its reachable force set,
+    and the summed width of the sets [N·s] is as small as the search can make it; k-fold
+    cross-validation says how often a held-out case stays inside. With --coverage P the sets
+    in force are calibrated instead, with a finite-sample guarantee for new exchangeable cases.
+    Also reports a scenario bound on the chance that a new collision is not contained.
     """
     from nmrf.models.modelfile import ModelFile
     from nmrf.pipeline.cases import read_cases
@@ -37,6 +42,9 @@ def identify(
         raise InputError(f"--folds: must be 0 or more, got {folds}")
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
+    for name, value in (("--coverage", coverage), ("--require-coverage", require_coverage)):
+        if value is not None and not (0.0 < value < 1.0):
+            raise InputError(f"{name}: must lie in (0, 1), got {value:g}")
     check_writable(out, "--out")
     if plot is not None and plot.exists() and not plot.is_dir():
         raise InputError(f"--plot: {plot} exists and is not a directory")
@@ -50,7 +58,7 @@ def identify(
                   TimeElapsedColumn(), transient=True) as bar:
         for k, cs in sets.items():
             task = bar.add_task(f"{k} ({cs.m} cases)", total=None)
-            est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta)
+            est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=coverage)
             try:
                 est.fit(cs, progress=lambda n, t=task: bar.update(t, completed=n))
             except VerificationError as exc:
@@ -60,6 +68,7 @@ def identify(
     models = {k: est.model_ for k, (est, _) in fitted.items()}
     mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),
                    fit={k: est.fit_record(cs) for k, (est, cs) in fitted.items()},
+                   validity={k: est.validity_ for k, (est, _) in fitted.items()},
                    extra={"description": "identified by nmrf identify from " + ", ".join(p.name for p in cases)})
     with atomic_outputs(out) as (tmp,):
         mf.save(tmp)
@@ -72,6 +81,42 @@ def identify(
             plot_case_grid(cs, chk, plot / f"identify_{k}.png",
                            f"identified {k} model: reachable force sets (gray) and measurements (black)")
     _summary(fitted, out)
+    target = require_coverage if require_coverage is not None else (coverage if coverage is not None else DEFAULT_TARGET)
+    short = _report_generalisation(fitted, target)
+    if require_coverage is not None and short:
+        raise typer.Exit(1)
+
+
+#: the share below which identify warns when neither --coverage nor --require-coverage is given
+DEFAULT_TARGET = 0.95
+
+
+def _report_generalisation(fitted, target: float) -> list[str]:
+    """One summary line per kind (CV share and guarantee), one warning line per kind below target.
+    Returns the kinds below the target."""
+    short = []
+    for k, (est, cs) in fitted.items():
+        cv = ("CV not run (--folds 0)" if est.cv_conformant_share_ is None else
+              f"{est.folds}-fold CV{' of the plain fit' if est.calibration_ else ''}: "
+              f"{100 * est.cv_conformant_share_:.0f} % of held-out cases inside (worst miss {est.cv_worst_violation_N_:.1f} N)")
+        cal = est.calibration_
+        if cal is None:
+            g = "guarantee: none (plain fit of eq. 12)"
+        else:
+            g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
+                 f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
+                 f"-{cal.shape_[1] * cal.delta_N_:.2f}/+{cal.shape_[0] * cal.delta_N_:.2f} N)")
+        print(f"{k}: {cv}; {g}", flush=True)          # one line each, never wrapped: CI logs grep them
+        share = est.generalisation_share_()
+        if share is None or share < target - 1e-12:
+            short.append(k)
+            what = ("is not measured (--folds 0, no --coverage)" if share is None else
+                    (f"guarantee {share:.3f}" if cal is not None else f"CV share {100 * share:.0f} %")
+                    + f" is below the target {100 * target:g} %")
+            hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
+                    if cal is not None else "; calibrate with --coverage")
+            print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
+    return short
 
 
 def _summary(fitted, out: Path) -> None:
@@ -92,7 +137,13 @@ def _summary(fitted, out: Path) -> None:
     row("k_h [N/m]", lambda e, c: f"{e.params_['k_h']:.4g}")
     row("W (on dz/dt)", w_txt)
     row("V [N]", lambda e, c: f"[{e.V_.lo:.2f}, {e.V_.hi:.2f}]")
-    row("cost, eq. 12a [N·s]", lambda e, c: f"{e.cost_:.1f}")
+    row("sets in force", lambda e, c: "plain fit" if e.calibration_ is None else f"calibrated ({100 * e.coverage:g} %)")
+    if any(e.calibration_ is not None for e, _ in fitted.values()):
+        row("plain fit V [N]", lambda e, c: f"[{e.plain_model_.V.lo:.2f}, {e.plain_model_.V.hi:.2f}]")
+        row("fit / calibration cases", lambda e, c: "—" if e.calibration_ is None else
+            f"{e.calibration_.n_fit_} / {e.calibration_.n_calibration_}")
+    row("cost, eq. 12a [N·s]", lambda e, c: f"{e.cost_:.1f}" + ("" if e.calibration_ is None else f" (plain {e.plain_cost_:.1f})"))
+    row("mean set width [N]", lambda e, c: f"{e.cost_ / (c.m * c.t[-1]):.1f}")
     row("cases / samples", lambda e, c: f"{c.m} / {c.f.size}")
     row("outer evaluations / LPs", lambda e, c: f"{e.n_evaluations_} / {e.n_inner_solves_}")
     row("seconds", lambda e, c: f"{e.seconds_:.1f}")

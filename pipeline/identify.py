@@ -304,15 +304,14 @@ class ConformantIdentification:
         self.cv_conformant_share_, self.cv_worst_violation_N_ = None, None
         if self.folds >= 2:
             order = np.random.default_rng(self.seed).permutation(cases.m)
-            held, worst = 0, 0.0
+            self.cv_scores_up_N_, self.cv_scores_down_N_ = np.zeros(cases.m), np.zeros(cases.m)
             for fold in np.array_split(order, self.folds):
                 train = np.setdiff1d(order, fold)
                 _, _, _, m_fold = self._search(cases.subset(train), x0=x)
-                chk = conformance.check(m_fold, cases.subset(fold))
-                held += int(chk.conformant.sum())
-                worst = max(worst, float(chk.max_violation_N.max()))
-            self.cv_conformant_share_ = held / cases.m
-            self.cv_worst_violation_N_ = worst
+                self.cv_scores_up_N_[fold], self.cv_scores_down_N_[fold] = side_scores(m_fold, cases.subset(fold))
+            worst = np.maximum(self.cv_scores_up_N_, self.cv_scores_down_N_)
+            self.cv_conformant_share_ = float(np.mean(worst == 0.0))
+            self.cv_worst_violation_N_ = float(worst.max())
         d = 2 * STATE_DIM[self.kind] + 2
         self.scenario_d_ = d
         self.scenario_epsilon_ = scenario_epsilon(cases.m, d, self.beta)
@@ -448,16 +447,7 @@ class SplitConformal:
             a_up = max(self.min_shape, 2.0 * up_max / (up_max + dn_max))
             a_dn = max(self.min_shape, 2.0 * dn_max / (up_max + dn_max))
             a_up, a_dn = 2.0 * a_up / (a_up + a_dn), 2.0 * a_dn / (a_up + a_dn)
-        # calibration: scores of the held-out part, k-th smallest
-        s_up, s_dn = side_scores(model_f, C)
-        scores = np.maximum(s_up / a_up, s_dn / a_dn)
-        if not np.all(np.isfinite(scores)):
-            raise VerificationError(f"{cases.kind}: non-finite reachable sets on calibration cases")
-        k = self.rank(n_cal)
-        delta = float(np.sort(scores)[k - 1])
-        delta += 1e-9 * (1.0 + float(np.max(np.abs(cases.f))))      # so that score == delta conforms after rounding
-        V = Interval(model_f.V.lo - a_dn * delta, model_f.V.hi + a_up * delta)
-        self.model_ = make_model(cases.kind, cases.robot, params, model_f.W, V, model_f.horizon_s)
+        self.model_, delta, k, scores = self.calibrate(model_f, C, (a_up, a_dn))
         self.fit_model_ = model_f
         self.fit_ids_ = [cases.case_ids[i] for i in fit]
         self.calibration_ids_ = [cases.case_ids[i] for i in cal]
@@ -468,6 +458,20 @@ class SplitConformal:
         self.guaranteed_coverage_ = k / (n_cal + 1)
         self.calibration_conformant_share_ = float(np.mean(scores <= delta))
         return self
+
+    def calibrate(self, model, C: CaseSet, shape=(1.0, 1.0)):
+        """(calibrated model, δ [N], k, scores [N]): V of ``model`` widened by the k-th smallest score of
+        the calibration cases C; ``model`` must not have seen C."""
+        a_up, a_dn = shape
+        s_up, s_dn = side_scores(model, C)
+        scores = np.maximum(s_up / a_up, s_dn / a_dn)
+        if not np.all(np.isfinite(scores)):
+            raise VerificationError(f"{C.kind}: non-finite reachable sets on calibration cases")
+        k = self.rank(C.m)
+        delta = float(np.sort(scores)[k - 1])
+        delta += 1e-9 * (1.0 + float(np.max(np.abs(C.f))))      # a score equal to δ still conforms after rounding
+        V = Interval(model.V.lo - a_dn * delta, model.V.hi + a_up * delta)
+        return make_model(C.kind, C.robot, _params_of(model), model.W, V, model.horizon_s), delta, k, scores
 
     def guarantee_text(self) -> str:
         return (f"P(a new case conforms) >= {self.guaranteed_coverage_:.4f} = {self.rank_}/({self.n_calibration_}+1) "
