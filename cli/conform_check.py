@@ -43,7 +43,7 @@ def conform_check(
         if not no_plots:
             conform_report.plot_cases(results, tmp / "plots")
             conform_report.plot_summary(results, tmp / "summary.png")
-        conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots)
+        conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots, model=mf)
 
     console = Console(highlight=False)
     for kind, g in df.groupby("kind", sort=False):

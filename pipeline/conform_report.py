@@ -73,24 +73,33 @@ def plot_cases(results, folder: Path, workers: int | None = None) -> None:
         list(pool.map(_plot_chunk, jobs))
 
 
+def summary_picks(results) -> list:
+    """The cases the summary figure shows, as (label, cases, chk, index)."""
+    picks = []
+    for cases, chk in results:
+        mg = margins(cases, chk)
+        # a violating case is never "closest to a bound": it is outside, and labelled so
+        ok, bad = np.flatnonzero(chk.conformant), np.flatnonzero(~chk.conformant)
+        bad = bad[np.argsort(-chk.max_violation_N[bad])]
+        if bad.size:
+            picks.append((f"{cases.kind}: largest violation ({chk.max_violation_N[bad[0]]:.2f} N outside)",
+                          cases, chk, int(bad[0])))
+        if ok.size:
+            picks.append((f"{cases.kind}: inside, closest to a bound", cases, chk, int(ok[np.argmin(mg[ok])])))
+            picks.append((f"{cases.kind}: inside, farthest from the bounds", cases, chk, int(ok[np.argmax(mg[ok])])))
+        for i in bad[1:4]:
+            picks.append((f"{cases.kind}: outside the set ({chk.max_violation_N[i]:.2f} N)", cases, chk, int(i)))
+    return picks[:8]
+
+
 def plot_summary(results, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from nmrf.plotting import draw_case
-    picks = []          # (label, cases, chk, i)
-    all_margins = []
-    for cases, chk in results:
-        mg = margins(cases, chk)
-        all_margins.append((cases.kind, mg))
-        order = np.argsort(mg)
-        picks.append((f"{cases.kind}: closest to a bound", cases, chk, int(order[0])))
-        picks.append((f"{cases.kind}: farthest from the bounds", cases, chk, int(order[-1])))
-        for i in np.flatnonzero(~chk.conformant)[:4]:
-            if int(i) != int(order[0]):
-                picks.append((f"{cases.kind}: outside the set", cases, chk, int(i)))
-    picks = picks[:8]
+    picks = summary_picks(results)
+    all_margins = [(cases.kind, margins(cases, chk)) for cases, chk in results]
     n = len(picks) + 1
     cols = 3
     rows = (n + cols - 1) // cols
@@ -122,7 +131,46 @@ def _img(path: Path) -> str:
     return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
 
 
-def write_html(df: pd.DataFrame, path: Path, model_name: str, folder: Path, with_plots: bool) -> None:
+def _fmt(x) -> str:
+    return "—" if x is None else (f"{x:.4g}" if isinstance(x, float) else html.escape(str(x)))
+
+
+def model_html(mf, kinds) -> str:
+    """The model the cases were checked against: parameters, W, V, and what its fit says about new
+    cases (coverage target and guarantee, cross-validation, scenario ε), per kind."""
+    out = ["<h2>Model</h2>"]
+    for kind in kinds:
+        m = mf.section(kind)
+        fit = mf.fit.get(kind) if isinstance(mf.fit.get(kind), dict) else {}
+        params = ([("m_h [kg]", m.m_h)] if hasattr(m, "m_h") else []) + [("d_h [N·s/m]", m.d_h), ("k_h [N/m]", m.k_h)]
+        cv = fit.get("cv_conformant_share")
+        rows = params + [
+            ("W lo (on dz/dt)", ", ".join(f"{v:.4g}" for v in m.W.lo)),
+            ("W hi (on dz/dt)", ", ".join(f"{v:.4g}" for v in m.W.hi)),
+            ("V [N]", f"[{m.V.lo:.3f}, {m.V.hi:.3f}]"), ("horizon [s]", m.horizon_s),
+            ("sets in force", fit.get("sets_in_force", "—" if fit else "not an identified model")),
+            ("plain fit (eq. 12) V [N]", None if not isinstance(fit.get("in_sample"), dict) else
+             "[{lo:.3f}, {hi:.3f}]".format(**fit["in_sample"]["V"])),
+            ("coverage target", fit.get("coverage_target")),
+            ("guarantee", fit.get("guarantee")),
+            ("cross-validation: held-out cases inside", None if cv is None else f"{100 * cv:.0f} % "
+             f"({fit.get('folds')} folds, worst miss {_fmt(fit.get('cv_worst_violation_N'))} N)"),
+            ("scenario ε", None if fit.get("scenario_epsilon") is None else
+             f"{fit['scenario_epsilon']:.3f} at β = {_fmt(fit.get('scenario_beta'))}"),
+        ]
+        val = mf.validity.get(kind) if getattr(mf, "validity", None) else None
+        if val is not None:
+            dom = f"{val.n_cases} cases; v_r0 {val.v_r0_mps[0]:.3f}..{val.v_r0_mps[1]:.3f} m/s"
+            if val.v_h0_mps is not None:
+                dom += f"; v_h0 {val.v_h0_mps[0]:.3f}..{val.v_h0_mps[1]:.3f} m/s"
+            rows.append(("training domain", dom + f"; u {val.u_mps2[0]:.2f}..{val.u_mps2[1]:.2f} m/s²"))
+        out.append(f"<h3>{kind}</h3><table>" + "".join(
+            f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>"
+            for k, v in rows) + "</table>")
+    return "\n".join(out)
+
+
+def write_html(df: pd.DataFrame, path: Path, model_name: str, folder: Path, with_plots: bool, model=None) -> None:
     n_bad = int((~df.conformant).sum())
     verdict = ("every case conforms" if n_bad == 0 else f"{n_bad} of {len(df)} cases do NOT conform")
     rows = []
@@ -149,6 +197,7 @@ img {{ max-width: 100%; }} .grid {{ display: grid; grid-template-columns: repeat
 </style></head><body>
 <h1>Reachset conformance of model {html.escape(model_name)}</h1>
 <p class="verdict">{verdict}</p>
+{model_html(model, list(dict.fromkeys(df.kind))) if model is not None else ""}
 <p>Each measured force sample must lie in the reachable force set of the model at its own instant,
 computed from the case's initial velocities and recorded input with the model's uncertainty sets W and V.
 Forces in N, times in ms.</p>

@@ -195,6 +195,33 @@ class InnerLP:
         return InnerResult(cost, W, V, True)
 
 
+def inner_problem_cvxpy(cases: CaseSet, model):
+    """The inner problem of eq. 12 written out in cvxpy, case by case and sample by sample: the
+    readable statement that ``InnerLP`` solves fast. Returns (problem, variables, constant) with
+    ``problem.value + constant`` equal to ``InnerLP.solve(model).cost`` plus the centre tie-break.
+
+    Needs cvxpy (the ``test`` extra): the test suite solves it with cvxpy's own solvers to check
+    ``InnerLP``; identification never calls it (HiGHS through scipy is 4-15x faster, see README).
+    """
+    import cvxpy as cp
+
+    n, N, m = STATE_DIM[cases.kind], cases.n_steps, cases.m
+    kern = PointKernel.build(model.system(), cases.dt, N)
+    mid, rad = kern.many(cases.initial_states(), cases.u)     # response to z(0) and u alone, (m, N+1)
+    G, L = kern.Gamma, kern.Lambda                             # effect of W's centre and radius, (N+1, n)
+    w = np.full(N + 1, cases.dt)
+    w[0] = w[-1] = 0.5 * cases.dt                              # trapezoidal weights of ∫ dt [s]
+    c, r = cp.Variable(n), cp.Variable(n, nonneg=True)         # W = [c - r, c + r]
+    v_lo, v_hi = cp.Variable(), cp.Variable()                  # V = [v_lo, v_hi]
+    hi = [mid[i] + rad[i] + G @ c + L @ r + v_hi for i in range(m)]   # F^(i)(t_k) = [lo_ik, hi_ik]
+    lo = [mid[i] - rad[i] + G @ c - L @ r + v_lo for i in range(m)]
+    contain = [cons for i in range(m) for cons in (lo[i] <= cases.f[i], cases.f[i] <= hi[i])]   # (12b)
+    width = sum(w @ (hi[i] - lo[i]) for i in range(m))                                          # (12a)
+    tie = InnerLP.CENTRE_TIE * m * w.sum() * np.abs(G).max(axis=0)
+    problem = cp.Problem(cp.Minimize(width + tie @ cp.abs(c)), contain)
+    return problem, {"c": c, "r": r, "v_lo": v_lo, "v_hi": v_hi}, 0.0
+
+
 def scenario_epsilon(n_cases: int, d: int, beta: float) -> float:
     """Smallest eps with P[binomial(n_cases, eps) <= d-1] <= beta (Campi & Garatti 2008)."""
     if n_cases <= d:
@@ -363,9 +390,9 @@ def width_cost(model, cases: CaseSet, chk: conformance.Conformance | None = None
     return float(((chk.hi - chk.lo) @ w).sum())
 
 
-def side_scores(model, cases: CaseSet) -> tuple[np.ndarray, np.ndarray]:
+def side_scores(model, cases: CaseSet, kernel: PointKernel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per case: how far the measurement rises above (s⁺) and falls below (s⁻) its set [N], 0 inside."""
-    chk = conformance.check(model, cases)
+    chk = conformance.check(model, cases, kernel)
     up = np.where(np.isfinite(chk.hi), cases.f - chk.hi, np.inf).max(axis=1)
     dn = np.where(np.isfinite(chk.lo), chk.lo - cases.f, np.inf).max(axis=1)
     return np.maximum(up, 0.0), np.maximum(dn, 0.0)
@@ -459,11 +486,11 @@ class SplitConformal:
         self.calibration_conformant_share_ = float(np.mean(scores <= delta))
         return self
 
-    def calibrate(self, model, C: CaseSet, shape=(1.0, 1.0)):
+    def calibrate(self, model, C: CaseSet, shape=(1.0, 1.0), kernel: PointKernel | None = None):
         """(calibrated model, δ [N], k, scores [N]): V of ``model`` widened by the k-th smallest score of
-        the calibration cases C; ``model`` must not have seen C."""
+        the calibration cases C; ``model`` must not have seen C. ``kernel``: the model's, if at hand."""
         a_up, a_dn = shape
-        s_up, s_dn = side_scores(model, C)
+        s_up, s_dn = side_scores(model, C, kernel)
         scores = np.maximum(s_up / a_up, s_dn / a_dn)
         if not np.all(np.isfinite(scores)):
             raise VerificationError(f"{C.kind}: non-finite reachable sets on calibration cases")

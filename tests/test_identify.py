@@ -198,3 +198,76 @@ def test_too_few_cases_and_no_cases(tmp_path):
     bad.write_text("not parquet")
     r = nmrf("identify", bad, "--out", out)
     assert r.returncode == 2 and "x.parquet" in r.stderr and not out.exists()
+
+
+# ---------------------------------------------------------------- eq. 12 in cvxpy
+def test_inner_lp_equals_the_cvxpy_statement_of_eq12():
+    """The fast cutting-plane LP (HiGHS) and the case-by-case cvxpy statement, solved by another
+    solver (Clarabel, interior point), reach the same optimum."""
+    import cvxpy as cp
+
+    from nmrf.pipeline.identify import inner_problem_cvxpy, make_model
+    params = {"m_h": 0.4, "d_h": 50.0, "k_h": 8000.0}
+    cases = synthetic_cases("unconstrained", 6, 0.04, seed=11, params=params, noise=2.5,
+                            W=Box.point([0.0, 3.0, 0.0, -1.5]))
+    wrong = dict(params, k_h=12000.0, d_h=70.0)
+    model = make_model("unconstrained", ROBOT, wrong, Box.zeros(4), Interval(0, 0), cases.t[-1])
+    ours = InnerLP(cases).solve(model)
+    assert ours.ok
+    problem, var, const = inner_problem_cvxpy(cases, model)
+    problem.solve(solver=cp.CLARABEL)
+    assert problem.status == cp.OPTIMAL
+    kern = PointKernel.build(model.system(), cases.dt, cases.n_steps)
+    w = np.full(cases.t.size, cases.dt)
+    w[[0, -1]] *= 0.5
+    tie = InnerLP.CENTRE_TIE * cases.m * w.sum() * np.abs(kern.Gamma).max(axis=0)
+    assert problem.value + const == pytest.approx(ours.cost + tie @ np.abs(ours.W.center), rel=1e-5)
+    # the widths alone agree too (the tie-break is a thousandth of the cost)
+    fitted = make_model("unconstrained", ROBOT, wrong, ours.W, ours.V, cases.t[-1])
+    from nmrf.pipeline.identify import width_cost
+    assert width_cost(fitted, cases) == pytest.approx(ours.cost, rel=1e-6)
+
+
+# ---------------------------------------------------------------- calibration
+def _offset_cases(m, seed):
+    """Exchangeable cases from the linear model with a heavy-tailed offset per case (what a fit on a
+    few cases cannot anticipate), plus small noise."""
+    rng = np.random.default_rng(seed)
+    cases = synthetic_cases("constrained", m, 0.02, seed=seed, params={"d_h": 500.0, "k_h": 25000.0}, noise=0.2)
+    cases.f += rng.standard_t(3, m)[:, None] * 2.0 + np.where(rng.random(m) < 0.3, 3.0, 0.0)[:, None]
+    return cases
+
+
+def test_split_conformal_sizes():
+    from nmrf.pipeline.identify import SplitConformal
+    sc = SplitConformal(0.95)
+    assert (sc.n_calibration(40), sc.rank(20)) == (20, 20)
+    assert sc.n_calibration(30) == 19 and sc.rank(19) == 19           # 19/20 = 0.95 needs 19 cases
+    assert sc.n_calibration(10) == 6 and sc.rank(6) == 6              # too few: 6/7 < 0.95, said so
+    assert SplitConformal(0.8).rank(9) == 8                           # ceil(10 * 0.8)
+    with pytest.raises(Exception):
+        SplitConformal(1.0)
+
+
+def test_calibration_reaches_its_guarantee_over_draws():
+    """Marginal coverage, measured: calibrate a fixed model on 19 exchangeable cases, check it on
+    fresh ones, many times. The average must reach k/(n+1) = 0.95, and not be vacuous (≈ 1)."""
+    from nmrf.pipeline.identify import SplitConformal
+    pool = _offset_cases(1500, seed=21)
+    model = ConstrainedCollision(ROBOT, 500.0, 25000.0, Box.zeros(2), Interval(-1.0, 1.0), pool.t[-1])
+    base = conformance.check(model, pool).conformant.mean()
+    sc = SplitConformal(0.95)
+    kern = PointKernel.build(model.system(), pool.dt, pool.n_steps)    # W, V do not change it
+    rng = np.random.default_rng(3)
+    shares = []
+    for _ in range(300):
+        idx = rng.permutation(pool.m)
+        cal, test = pool.subset(idx[:19]), pool.subset(idx[19:219])
+        calibrated, delta, k, scores = sc.calibrate(model, cal, shape=(1.4, 0.6), kernel=kern)
+        assert k == 19 and delta >= scores.max() and calibrated.V.hi - model.V.hi == pytest.approx(1.4 * delta)
+        assert np.all(conformance.check(calibrated, cal, kern).conformant)
+        shares.append(conformance.check(calibrated, test, kern).conformant.mean())
+    mean = float(np.mean(shares))
+    assert base < 0.6                                   # uncalibrated, most cases leave the set
+    # E = 19/20 exactly for continuous scores; per draw Beta(19, 1), sd 0.046, so 300 draws: SE 0.0027
+    assert 0.95 - 0.01 <= mean <= 0.95 + 0.02, mean    # reaches the guarantee, and is not vacuous (≈ 1)
