@@ -41,7 +41,7 @@ class, which the model file and the verification need:
 1. The cases are shuffled (seeded) and split into a fit part F and a calibration part C of
    n_c cases (half, and at least ⌈1/α⌉ − 1 when the cases allow it).
 2. Eq. 12 is solved on F alone: m_h, d_h, k_h, W, V. F is then split into folds, each refitted
-   on the rest (Nelder–Mead from F's optimum) and checked on its fold: how far held-out cases
+   on the rest (a short Nelder–Mead from F's optimum) and checked on its fold: how far held-out cases
    leave the set above (s⁺) and below (s⁻) gives the shape of the inflation, a⁺ and a⁻ with
    a⁺ + a⁻ = 2, each at least 0.1 (0.5/0.5 would be symmetric). Only F is used so far.
 3. Score of a case: s = max over its samples of max((f − hi)/a⁺, (lo − f)/a⁻, 0), in N; the case
@@ -263,7 +263,7 @@ class ConformantIdentification:
             return lp.solve(model).cost
         return J
 
-    def _search(self, cases: CaseSet, x0=None):
+    def _search(self, cases: CaseSet, x0=None, maxfev: int | None = None):
         lp = InnerLP(cases)
         J = self._objective(lp, cases)
         lb = [math.log10(self.bounds[p][0]) for p in PARAMS[self.kind]]
@@ -274,7 +274,7 @@ class ConformantIdentification:
                 tol=1e-6, polish=False, init="sobol", updating="immediate")
             x0 = de.x
         nm = scipy.optimize.minimize(J, x0, method="Nelder-Mead",
-                                     options={"maxfev": self.local_maxfev, "xatol": 1e-4, "fatol": 1e-9})
+                                     options={"maxfev": maxfev or self.local_maxfev, "xatol": 1e-4, "fatol": 1e-9})
         x = np.clip(nm.x if nm.fun <= J(x0) else x0, lb, ub)
         params = self._x_to_params(x)
         model = make_model(self.kind, cases.robot, params, Box.zeros(lp.n), Interval(0, 0), cases.t[-1])
@@ -315,14 +315,19 @@ class ConformantIdentification:
         self.n_evaluations_ = 0
         self.n_inner_solves_ = 0
         self._progress = progress
-        x, params, inner, model = self._search(cases)
+        self.calibration_ = None
+        if self.coverage is not None:
+            # the fit part's global search first; the plain fit on all cases then starts from its
+            # optimum (Nelder–Mead only), so calibrating costs about one global search more, not two
+            self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
+            x, params, inner, model = self._search(cases, x0=self.calibration_.x_fit_)
+        else:
+            x, params, inner, model = self._search(cases)
         self.plain_model_ = model
         self.plain_cost_ = InnerLP(cases).solve(model).cost
         self.n_cases_, self.n_samples_ = cases.m, int(cases.f.size)
         self.validity_ = validity_of(cases)
-        self.calibration_ = None
-        if self.coverage is not None:
-            self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
+        if self.calibration_ is not None:
             model = self.calibration_.model_
         self.params_, self.model_ = _params_of(model), model
         self.W_, self.V_ = model.W, model.V
@@ -464,7 +469,9 @@ class SplitConformal:
         up, dn = [], []
         folds = min(self.shape_folds, F.m)
         for fold in np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds):
-            _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f)
+            # a short local refit: the shape needs the size of held-out misses, not a polished optimum
+            _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f,
+                                         maxfev=max(20, ident.local_maxfev // 4))
             a, b = side_scores(m_k, F.subset(fold))
             up.append(a), dn.append(b)
         up_max, dn_max = float(np.max(np.concatenate(up))), float(np.max(np.concatenate(dn)))
@@ -475,7 +482,7 @@ class SplitConformal:
             a_dn = max(self.min_shape, 2.0 * dn_max / (up_max + dn_max))
             a_up, a_dn = 2.0 * a_up / (a_up + a_dn), 2.0 * a_dn / (a_up + a_dn)
         self.model_, delta, k, scores = self.calibrate(model_f, C, (a_up, a_dn))
-        self.fit_model_ = model_f
+        self.fit_model_, self.x_fit_ = model_f, x_f
         self.fit_ids_ = [cases.case_ids[i] for i in fit]
         self.calibration_ids_ = [cases.case_ids[i] for i in cal]
         self.scores_N_ = scores

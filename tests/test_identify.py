@@ -162,11 +162,19 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(tmp_path):
     cases = synthetic_cases("constrained", 6, 0.05, seed=2, params={"d_h": 500.0, "k_h": 25000.0})
     p = _write_cases(tmp_path / "c.parquet", cases)
     out = tmp_path / "m.json"
-    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots")
-    assert r.returncode == 0, r.stderr
+    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots", "--require-coverage", "0.99")
     doc = json.loads(out.read_text())
     assert doc["format"] == "nmrf-model/1" and "unconstrained" not in doc
-    assert doc["fit"]["constrained"]["n_cases"] == 6
+    fit = doc["fit"]["constrained"]
+    assert fit["n_cases"] == 6 and fit["sets_in_force"] == "in_sample" and fit["calibrated"] is None
+    # the plain fit has no guarantee; its CV share is below 99 %: one warning line, exit 1 for CI
+    share = fit["cv_conformant_share"]
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("constrained:")]
+    assert len(line) == 1 and f"{100 * share:.0f} % of held-out cases inside" in line[0] and "guarantee: none" in line[0]
+    assert share < 0.99 and r.returncode == 1, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and f"CV share {100 * share:.0f} %" in warn[0] and "--coverage" in warn[0]
+    assert doc["constrained"]["validity"]["n_cases"] == 6
     from nmrf.models import modelfile
     m = modelfile.load(out).constrained
     assert np.all(conformance.check(m, read_cases([p])["constrained"]).conformant)
@@ -271,3 +279,47 @@ def test_calibration_reaches_its_guarantee_over_draws():
     assert base < 0.6                                   # uncalibrated, most cases leave the set
     # E = 19/20 exactly for continuous scores; per draw Beta(19, 1), sd 0.046, so 300 draws: SE 0.0027
     assert 0.95 - 0.01 <= mean <= 0.95 + 0.02, mean    # reaches the guarantee, and is not vacuous (≈ 1)
+
+
+def test_cli_coverage_writes_calibrated_sets_and_says_when_short(tmp_path):
+    cases = _offset_cases(10, seed=5)
+    p = _write_cases(tmp_path / "c.parquet", cases)
+    out = tmp_path / "m.json"
+    r = nmrf("identify", p, "--out", out, "--folds", "0", "--coverage", "0.8", "--require-coverage", "0.9")
+    # 10 cases: 5 to calibrate, guarantee 5/6 = 0.833 >= 0.8 asked, < 0.9 required -> exit 1, one warning line
+    assert r.returncode == 1, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and "0.833" in warn[0] and "90 %" in warn[0]
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("constrained:")]
+    assert len(line) == 1 and "CV not run" in line[0] and ">= 0.833" in line[0]
+    doc = json.loads(out.read_text())
+    fit = doc["fit"]["constrained"]
+    assert fit["sets_in_force"] == "calibrated" and fit["coverage_target"] == 0.8
+    assert fit["guaranteed_coverage"] == pytest.approx(5 / 6) and "exchangeable" in fit["guarantee"]
+    cal, plain = fit["calibrated"], fit["in_sample"]
+    assert (cal["n_fit"], cal["n_calibration"], cal["rank_k"]) == (5, 5, 5)
+    assert doc["constrained"]["V"]["lo"] == cal["V"]["lo"] and doc["constrained"]["V"]["hi"] == cal["V"]["hi"]
+    assert cal["V"]["lo"] <= cal["fit_part"]["V"]["lo"] and cal["V"]["hi"] >= cal["fit_part"]["V"]["hi"]
+    assert cal["cost"] >= cal["fit_part"]["cost_on_all_cases"] and plain["cost"] > 0
+    assert sorted(cal["fit_case_ids"] + cal["calibration_case_ids"]) == sorted(cases.case_ids)
+    val = doc["constrained"]["validity"]
+    assert val["n_cases"] == 10 and val["v_r0_mps"] == [pytest.approx(cases.v_r0.min()), pytest.approx(cases.v_r0.max())]
+    assert val["u_mps2"] == [pytest.approx(cases.u.min()), pytest.approx(cases.u.max())]
+    # with k = n_c the calibration cases are inside, and the fit part's cases too
+    from nmrf.models import modelfile
+    mf = modelfile.load(out)
+    assert np.all(conformance.check(mf.constrained, read_cases([p])["constrained"]).conformant)
+    # conform-check's report shows the model, its sets and guarantee
+    r = nmrf("conform-check", out, p, "--out", tmp_path / "rep", "--no-plots")
+    page = (tmp_path / "rep" / "report.html").read_text()
+    for needle in ("d_h [N·s/m]", "V [N]", "W lo", "coverage target", "0.8333", "plain fit (eq. 12) V", "scenario ε"):
+        assert needle in page
+
+
+@pytest.mark.parametrize("args,needle", [(("--coverage", "1.5"), "--coverage"), (("--require-coverage", "0"), "--require-coverage")])
+def test_cli_bad_coverage(tmp_path, args, needle):
+    cases = _offset_cases(6, seed=7)
+    p = _write_cases(tmp_path / "c.parquet", cases)
+    r = nmrf("identify", p, "--out", tmp_path / "m.json", *args)
+    assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "m.json").exists()
