@@ -323,3 +323,51 @@ def test_cli_bad_coverage(tmp_path, args, needle):
     r = nmrf("identify", p, "--out", tmp_path / "m.json", *args)
     assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "m.json").exists()
+
+
+# ---------------------------------------------------------------- the benchmark, small
+def simulated_cases(kind: str, m: int, seed: int) -> CaseSet:
+    """Collisions of ``pipeline.simulate`` (Hunt–Crossley tissue, arm mass ≠ m_r, delayed force
+    feedback, hand driven by the forearm) as an ideal lab would record them: true contact force,
+    onset velocities along the normal, u of eq. 9 from the desired motion. No sensor chain and no
+    MCAP (the benchmark has both), so it runs in seconds."""
+    from nmrf.conventions import HORIZON_DEFAULT_S, STEP_S
+    from nmrf.pipeline.simulate import H, ROBOT as SIM_ROBOT, simulate_case
+    rng = np.random.default_rng(seed)
+    n_t = int(round(HORIZON_DEFAULT_S[kind] / STEP_S)) + 1
+    per = int(round(STEP_S / H))
+    fs, us, vr, vh, ids = [], [], [], [], []
+    while len(fs) < m:
+        c = simulate_case(rng, kind, np.array([0.55, 0.0, 0.35]))
+        i0 = c.truth.get("onset_index")
+        if i0 is None or i0 + (n_t + 1) * per >= c.t.size:
+            continue
+        n = np.asarray(c.truth["normal"])
+        xd = (c.xd - c.xr[i0]) @ n
+        vd, ad = np.gradient(xd, H), np.gradient(np.gradient(xd, H), H)
+        u = ad + SIM_ROBOT.d_r / SIM_ROBOT.m_r * vd + SIM_ROBOT.k_r / SIM_ROBOT.m_r * xd
+        k = i0 + per * np.arange(n_t)
+        fs.append(np.linalg.norm(c.fext[k], axis=1))
+        us.append(u[k])
+        vr.append(c.truth["v_r0"])
+        vh.append(c.truth["v_h0"] if kind == "unconstrained" else np.nan)
+        ids.append(f"sim{seed}-{len(ids)}")
+    return CaseSet(kind, ids, ["simulate_case"] * m, np.arange(n_t) * STEP_S, np.vstack(fs), np.vstack(us),
+                   np.asarray(vr), np.asarray(vh, dtype=float), SIM_ROBOT)
+
+
+def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
+    """The benchmark in small: fresh simulated training and unseen collisions (other seed)."""
+    train, unseen = simulated_cases("unconstrained", 10, seed=41), simulated_cases("unconstrained", 30, seed=42)
+    est = ConformantIdentification("unconstrained", folds=0, coverage=0.8, popsize=4, maxiter=4,
+                                   local_maxfev=30).fit(train)
+    cal = est.calibration_
+    assert (cal.n_calibration_, cal.rank_) == (5, 5) and est.guaranteed_coverage_ == pytest.approx(5 / 6)
+    share = {name: conformance.check(m, unseen).conformant.mean()
+             for name, m in (("fit part", cal.fit_model_), ("calibrated", est.model_), ("plain", est.plain_model_))}
+    print(share)
+    # training cases of the plain fit conform; the calibrated sets contain the fit part's
+    assert np.all(conformance.check(est.plain_model_, train).conformant)
+    assert est.V_.lo <= cal.fit_model_.V.lo and est.V_.hi >= cal.fit_model_.V.hi
+    # a new collision: the uncalibrated fit part misses often, the calibrated sets rarely
+    assert share["fit part"] < 0.8 <= share["calibrated"]
