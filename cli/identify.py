@@ -15,6 +15,10 @@ from nmrf.cli.options import atomic_outputs, check_writable
 from nmrf.errors import InputError, VerificationError
 
 
+#: default --coverage: the issue's goal (95 % of new collisions inside); 19 calibration cases reach it
+DEFAULT_COVERAGE = 0.95
+
+
 def identify(
     cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
     out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
@@ -23,16 +27,16 @@ def identify(
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
-    coverage: Optional[float] = typer.Option(None, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal; fits on about half of the cases, calibrates on the rest). Default: the plain fit of eq. 12."),
+    coverage: float = typer.Option(DEFAULT_COVERAGE, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee)."),
     require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 
-    Plain fit (default): every measured sample of every case lies in its reachable force set,
-    and the summed width of the sets [N·s] is as small as the search can make it; k-fold
-    cross-validation says how often a held-out case stays inside. With --coverage P the sets
-    in force are calibrated instead, with a finite-sample guarantee for new exchangeable cases.
-    Also reports a scenario bound on the chance that a new collision is not contained.
+    By default the sets in force are calibrated (--coverage 0.95): a new collision exchangeable
+    with the cases conforms with probability >= 0.95 (finite-sample guarantee, split conformal).
+    --coverage 0 gives the paper's plain fit: every sample of every case lies in its reachable
+    force set and the summed width of the sets [N·s] is as small as the search can make it.
+    Both report k-fold cross-validation of the plain fit and a scenario bound.
     """
     from nmrf.models.modelfile import ModelFile
     from nmrf.pipeline.cases import read_cases
@@ -42,9 +46,11 @@ def identify(
         raise InputError(f"--folds: must be 0 or more, got {folds}")
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
-    for name, value in (("--coverage", coverage), ("--require-coverage", require_coverage)):
-        if value is not None and not (0.0 < value < 1.0):
-            raise InputError(f"{name}: must lie in (0, 1), got {value:g}")
+    if coverage != 0.0 and not (0.0 < coverage < 1.0):
+        raise InputError(f"--coverage: must be 0 (plain fit) or lie in (0, 1), got {coverage:g}")
+    if require_coverage is not None and not (0.0 < require_coverage < 1.0):
+        raise InputError(f"--require-coverage: must lie in (0, 1), got {require_coverage:g}")
+    coverage = coverage or None
     check_writable(out, "--out")
     if plot is not None and plot.exists() and not plot.is_dir():
         raise InputError(f"--plot: {plot} exists and is not a directory")

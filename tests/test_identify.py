@@ -162,7 +162,8 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(tmp_path):
     cases = synthetic_cases("constrained", 6, 0.05, seed=2, params={"d_h": 500.0, "k_h": 25000.0})
     p = _write_cases(tmp_path / "c.parquet", cases)
     out = tmp_path / "m.json"
-    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots", "--require-coverage", "0.99")
+    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots", "--require-coverage", "0.99",
+             "--coverage", "0")
     doc = json.loads(out.read_text())
     assert doc["format"] == "nmrf-model/1" and "unconstrained" not in doc
     fit = doc["fit"]["constrained"]
@@ -356,6 +357,7 @@ def simulated_cases(kind: str, m: int, seed: int) -> CaseSet:
                    np.asarray(vr), np.asarray(vh, dtype=float), SIM_ROBOT)
 
 
+@pytest.mark.slow      # about 10 s: 40 simulated collisions and an identification
 def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
     """The benchmark in small: fresh simulated training and unseen collisions (other seed)."""
     train, unseen = simulated_cases("unconstrained", 10, seed=41), simulated_cases("unconstrained", 30, seed=42)
@@ -365,7 +367,6 @@ def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
     assert (cal.n_calibration_, cal.rank_) == (5, 5) and est.guaranteed_coverage_ == pytest.approx(5 / 6)
     share = {name: conformance.check(m, unseen).conformant.mean()
              for name, m in (("fit part", cal.fit_model_), ("calibrated", est.model_), ("plain", est.plain_model_))}
-    print(share)
     # training cases of the plain fit conform; the calibrated sets contain the fit part's
     assert np.all(conformance.check(est.plain_model_, train).conformant)
     assert est.V_.lo <= cal.fit_model_.V.lo and est.V_.hi >= cal.fit_model_.V.hi
