@@ -7,26 +7,28 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from nmrf.cli.options import atomic_outputs, check_writable
+from nmrf.cli.options import Kind, atomic_outputs, check_plot_dir, check_writable
+from nmrf.cli.output import current
+from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT
 from nmrf.errors import InputError, VerificationError
+from nmrf.limits import SEED_MAX
 
 
 #: default --coverage: the issue's goal (95 % of new collisions inside); 19 calibration cases reach it
 DEFAULT_COVERAGE = 0.95
+#: the share below which identify warns when neither --coverage nor --require-coverage is given
+DEFAULT_TARGET = 0.95
 
 
 def identify(
     cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
     out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
-    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
-    folds: int = typer.Option(5, "--folds", metavar="K", help="Cross-validation folds (0 or 1: none)."),
+    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
+    folds: int = typer.Option(FOLDS_DEFAULT, "--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
-    seed: int = typer.Option(0, "--seed", metavar="S", help="Seed of the global search (results are deterministic per seed)."),
-    beta: float = typer.Option(1e-3, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
+    seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
+    beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
     coverage: float = typer.Option(DEFAULT_COVERAGE, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee)."),
     require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
 ) -> None:
@@ -42,8 +44,6 @@ def identify(
     from nmrf.pipeline.cases import read_cases
     from nmrf.pipeline.identify import ConformantIdentification
 
-    if folds < 0:
-        raise InputError(f"--folds: must be 0 or more, got {folds}")
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
     if coverage != 0.0 and not (0.0 < coverage < 1.0):
@@ -51,25 +51,24 @@ def identify(
     if require_coverage is not None and not (0.0 < require_coverage < 1.0):
         raise InputError(f"--require-coverage: must lie in (0, 1), got {require_coverage:g}")
     coverage = coverage or None
-    check_writable(out, "--out")
-    if plot is not None and plot.exists() and not plot.is_dir():
-        raise InputError(f"--plot: {plot} exists and is not a directory")
+    check_writable(out, "--out", inputs=cases)
+    if plot is not None:
+        check_plot_dir(plot, "--plot", inputs=cases)
     sets = read_cases(cases, kind)
     robots = {(c.robot.m_r, c.robot.d_r, c.robot.k_r) for c in sets.values()}
     if len(robots) > 1:
         raise InputError(f"{', '.join(map(str, cases))}: the kinds were recorded with different robot impedances "
                          f"{sorted(robots)}; identify them separately with --kind")
     fitted = {}
-    with Progress(TextColumn("identifying {task.description}"), BarColumn(), TextColumn("{task.completed} evaluations"),
-                  TimeElapsedColumn(), transient=True) as bar:
-        for k, cs in sets.items():
-            task = bar.add_task(f"{k} ({cs.m} cases)", total=None)
-            est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=coverage)
+    for k, cs in sets.items():
+        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=coverage)
+        what = f"identifying {k} ({cs.m} cases)"
+        with current().progress(what, unit="evaluations") as update:
             try:
-                est.fit(cs, progress=lambda n, t=task: bar.update(t, completed=n))
+                est.fit(cs, progress=lambda n, stage, u=update, w=what: u(n, description=f"{w}: {stage}"))
             except VerificationError as exc:
                 raise InputError(f"{', '.join(map(str, cases))}: identification failed: {exc}") from None
-            fitted[k] = (est, cs)
+        fitted[k] = (est, cs)
     robot = next(iter(sets.values())).robot
     models = {k: est.model_ for k, (est, _) in fitted.items()}
     mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),
@@ -81,52 +80,43 @@ def identify(
     if plot is not None:
         from nmrf.pipeline import conformance
         from nmrf.plotting import plot_case_grid
-        plot.mkdir(parents=True, exist_ok=True)
-        for k, (est, cs) in fitted.items():
-            chk = conformance.check(est.model_, cs)
-            plot_case_grid(cs, chk, plot / f"identify_{k}.png",
-                           f"identified {k} model: reachable force sets (gray) and measurements (black)")
+        try:
+            plot.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--plot: cannot create {plot} ({exc.strerror or exc}); the model was written "
+                             f"to {out}") from None
+        with current().progress("plotting", total=len(fitted), unit="figures") as update:
+            for n, (k, (est, cs)) in enumerate(fitted.items()):
+                chk = conformance.check(est.model_, cs)
+                with atomic_outputs(plot / f"identify_{k}.png") as (tmp_png,):
+                    plot_case_grid(cs, chk, tmp_png,
+                                   f"identified {k} model on all {cs.m} training cases: reachable force sets (gray) "
+                                   "and measurements (black)")
+                update(n + 1)
     _summary(fitted, out)
     target = require_coverage if require_coverage is not None else (coverage if coverage is not None else DEFAULT_TARGET)
     short = _report_generalisation(fitted, target)
+    current().result({"command": "identify", "out": out, "plots": plot, "target_share": target, "below_target": short,
+                      "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
     if require_coverage is not None and short:
         raise typer.Exit(1)
 
 
-#: the share below which identify warns when neither --coverage nor --require-coverage is given
-DEFAULT_TARGET = 0.95
-
-
-def _report_generalisation(fitted, target: float) -> list[str]:
-    """One summary line per kind (CV share and guarantee), one warning line per kind below target.
-    Returns the kinds below the target."""
-    short = []
-    for k, (est, cs) in fitted.items():
-        cv = ("CV not run (--folds 0)" if est.cv_conformant_share_ is None else
-              f"{est.folds}-fold CV{' of the plain fit' if est.calibration_ else ''}: "
-              f"{100 * est.cv_conformant_share_:.0f} % of held-out cases inside (worst miss {est.cv_worst_violation_N_:.1f} N)")
-        cal = est.calibration_
-        if cal is None:
-            g = "guarantee: none (plain fit of eq. 12)"
-        else:
-            g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
-                 f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
-                 f"-{cal.shape_[1] * cal.delta_N_:.2f}/+{cal.shape_[0] * cal.delta_N_:.2f} N)")
-        print(f"{k}: {cv}; {g}", flush=True)          # one line each, never wrapped: CI logs grep them
-        share = est.generalisation_share_()
-        if share is None or share < target - 1e-12:
-            short.append(k)
-            what = ("is not measured (--folds 0, no --coverage)" if share is None else
-                    (f"guarantee {share:.3f}" if cal is not None else f"CV share {100 * share:.0f} %")
-                    + f" is below the target {100 * target:g} %")
-            hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
-                    if cal is not None else "; calibrate with --coverage")
-            print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
-    return short
+def _record(est, cs) -> dict:
+    """The summary table's facts with units in the key names (for --json)."""
+    return {"m_h_kg": est.params_.get("m_h"), "d_h_Nspm": est.params_["d_h"], "k_h_Npm": est.params_["k_h"],
+            "W_lo": est.W_.lo, "W_hi": est.W_.hi, "V_lo_N": est.V_.lo, "V_hi_N": est.V_.hi, "cost_Ns": est.cost_,
+            "cases": cs.m, "samples": int(cs.f.size), "outer_evaluations": est.n_evaluations_,
+            "inner_solves": est.n_inner_solves_, "seconds": est.seconds_,
+            "cv_inside_share": est.cv_conformant_share_, "cv_worst_miss_N": est.cv_worst_violation_N_,
+            "scenario_epsilon": est.scenario_epsilon_, "scenario_beta": est.beta,
+            "sets_in_force": "in_sample" if est.calibration_ is None else "calibrated",
+            "coverage_target": est.coverage, "guaranteed_coverage": est.guaranteed_coverage_,
+            "plain_V_lo_N": est.plain_model_.V.lo, "plain_V_hi_N": est.plain_model_.V.hi, "plain_cost_Ns": est.plain_cost_}
 
 
 def _summary(fitted, out: Path) -> None:
-    console = Console(highlight=False)
+    from rich.table import Table
     table = Table(title=f"nmrf identify → {out}")
     table.add_column("")
     for k in fitted:
@@ -156,5 +146,33 @@ def _summary(fitted, out: Path) -> None:
     row("CV: held-out cases inside", lambda e, c: "—" if e.cv_conformant_share_ is None else f"{100 * e.cv_conformant_share_:.0f} %")
     row("CV: worst held-out miss [N]", lambda e, c: "—" if e.cv_worst_violation_N_ is None else f"{e.cv_worst_violation_N_:.2f}")
     row("scenario ε (confidence 1-β)", lambda e, c: f"{e.scenario_epsilon_:.3f} ({1 - e.beta:g})")
-    console.print(table)
-    console.print(f"model written to {out}")
+    current().say(table)
+    current().line(f"model written to {out}")
+
+
+def _report_generalisation(fitted, target: float) -> list[str]:
+    """One summary line per kind (CV share and guarantee), one warning line per kind below target.
+    Returns the kinds below the target."""
+    short = []
+    for k, (est, cs) in fitted.items():
+        cv = ("CV not run (--folds 0)" if est.cv_conformant_share_ is None else
+              f"{est.folds}-fold CV{' of the plain fit' if est.calibration_ else ''}: "
+              f"{100 * est.cv_conformant_share_:.0f} % of held-out cases inside (worst miss {est.cv_worst_violation_N_:.1f} N)")
+        cal = est.calibration_
+        if cal is None:
+            g = "guarantee: none (plain fit of eq. 12)"
+        else:
+            g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
+                 f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
+                 f"-{cal.shape_[1] * cal.delta_N_:.2f}/+{cal.shape_[0] * cal.delta_N_:.2f} N)")
+        current().line(f"{k}: {cv}; {g}")
+        share = est.generalisation_share_()
+        if share is None or share < target - 1e-12:
+            short.append(k)
+            what = ("is not measured (--folds 0, no --coverage)" if share is None else
+                    (f"guarantee {share:.3f}" if cal is not None else f"CV share {100 * share:.0f} %")
+                    + f" is below the target {100 * target:g} %")
+            hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
+                    if cal is not None else "; calibrate with --coverage")
+            print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
+    return short

@@ -5,19 +5,19 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
+from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
+                              V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
-COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified"]
+COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified",
+           "hand_fault"]
 
 
 def _pair(text: str, option: str) -> tuple[float, float]:
@@ -31,6 +31,20 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return a, b
 
 
+class _Reporting:
+    """The verifier, reporting how far along the path each checked maneuver starts (progress)."""
+
+    def __init__(self, verifier, report):
+        self._verifier, self._report = verifier, report
+
+    def check(self, maneuver):
+        self._report(maneuver.sig0)
+        return self._verifier.check(maneuver)
+
+    def __getattr__(self, name):
+        return getattr(self._verifier, name)
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -38,19 +52,23 @@ def verify_trajectory(
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0)."),
-    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
+    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
     not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
     when the motion completes."""
+    import numpy as np
+    import pandas as pd
+
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
     from nmrf.models.lwa4p import LWA4P
@@ -60,8 +78,11 @@ def verify_trajectory(
 
     if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
         raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
-    if not (math.isfinite(v_hand_max) and v_hand_max >= 0):
-        raise InputError(f"--v-hand-max: must be a non-negative speed in m/s, got {v_hand_max:g}")
+    if not (math.isfinite(v_hand_max) and v_hand_max > 0):
+        raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
+    from nmrf.cli.occupancy import parse_tool
+    from nmrf.models.lwa4p import DEFAULT_TOOL_M
+    tool_l, tool_r = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
@@ -73,11 +94,12 @@ def verify_trajectory(
     if mf.unconstrained is None or mf.constrained is None:
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
-        raise InputError(f"{traj}: no such file")
-    check_output_dir(out, OUR_FILES, "verify-trajectory")
+        raise InputError(f"{traj}: " + ("not a regular file" if traj.exists() else "no such file"))
+    check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    trajectory = read_trajectory(traj, joint_topic, sc=sc)
+    arm = LWA4P().with_tool(tool_l, tool_r)
+    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -87,14 +109,15 @@ def verify_trajectory(
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
-    arm = LWA4P()
-    path = PathKinematics(trajectory.t, trajectory.q, arm)
-    verifier = Verifier(path, mf, settings, hand)
-    result = run(path, verifier, settings)
+    path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
+    verifier = Verifier(path, mf, settings, hand, model_name=str(model))
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        reporting = cast("Verifier", _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))))
+        result = run(path, reporting, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
     dist = df.hand_distance_m.to_numpy(dtype=float)
-    summary = {
+    summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
         "completed": result.completed,
         "nominal_s": path.T,
@@ -102,11 +125,20 @@ def verify_trajectory(
         "max_f_tra_pred": float(np.nanmax(df.f_tra_pred)) if df.f_tra_pred.notna().any() else None,
         "max_f_qs_pred": float(np.nanmax(df.f_qs_pred)) if df.f_qs_pred.notna().any() else None,
         "failsafe_activations": result.failsafe_activations,
+        "hand_fault_cycles": int(df.hand_fault.sum()),
+        "hand_faults": {k: int(v) for k, v in sorted(result.hand_faults.items())},
+        "stopped_early": result.stuck,
+        "time_cap_s": result.time_cap_s if limit_speed else None,
         "verified_share": float(df.verified.mean()) if len(df) else 0.0,
         "mode": "limit-speed" if limit_speed else "check",
         "tracking": tracking,
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
+        "assumptions": {"robot": arm.name, "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
+                        "public collision geometry and the tool, inflated by the position tracking error",
+                        "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
+                        "hand_recover_s": settings.hand_recover_s,
+                        "hand_faults": "cycles with a hand fault are verified as without tracking"},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
@@ -117,14 +149,20 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    console = Console(highlight=False)
     what = "controller" if limit_speed else "check"
-    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+    current().line(f"{what} ({'with' if tracking else 'without'} hand tracking): "
                   f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
-                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s")
-    console.print(f"report: {out}")
+                     else "did not complete") + f"; ISO/TS 15066 speed {iso['v_max_mps']:.2f} m/s"
+                  + (f"; {summary['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
+                     if summary["hand_fault_cycles"] else ""))
+    if result.stuck:
+        current().line(result.stuck)
+    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
+                   f"(collision model from {model}); report: {out}")
+    verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
+    current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pandas as pd
 
 from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError
+from nmrf.limits import MAX_FORCE_N, MAX_HORIZON_S, MAX_INPUT_MPS2, MAX_SPEED_MPS
 from nmrf.models.collision import KINDS, RobotImpedance
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.pipeline.tables import read_table
@@ -53,22 +55,68 @@ class CaseSet:
     def initial_set(self, i: int) -> Box:
         return Box.point(self.initial_states()[i])
 
-    def subset(self, idx) -> "CaseSet":
+    def subset(self, idx) -> CaseSet:
         idx = np.asarray(idx, dtype=int)
         return CaseSet(self.kind, [self.case_ids[i] for i in idx], [self.sources[i] for i in idx], self.t,
                        self.f[idx], self.u[idx], self.v_r0[idx], self.v_h0[idx], self.robot)
 
 
+#: columns that must hold numbers, with the plausible magnitude of each (nmrf.limits)
+NUMERIC = {"t": (MAX_HORIZON_S, "s"), "f": (MAX_FORCE_N, "N"), "u": (MAX_INPUT_MPS2, "m/s²"),
+           "v_r0": (MAX_SPEED_MPS, "m/s"), "v_h0": (MAX_SPEED_MPS, "m/s"), "onset_ns": (math.inf, "ns"),
+           "m_r": (math.inf, "kg"), "d_r": (math.inf, "N·s/m"), "k_r": (math.inf, "N/m")}
+
+
+def _validate_file(df: pd.DataFrame, p: Path) -> None:
+    """Types and plausibility of one cases file, before any case is assembled from it.
+
+    A column of strings that happen to parse as numbers is refused rather than converted: it
+    was not written by nmrf ingest, and what else in it is wrong cannot be known.
+    """
+    for col in ("case_id", "kind"):
+        if df[col].isna().any():
+            row = df[df[col].isna()].iloc[0]
+            raise InputError(f"{p}: a row{'' if col == 'case_id' else ' of case ' + str(row['case_id'])} "
+                             f"has no {col!r} (null)")
+    for col, (limit, unit) in NUMERIC.items():
+        if not (pd.api.types.is_numeric_dtype(df[col]) and not pd.api.types.is_bool_dtype(df[col])):
+            raise InputError(f"{p}: column {col!r} must hold numbers, it holds {df[col].dtype} values")
+        vals = df[col].to_numpy(dtype=float)
+        if col == "v_h0":
+            vals = vals[(df["kind"] == "unconstrained").to_numpy()]
+        big = np.isfinite(vals) & (np.abs(vals) > limit)
+        if big.any():
+            raise InputError(f"{p}: column {col!r} holds {vals[big][0]:g} {unit}, implausible (at most "
+                             f"{limit:g} {unit} in magnitude)")
+    dup = df.duplicated(["case_id", "t"])
+    if dup.any():
+        raise InputError(f"{p}: case {df[dup]['case_id'].iloc[0]} has two rows at t = {df[dup]['t'].iloc[0]:g} s")
+
+
 def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]:
     frames = []
+    seen: dict[tuple[int, int], Path] = {}
     for p in paths:
+        try:
+            st = Path(p).stat()
+        except OSError:
+            st = None
+        if st is not None:
+            if (st.st_dev, st.st_ino) in seen:
+                first = seen[(st.st_dev, st.st_ino)]
+                also = "" if str(first) == str(p) else f" (also as {first})"
+                raise InputError(f"{p}: given twice{also}; give each cases file once, or its cases would count "
+                                 "twice as independent")
+            seen[(st.st_dev, st.st_ino)] = Path(p)
         df = read_table(p, "Parquet", COLUMNS, "a cases file (as nmrf ingest writes it)")[COLUMNS].copy()
+        _validate_file(df, Path(p))
         df["_file"] = str(p)
         frames.append(df)
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+    _refuse_repeated_cases(df)
     if kind is not None:
         if kind not in KINDS:
-            raise InputError(f"--kind: unknown kind {kind!r} (expected unconstrained or constrained)")
+            raise InputError(f"{{option}}: unknown kind {kind!r} (expected unconstrained or constrained)", option="kind")
         df = df[df["kind"] == kind]
     if df.empty:
         raise InputError(f"{', '.join(map(str, paths))}: no cases" + (f" of kind {kind!r}" if kind else ""))
@@ -79,6 +127,20 @@ def read_cases(paths: list[Path], kind: str | None = None) -> dict[str, CaseSet]
     for k, g in df.groupby("kind", sort=False):
         out[k] = _case_set(k, g)
     return out
+
+
+def _refuse_repeated_cases(df: pd.DataFrame) -> None:
+    """The same collision (recording and onset) in two files, e.g. a copied cases file."""
+    if df.empty:
+        return
+    first = df.drop_duplicates(["_file", "case_id"])
+    rep = first[first.duplicated(["source", "onset_ns"], keep=False)]
+    if len(rep):
+        a = rep.iloc[0]
+        b = rep[(rep.source == a.source) & (rep.onset_ns == a.onset_ns)].iloc[1]
+        raise InputError(f"{b['_file']}: case {b['case_id']} is the same collision as case {a['case_id']} of "
+                         f"{a['_file']} (recording {a['source']}, onset {int(a['onset_ns'])} ns); give each "
+                         "collision once, the scenario bound counts cases as independent")
 
 
 def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
@@ -93,7 +155,10 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
         raise InputError(f"{where}: {kind} cases of mixed robot impedance "
                          f"({'; '.join(f'{r.m_r:g},{r.d_r:g},{r.k_r:g}' for r in imp.itertuples())}); "
                          "identify them separately")
-    robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    try:
+        robot = RobotImpedance(float(imp.m_r.iloc[0]), float(imp.d_r.iloc[0]), float(imp.k_r.iloc[0]))
+    except InputError as exc:
+        raise InputError(f"{where}: robot impedance: {exc}") from None
     key = g["_file"] + "\x00" + g["case_id"].astype(str)
     ids, srcs, fs, us, vr, vh = [], [], [], [], [], []
     t_ref = None
@@ -110,7 +175,7 @@ def _case_set(kind: str, g: pd.DataFrame) -> CaseSet:
                 raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} is not on a uniform grid")
         elif t.size != t_ref.size or np.max(np.abs(t - t_ref)) > 1e-9:
             raise InputError(f"{c['_file'].iloc[0]}: case {c['case_id'].iloc[0]} has another time grid than "
-                             f"the other {kind} cases (same --horizon and --rate needed)")
+                             f"the other {kind} cases (ingest them with the same horizon and rate)")
         ids.append(str(c["case_id"].iloc[0]))
         srcs.append(str(c["source"].iloc[0]))
         fs.append(c["f"].to_numpy(dtype=float))

@@ -73,7 +73,7 @@ import numpy as np
 import scipy.optimize
 import scipy.stats
 
-from nmrf.conventions import STATE_DIM
+from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT, STATE_DIM
 from nmrf.errors import InputError, VerificationError
 from nmrf.models.collision import ConstrainedCollision, UnconstrainedCollision
 from nmrf.models.modelfile import Validity
@@ -242,8 +242,8 @@ class ConformantIdentification:
     popsize: int = 8
     maxiter: int = 30
     local_maxfev: int = 150
-    folds: int = 5
-    beta: float = 1e-3
+    folds: int = FOLDS_DEFAULT
+    beta: float = SCENARIO_BETA_DEFAULT
     bounds: dict = field(default_factory=lambda: dict(BOUNDS))
     coverage: float | None = None      # None: the plain fit of eq. 12; else SplitConformal(coverage)
 
@@ -254,7 +254,7 @@ class ConformantIdentification:
         def J(x):
             self.n_evaluations_ += 1
             if self._progress is not None:
-                self._progress(self.n_evaluations_)
+                self._progress(self.n_evaluations_, self._stage)
             try:
                 model = make_model(self.kind, cases.robot, self._x_to_params(x), Box.zeros(lp.n),
                                    Interval(0, 0), cases.t[-1])
@@ -269,10 +269,12 @@ class ConformantIdentification:
         lb = [math.log10(self.bounds[p][0]) for p in PARAMS[self.kind]]
         ub = [math.log10(self.bounds[p][1]) for p in PARAMS[self.kind]]
         if x0 is None:
+            self._stage = "global search"
             de = scipy.optimize.differential_evolution(
                 J, list(zip(lb, ub)), seed=self.seed, popsize=self.popsize, maxiter=self.maxiter,
                 tol=1e-6, polish=False, init="sobol", updating="immediate")
             x0 = de.x
+        self._stage = "local search" if self._stage == "global search" else self._stage
         nm = scipy.optimize.minimize(J, x0, method="Nelder-Mead",
                                      options={"maxfev": maxfev or self.local_maxfev, "xatol": 1e-4, "fatol": 1e-9})
         x = np.clip(nm.x if nm.fun <= J(x0) else x0, lb, ub)
@@ -304,7 +306,8 @@ class ConformantIdentification:
                 raise VerificationError(f"{cases.kind}: could not make the model conformant")
         return model
 
-    def fit(self, cases: CaseSet, progress=None) -> "ConformantIdentification":
+    def fit(self, cases: CaseSet, progress=None) -> ConformantIdentification:
+        """``progress(n_evaluations, stage)`` is called at every outer evaluation, if given."""
         if cases.kind != self.kind:
             raise ValueError("cases of another kind")
         minimum = max(3, self.folds)
@@ -320,8 +323,10 @@ class ConformantIdentification:
             # the fit part's global search first; the plain fit on all cases then starts from its
             # optimum (Nelder–Mead only), so calibrating costs about one global search more, not two
             self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
+            self._stage = "plain fit on all cases"
             x, params, inner, model = self._search(cases, x0=self.calibration_.x_fit_)
         else:
+            self._stage = "global search"
             x, params, inner, model = self._search(cases)
         self.plain_model_ = model
         self.plain_cost_ = InnerLP(cases).solve(model).cost
@@ -337,7 +342,8 @@ class ConformantIdentification:
         if self.folds >= 2:
             order = np.random.default_rng(self.seed).permutation(cases.m)
             self.cv_scores_up_N_, self.cv_scores_down_N_ = np.zeros(cases.m), np.zeros(cases.m)
-            for fold in np.array_split(order, self.folds):
+            for j, fold in enumerate(np.array_split(order, self.folds)):
+                self._stage = f"cross-validation fold {j + 1}/{self.folds}"
                 train = np.setdiff1d(order, fold)
                 _, _, _, m_fold = self._search(cases.subset(train), x0=x)
                 self.cv_scores_up_N_[fold], self.cv_scores_down_N_[fold] = side_scores(m_fold, cases.subset(fold))
@@ -468,7 +474,8 @@ class SplitConformal:
         x_f, params, _, model_f = ident._search(F)
         up, dn = [], []
         folds = min(self.shape_folds, F.m)
-        for fold in np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds):
+        for j, fold in enumerate(np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds)):
+            ident._stage = f"calibration: shape refit {j + 1}/{folds}"
             # a short local refit: the shape needs the size of held-out misses, not a polished optimum
             _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f,
                                          maxfev=max(20, ident.local_maxfev // 4))

@@ -4,7 +4,6 @@ parameters, conformance of the result, and bad input."""
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pandas as pd
@@ -17,7 +16,7 @@ from nmrf.pipeline.cases import CaseSet, read_cases
 from nmrf.pipeline.identify import ConformantIdentification, InnerLP, scenario_epsilon
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.reach import InputBounds, PointKernel
-from nmrf.sets import Box, Interval
+from nmrf.sets import Box
 from tests.clirun import nmrf
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
@@ -158,28 +157,23 @@ def _write_cases(path, cases: CaseSet, **overrides):
 
 
 
-def test_cli_writes_a_model_that_conform_check_semantics_accept(tmp_path):
-    cases = synthetic_cases("constrained", 6, 0.05, seed=2, params={"d_h": 500.0, "k_h": 25000.0})
-    p = _write_cases(tmp_path / "c.parquet", cases)
-    out = tmp_path / "m.json"
-    r = nmrf("identify", p, "--out", out, "--folds", "2", "--plot", tmp_path / "plots", "--require-coverage", "0.99",
-             "--coverage", "0")
+def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
+    p, out, r = identified.cases, identified.model, identified.run
+    assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     assert doc["format"] == "nmrf-model/1" and "unconstrained" not in doc
+    assert doc["fit"]["constrained"]["n_cases"] == 4
+    # the default is calibrated: 4 cases leave 1 to calibrate on, guarantee 1/2, said in one warning line
     fit = doc["fit"]["constrained"]
-    assert fit["n_cases"] == 6 and fit["sets_in_force"] == "in_sample" and fit["calibrated"] is None
-    # the plain fit has no guarantee; its CV share is below 99 %: one warning line, exit 1 for CI
-    share = fit["cv_conformant_share"]
-    line = [ln for ln in r.stdout.splitlines() if ln.startswith("constrained:")]
-    assert len(line) == 1 and f"{100 * share:.0f} % of held-out cases inside" in line[0] and "guarantee: none" in line[0]
-    assert share < 0.99 and r.returncode == 1, r.stderr
-    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
-    assert len(warn) == 1 and f"CV share {100 * share:.0f} %" in warn[0] and "--coverage" in warn[0]
-    assert doc["constrained"]["validity"]["n_cases"] == 6
+    assert fit["sets_in_force"] == "calibrated" and fit["guaranteed_coverage"] == pytest.approx(0.5)
+    assert doc["constrained"]["V"] == {"lo": fit["calibrated"]["V"]["lo"], "hi": fit["calibrated"]["V"]["hi"]}
+    assert doc["constrained"]["validity"]["n_cases"] == 4
+    assert [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")] == [
+        "warning: constrained: guarantee 0.500 is below the target 95 %; 1 calibration cases allow at most 0.500, record more"]
     from nmrf.models import modelfile
     m = modelfile.load(out).constrained
     assert np.all(conformance.check(m, read_cases([p])["constrained"]).conformant)
-    assert (tmp_path / "plots" / "identify_constrained.png").exists()
+    assert (identified.plots / "identify_constrained.png").exists()
 
 
 @pytest.mark.parametrize("mutate,needle", [
@@ -372,3 +366,22 @@ def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
     assert est.V_.lo <= cal.fit_model_.V.lo and est.V_.hi >= cal.fit_model_.V.hi
     # a new collision: the uncalibrated fit part misses often, the calibrated sets rarely
     assert share["fit part"] < 0.8 <= share["calibrated"]
+
+
+def test_plain_fit_summary_line_and_warning(capsys):
+    """--coverage 0: the paper's fit. Its training cases conform; the summary line gives its CV
+    share and no guarantee; below the target, one warning line pointing to --coverage."""
+    from nmrf.cli.identify import _report_generalisation
+    cases = _offset_cases(6, seed=6)
+    est = ConformantIdentification("constrained", folds=2, popsize=4, maxiter=4, local_maxfev=30).fit(cases)
+    assert est.calibration_ is None and est.fit_record(cases)["sets_in_force"] == "in_sample"
+    assert np.all(conformance.check(est.model_, cases).conformant)
+    share = est.cv_conformant_share_
+    assert share < 0.99
+    assert _report_generalisation({"constrained": (est, cases)}, 0.99) == ["constrained"]
+    out, err = capsys.readouterr()
+    assert out.splitlines() == [f"constrained: 2-fold CV: {100 * share:.0f} % of held-out cases inside (worst miss "
+                                f"{est.cv_worst_violation_N_:.1f} N); guarantee: none (plain fit of eq. 12)"]
+    assert err.splitlines() == [f"warning: constrained: CV share {100 * share:.0f} % is below the target 99 %; "
+                                "calibrate with --coverage"]
+    assert _report_generalisation({"constrained": (est, cases)}, share) == []
