@@ -16,7 +16,7 @@ from nmrf.pipeline.cases import CaseSet, read_cases
 from nmrf.pipeline.identify import ConformantIdentification, InnerLP, scenario_epsilon
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.reach import InputBounds, PointKernel
-from nmrf.sets import Box
+from nmrf.sets import Box, Interval
 from tests.clirun import nmrf
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
