@@ -5,6 +5,8 @@ Target: at most 60 s for both kinds on this 2-core machine.
 
 from pathlib import Path
 
+import pytest
+
 from nmrf.pipeline.cases import read_cases
 from nmrf.pipeline.identify import ConformantIdentification
 from nmrf.pipeline.ingest import IngestSettings, assemble, ingest_scan
@@ -20,11 +22,13 @@ def _cases(tmp_path):
     return read_cases([p])
 
 
-def test_identify_samples_with_cv(benchmark, tmp_path):
+@pytest.mark.parametrize("coverage", [None, 0.95], ids=["plain", "calibrated"])
+def test_identify_samples_with_cv(benchmark, tmp_path, coverage):
+    """Both kinds, 5-fold CV: the plain fit (--coverage 0) and the CLI's default, calibrated to 95 %."""
     sets = _cases(tmp_path)
 
     def run():
-        return {k: ConformantIdentification(k, folds=5).fit(cs) for k, cs in sets.items()}
+        return {k: ConformantIdentification(k, folds=5, coverage=coverage).fit(cs) for k, cs in sets.items()}
     fitted = benchmark.pedantic(run, rounds=1, iterations=1)
     for k, est in fitted.items():
         benchmark.extra_info[f"{k}_inner_solves"] = est.n_inner_solves_
