@@ -60,7 +60,9 @@ experiment distribution (other speeds, subjects, robots), and it needs no assump
 being right. The calibration cases need not conform: with k = n_c all do. W is not inflated: its
 effect is zero at the onset, where new cases leave the set. The parameters in force are F's,
 fitted on about half of the cases; the plain fit on all cases is kept in the model file for
-comparison.
+comparison. ``nmrf identify`` calibrates to 95 % by default (measured against the plain fit on
+unseen simulated sessions in ``tests/benchmarks/test_bench_identify_unseen.py``, see README);
+this estimator keeps eq. 12 as its own default (``coverage=None``), as the paper states it.
 """
 
 from __future__ import annotations
