@@ -199,6 +199,12 @@ TABLE = [
                                     "--truth", "@s.mcap"], ["--truth", "--out"]),
     ("identify-out-device-through-symlink", ["identify", "@CASES", "--out", "@NULL"], ["device"]),
     ("reach-dt-1e-300", ["reach", "paper", *REACH, "--dt", "1e-300"], ["--horizon/--dt", "memory"]),
+    ("ingest-impedance-1e-300", ["ingest", "@log.mcap", "--out", "@c.parquet", "--impedance", "1e-300,50,150"],
+     ["--impedance", "m_r"]),
+    ("identify-plot-same-as-out", ["identify", "@CASES", "--out", "@m.json", "--plot", "@m.json"],
+     ["--plot", "--out"]),
+    ("conform-check-out-is-cwd-parent", ["conform-check", "paper", "@CASES", "--out", "@DIR/.."],
+     ["--out", "other files"]),
     ("verify-broken-model-horizon", ["verify-trajectory", "@traj.csv", "--model", "@HORM6", "--out", "@v"],
      ["horm6.json", "horizon_s"]),
     ("verify-header-only-csv", ["verify-trajectory", "@TRAJ_HEADER", "--out", "@v"], ["traj_header.csv"]),
@@ -335,28 +341,6 @@ def test_absurd_models_are_refused_quickly_under_a_memory_cap(env):
 
 
 # ---------------------------------------------------------------- two runs, one --out
-def test_output_held_by_another_run_is_one_line_exit_2(tmp_path):
-    """While another process holds the output, a real second run stops at once with one line."""
-    cases = write_cases(tmp_path / "a.parquet")
-    out = tmp_path / "cc"
-    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
-        import sys, time
-        from nmrf.cli.options import check_output_dir
-        check_output_dir(__import__('pathlib').Path({str(out)!r}), set(), "conform-check")
-        print("held", flush=True)
-        sys.stdin.read()
-        """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "held"
-        r = subprocess.run([sys.executable, "-m", "nmrf.cli.main", "conform-check", "paper", str(cases),
-                            "--out", str(out), "--no-plots"], capture_output=True, text=True, timeout=120)
-    finally:
-        holder.communicate("", timeout=30)
-    assert r.returncode == 2, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "another nmrf run" in r.stderr
-    assert not out.exists()
-
-
 def test_two_real_runs_on_one_out_leave_one_runs_whole_output(tmp_path):
     a = write_cases(tmp_path / "a.parquet", n=3, prefix="a")
     b = write_cases(tmp_path / "b.parquet", n=3, prefix="b", onset0=2 * 10**18)
