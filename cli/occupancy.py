@@ -12,7 +12,6 @@ import json
 import math
 from typing import Optional
 
-import numpy as np
 import typer
 
 from nmrf.errors import InputError
@@ -30,7 +29,8 @@ def parse_tool(text: str, option: str = "--tool") -> tuple[float, float]:
     return length, radius
 
 
-def parse_q(text: str, robot, option: str = "--q") -> np.ndarray:
+def parse_q(text: str, robot, option: str = "--q"):
+    import numpy as np
     try:
         q = np.array([float(p) for p in text.split(",")])
     except ValueError:
