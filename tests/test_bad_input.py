@@ -416,15 +416,15 @@ def test_library_refuses_tables_that_cannot_fit_before_allocating():
 def test_overflow_inside_a_command_ends_in_its_own_line_not_warnings(monkeypatch, tmp_path):
     """A floating-point overflow the limits did not foresee: one line naming it, exit 2, no output,
     instead of RuntimeWarnings above a result built on inf."""
-    import nmrf.cli.reach as cli_reach
+    import nmrf.reach as engine
 
-    real = cli_reach.solve
+    real = engine.solve
 
     def overflowing(problem):
         b = real(problem)
         np.multiply(np.float64(1e308), 10.0)
         return b
-    monkeypatch.setattr(cli_reach, "solve", overflowing)
+    monkeypatch.setattr(engine, "solve", overflowing)     # the command imports it when it runs
     out = tmp_path / "r.csv"
     r = nmrf("reach", "paper", *REACH, "--out", str(out))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
