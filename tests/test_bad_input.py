@@ -388,7 +388,7 @@ def test_every_command_stops_on_an_output_another_run_holds(tmp_path, command):
     argv = {"reach": ["reach", "paper", *REACH],
             "simulate": ["simulate", "--kind", "unconstrained", "--cases", "1"],
             "verify-trajectory": ["verify-trajectory", str(traj), "--no-tracking"],
-            "conform-check": ["conform-check", "paper", str(cases)]}[command]
+            "conform-check": ["conform-check", "paper", str(cases), "--no-plots"]}[command]
     lock = tmp_path / f".{out.name}.lock"
     fd = os.open(lock, os.O_RDWR | os.O_CREAT)
     try:
