@@ -159,8 +159,10 @@ def verify_trajectory(
                      if summary["hand_fault_cycles"] else ""))
     if result.stuck:
         current().line(result.stuck)
-    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
-                   f"(collision model from {model}); report: {out}")
+    given = [name for name, v in (("f_tra", f_tra_lim), ("f_qs", f_qs_lim)) if v is not None]
+    current().line(f"limits f_tra {lim_tra:g} N, f_qs {lim_qs:g} N ("
+                   + (f"{' and '.join(given)} given, otherwise " if given else "") + f"body region {region.key}; "
+                   f"collision model from {model}); report: {out}")
     verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
     current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
