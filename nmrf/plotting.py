@@ -183,8 +183,12 @@ def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int 
         ax.set_ylabel("")
     for ax in list(axes.flat)[len(idx):]:
         ax.axis("off")
-    for ax in axes[-1, :]:
-        ax.set_xlabel("time since onset [ms]", fontsize=7)
+    for col in range(ncols):                  # the lowest panel of each column carries the time axis
+        filled = [r for r in range(rows) if r * ncols + col < len(idx)]
+        if filled:
+            ax = axes[filled[-1], col]
+            ax.xaxis.set_tick_params(labelbottom=True)
+            ax.set_xlabel("time since onset [ms]", fontsize=7)
     for ax in axes[:, 0]:
         ax.set_ylabel("force [N]", fontsize=7)
     handles, labels = axes.flat[0].get_legend_handles_labels()
