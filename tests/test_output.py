@@ -109,6 +109,9 @@ def test_simulate_and_conform_check_json(tmp_path, identified):
     sim = _one_json_object(nmrf("simulate", "--kind", "constrained", "--cases", "1", "--seed", "3",
                                 "--out", tmp_path / "s.mcap", "--json").stdout)
     assert sim["cases"] == 1 and sim["messages"] > 0 and sim["peak_force_max_N"] >= sim["peak_force_min_N"] > 0
+    ing = _one_json_object(nmrf("ingest", tmp_path / "s.mcap", "--out", tmp_path / "c.parquet", "--json").stdout)
+    assert ing["cases"] == 1 == len(pd.read_parquet(tmp_path / "c.parquet").case_id.unique())
+    assert ing["files"][0]["collisions"] == 1 and ing["files"][0]["rejected"] == []
     ident = _one_json_object(identified.run.stdout)
     m = ident["models"]["constrained"]
     assert m["cases"] == 4 and m["m_h_kg"] is None and m["k_h_Npm"] > 0 and m["V_lo_N"] <= m["V_hi_N"]
@@ -138,3 +141,20 @@ def test_version_and_help_import_no_numerical_stack():
             "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}), file=sys.stderr)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stderr.strip().splitlines()[-1] == "[]", r.stderr
+
+
+def test_verify_trajectory_json_carries_the_verdict_and_the_summary(tmp_path):
+    import numpy as np
+
+    from nmrf.models.lwa4p import LWA4P
+    from nmrf.pipeline.simulate_traj import Q1, Q2, trapezoid
+    T, f = trapezoid(Q1, Q2, LWA4P())
+    t = np.arange(0, T + 0.5, 0.01)
+    q, _ = f(t - 0.2)
+    traj = tmp_path / "traj.csv"
+    pd.DataFrame(np.column_stack([t, q]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"]).to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--no-tracking", "--json")
+    doc = _one_json_object(r.stdout)
+    saved = json.loads((tmp_path / "v" / "summary.json").read_text())
+    assert doc["verified"] == (r.returncode == 0) == (saved["verified_share"] == 1.0)
+    assert doc["verified_share"] == saved["verified_share"] and doc["limits"] == saved["limits"]
