@@ -11,7 +11,8 @@ import typer
 
 from nmrf.cli.options import Kind, atomic_outputs, check_writable
 from nmrf.cli.output import current
-from nmrf.conventions import HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT, STEP_S
+from nmrf.conventions import (HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT, STEP_S, TOPIC_DESIRED, TOPIC_HAND,
+                              TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.limits import RATE_HZ, check_horizon
 
@@ -65,10 +66,10 @@ def ingest(
     out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
     kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
     impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
-    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help="WrenchStamped topic [default: /ft_sensor/wrench]."),
-    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help="Hand pose topic, TransformStamped or PoseStamped [default: /vicon/hand/hand]."),
-    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
-    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
+    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help=f"WrenchStamped topic [default: {TOPIC_WRENCH}]."),
+    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help=f"Hand pose topic, TransformStamped or PoseStamped [default: {TOPIC_HAND}]."),
+    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help=f"Impactor pose topic; its orientation is the sensor frame [default: {TOPIC_ROBOT}]."),
+    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help=f"Desired pose x_d topic [default: {TOPIC_DESIRED}]."),
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
     horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help=HORIZON_HELP),
     rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
