@@ -46,7 +46,7 @@ def conform_check(
                 conform_report.plot_cases(results, tmp / "plots", progress=update)
             with current().progress("plotting summary.png"):
                 conform_report.plot_summary(results, tmp / "summary.png")
-        conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots)
+        conform_report.write_html(df, tmp / "report.html", str(model), tmp, with_plots=not no_plots, model=mf)
 
     kinds = {}
     for kind, g in df.groupby("kind", sort=False):

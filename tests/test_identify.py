@@ -16,7 +16,7 @@ from nmrf.pipeline.cases import CaseSet, read_cases
 from nmrf.pipeline.identify import ConformantIdentification, InnerLP, scenario_epsilon
 from nmrf.pipeline.ingest import COLUMNS
 from nmrf.reach import InputBounds, PointKernel
-from nmrf.sets import Box
+from nmrf.sets import Box, Interval
 from tests.clirun import nmrf
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
@@ -163,6 +163,13 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
     doc = json.loads(out.read_text())
     assert doc["format"] == "nmrf-model/1" and "unconstrained" not in doc
     assert doc["fit"]["constrained"]["n_cases"] == 4
+    # the default is calibrated: 4 cases leave 1 to calibrate on, guarantee 1/2, said in one warning line
+    fit = doc["fit"]["constrained"]
+    assert fit["sets_in_force"] == "calibrated" and fit["guaranteed_coverage"] == pytest.approx(0.5)
+    assert doc["constrained"]["V"] == {"lo": fit["calibrated"]["V"]["lo"], "hi": fit["calibrated"]["V"]["hi"]}
+    assert doc["constrained"]["validity"]["n_cases"] == 4
+    assert [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")] == [
+        "warning: constrained: guarantee 0.500 is below the target 95 %; 1 calibration cases allow at most 0.500, record more"]
     from nmrf.models import modelfile
     m = modelfile.load(out).constrained
     assert np.all(conformance.check(m, read_cases([p])["constrained"]).conformant)
@@ -194,3 +201,187 @@ def test_too_few_cases_and_no_cases(tmp_path):
     bad.write_text("not parquet")
     r = nmrf("identify", bad, "--out", out)
     assert r.returncode == 2 and "x.parquet" in r.stderr and not out.exists()
+
+
+# ---------------------------------------------------------------- eq. 12 in cvxpy
+def test_inner_lp_equals_the_cvxpy_statement_of_eq12():
+    """The fast cutting-plane LP (HiGHS) and the case-by-case cvxpy statement, solved by another
+    solver (Clarabel, interior point), reach the same optimum."""
+    import cvxpy as cp
+
+    from nmrf.pipeline.identify import inner_problem_cvxpy, make_model
+    params = {"m_h": 0.4, "d_h": 50.0, "k_h": 8000.0}
+    cases = synthetic_cases("unconstrained", 6, 0.04, seed=11, params=params, noise=2.5,
+                            W=Box.point([0.0, 3.0, 0.0, -1.5]))
+    wrong = dict(params, k_h=12000.0, d_h=70.0)
+    model = make_model("unconstrained", ROBOT, wrong, Box.zeros(4), Interval(0, 0), cases.t[-1])
+    ours = InnerLP(cases).solve(model)
+    assert ours.ok
+    problem, var, const = inner_problem_cvxpy(cases, model)
+    problem.solve(solver=cp.CLARABEL)
+    assert problem.status == cp.OPTIMAL
+    kern = PointKernel.build(model.system(), cases.dt, cases.n_steps)
+    w = np.full(cases.t.size, cases.dt)
+    w[[0, -1]] *= 0.5
+    tie = InnerLP.CENTRE_TIE * cases.m * w.sum() * np.abs(kern.Gamma).max(axis=0)
+    assert problem.value + const == pytest.approx(ours.cost + tie @ np.abs(ours.W.center), rel=1e-5)
+    # the widths alone agree too (the tie-break is a thousandth of the cost)
+    fitted = make_model("unconstrained", ROBOT, wrong, ours.W, ours.V, cases.t[-1])
+    from nmrf.pipeline.identify import width_cost
+    assert width_cost(fitted, cases) == pytest.approx(ours.cost, rel=1e-6)
+
+
+# ---------------------------------------------------------------- calibration
+def _offset_cases(m, seed):
+    """Exchangeable cases from the linear model with a heavy-tailed offset per case (what a fit on a
+    few cases cannot anticipate), plus small noise."""
+    rng = np.random.default_rng(seed)
+    cases = synthetic_cases("constrained", m, 0.02, seed=seed, params={"d_h": 500.0, "k_h": 25000.0}, noise=0.2)
+    cases.f += rng.standard_t(3, m)[:, None] * 2.0 + np.where(rng.random(m) < 0.3, 3.0, 0.0)[:, None]
+    return cases
+
+
+def test_split_conformal_sizes():
+    from nmrf.pipeline.identify import SplitConformal
+    sc = SplitConformal(0.95)
+    assert (sc.n_calibration(40), sc.rank(20)) == (20, 20)
+    assert sc.n_calibration(30) == 19 and sc.rank(19) == 19           # 19/20 = 0.95 needs 19 cases
+    assert sc.n_calibration(10) == 6 and sc.rank(6) == 6              # too few: 6/7 < 0.95, said so
+    assert SplitConformal(0.8).rank(9) == 8                           # ceil(10 * 0.8)
+    with pytest.raises(Exception):
+        SplitConformal(1.0)
+
+
+def test_calibration_reaches_its_guarantee_over_draws():
+    """Marginal coverage, measured: calibrate a fixed model on 19 exchangeable cases, check it on
+    fresh ones, many times. The average must reach k/(n+1) = 0.95, and not be vacuous (≈ 1)."""
+    from nmrf.pipeline.identify import SplitConformal
+    pool = _offset_cases(1500, seed=21)
+    model = ConstrainedCollision(ROBOT, 500.0, 25000.0, Box.zeros(2), Interval(-1.0, 1.0), pool.t[-1])
+    base = conformance.check(model, pool).conformant.mean()
+    sc = SplitConformal(0.95)
+    kern = PointKernel.build(model.system(), pool.dt, pool.n_steps)    # W, V do not change it
+    rng = np.random.default_rng(3)
+    shares = []
+    for _ in range(300):
+        idx = rng.permutation(pool.m)
+        cal, test = pool.subset(idx[:19]), pool.subset(idx[19:219])
+        calibrated, delta, k, scores = sc.calibrate(model, cal, shape=(1.4, 0.6), kernel=kern)
+        assert k == 19 and delta >= scores.max() and calibrated.V.hi - model.V.hi == pytest.approx(1.4 * delta)
+        assert np.all(conformance.check(calibrated, cal, kern).conformant)
+        shares.append(conformance.check(calibrated, test, kern).conformant.mean())
+    mean = float(np.mean(shares))
+    assert base < 0.6                                   # uncalibrated, most cases leave the set
+    # E = 19/20 exactly for continuous scores; per draw Beta(19, 1), sd 0.046, so 300 draws: SE 0.0027
+    assert 0.95 - 0.01 <= mean <= 0.95 + 0.02, mean    # reaches the guarantee, and is not vacuous (≈ 1)
+
+
+def test_cli_coverage_writes_calibrated_sets_and_says_when_short(tmp_path):
+    cases = _offset_cases(10, seed=5)
+    p = _write_cases(tmp_path / "c.parquet", cases)
+    out = tmp_path / "m.json"
+    r = nmrf("identify", p, "--out", out, "--folds", "0", "--coverage", "0.8", "--require-coverage", "0.9")
+    # 10 cases: 5 to calibrate, guarantee 5/6 = 0.833 >= 0.8 asked, < 0.9 required -> exit 1, one warning line
+    assert r.returncode == 1, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and "0.833" in warn[0] and "90 %" in warn[0]
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("constrained:")]
+    assert len(line) == 1 and "CV not run" in line[0] and ">= 0.833" in line[0]
+    doc = json.loads(out.read_text())
+    fit = doc["fit"]["constrained"]
+    assert fit["sets_in_force"] == "calibrated" and fit["coverage_target"] == 0.8
+    assert fit["guaranteed_coverage"] == pytest.approx(5 / 6) and "exchangeable" in fit["guarantee"]
+    cal, plain = fit["calibrated"], fit["in_sample"]
+    assert (cal["n_fit"], cal["n_calibration"], cal["rank_k"]) == (5, 5, 5)
+    assert doc["constrained"]["V"]["lo"] == cal["V"]["lo"] and doc["constrained"]["V"]["hi"] == cal["V"]["hi"]
+    assert cal["V"]["lo"] <= cal["fit_part"]["V"]["lo"] and cal["V"]["hi"] >= cal["fit_part"]["V"]["hi"]
+    assert cal["cost"] >= cal["fit_part"]["cost_on_all_cases"] and plain["cost"] > 0
+    assert sorted(cal["fit_case_ids"] + cal["calibration_case_ids"]) == sorted(cases.case_ids)
+    val = doc["constrained"]["validity"]
+    assert val["n_cases"] == 10 and val["v_r0_mps"] == [pytest.approx(cases.v_r0.min()), pytest.approx(cases.v_r0.max())]
+    assert val["u_mps2"] == [pytest.approx(cases.u.min()), pytest.approx(cases.u.max())]
+    # with k = n_c the calibration cases are inside, and the fit part's cases too
+    from nmrf.models import modelfile
+    mf = modelfile.load(out)
+    assert np.all(conformance.check(mf.constrained, read_cases([p])["constrained"]).conformant)
+    # conform-check's report shows the model, its sets and guarantee
+    r = nmrf("conform-check", out, p, "--out", tmp_path / "rep", "--no-plots")
+    page = (tmp_path / "rep" / "report.html").read_text()
+    for needle in ("d_h [N·s/m]", "V [N]", "W lo", "coverage target", "0.8333", "plain fit (eq. 12) V", "scenario ε"):
+        assert needle in page
+
+
+@pytest.mark.parametrize("args,needle", [(("--coverage", "1.5"), "--coverage"), (("--require-coverage", "0"), "--require-coverage")])
+def test_cli_bad_coverage(tmp_path, args, needle):
+    cases = _offset_cases(6, seed=7)
+    p = _write_cases(tmp_path / "c.parquet", cases)
+    r = nmrf("identify", p, "--out", tmp_path / "m.json", *args)
+    assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "m.json").exists()
+
+
+# ---------------------------------------------------------------- the benchmark, small
+def simulated_cases(kind: str, m: int, seed: int) -> CaseSet:
+    """Collisions of ``pipeline.simulate`` (Hunt–Crossley tissue, arm mass ≠ m_r, delayed force
+    feedback, hand driven by the forearm) as an ideal lab would record them: true contact force,
+    onset velocities along the normal, u of eq. 9 from the desired motion. No sensor chain and no
+    MCAP (the benchmark has both), so it runs in seconds."""
+    from nmrf.conventions import HORIZON_DEFAULT_S, STEP_S
+    from nmrf.pipeline.simulate import H, ROBOT as SIM_ROBOT, simulate_case
+    rng = np.random.default_rng(seed)
+    n_t = int(round(HORIZON_DEFAULT_S[kind] / STEP_S)) + 1
+    per = int(round(STEP_S / H))
+    fs, us, vr, vh, ids = [], [], [], [], []
+    while len(fs) < m:
+        c = simulate_case(rng, kind, np.array([0.55, 0.0, 0.35]))
+        i0 = c.truth.get("onset_index")
+        if i0 is None or i0 + (n_t + 1) * per >= c.t.size:
+            continue
+        n = np.asarray(c.truth["normal"])
+        xd = (c.xd - c.xr[i0]) @ n
+        vd, ad = np.gradient(xd, H), np.gradient(np.gradient(xd, H), H)
+        u = ad + SIM_ROBOT.d_r / SIM_ROBOT.m_r * vd + SIM_ROBOT.k_r / SIM_ROBOT.m_r * xd
+        k = i0 + per * np.arange(n_t)
+        fs.append(np.linalg.norm(c.fext[k], axis=1))
+        us.append(u[k])
+        vr.append(c.truth["v_r0"])
+        vh.append(c.truth["v_h0"] if kind == "unconstrained" else np.nan)
+        ids.append(f"sim{seed}-{len(ids)}")
+    return CaseSet(kind, ids, ["simulate_case"] * m, np.arange(n_t) * STEP_S, np.vstack(fs), np.vstack(us),
+                   np.asarray(vr), np.asarray(vh, dtype=float), SIM_ROBOT)
+
+
+@pytest.mark.slow      # about 10 s: 40 simulated collisions and an identification
+def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
+    """The benchmark in small: fresh simulated training and unseen collisions (other seed)."""
+    train, unseen = simulated_cases("unconstrained", 10, seed=41), simulated_cases("unconstrained", 30, seed=42)
+    est = ConformantIdentification("unconstrained", folds=0, coverage=0.8, popsize=4, maxiter=4,
+                                   local_maxfev=30).fit(train)
+    cal = est.calibration_
+    assert (cal.n_calibration_, cal.rank_) == (5, 5) and est.guaranteed_coverage_ == pytest.approx(5 / 6)
+    share = {name: conformance.check(m, unseen).conformant.mean()
+             for name, m in (("fit part", cal.fit_model_), ("calibrated", est.model_), ("plain", est.plain_model_))}
+    # training cases of the plain fit conform; the calibrated sets contain the fit part's
+    assert np.all(conformance.check(est.plain_model_, train).conformant)
+    assert est.V_.lo <= cal.fit_model_.V.lo and est.V_.hi >= cal.fit_model_.V.hi
+    # a new collision: the uncalibrated fit part misses often, the calibrated sets rarely
+    assert share["fit part"] < 0.8 <= share["calibrated"]
+
+
+def test_plain_fit_summary_line_and_warning(capsys):
+    """--coverage 0: the paper's fit. Its training cases conform; the summary line gives its CV
+    share and no guarantee; below the target, one warning line pointing to --coverage."""
+    from nmrf.cli.identify import _report_generalisation
+    cases = _offset_cases(6, seed=6)
+    est = ConformantIdentification("constrained", folds=2, popsize=4, maxiter=4, local_maxfev=30).fit(cases)
+    assert est.calibration_ is None and est.fit_record(cases)["sets_in_force"] == "in_sample"
+    assert np.all(conformance.check(est.model_, cases).conformant)
+    share = est.cv_conformant_share_
+    assert share < 0.99
+    assert _report_generalisation({"constrained": (est, cases)}, 0.99) == ["constrained"]
+    out, err = capsys.readouterr()
+    assert out.splitlines() == [f"constrained: 2-fold CV: {100 * share:.0f} % of held-out cases inside (worst miss "
+                                f"{est.cv_worst_violation_N_:.1f} N); guarantee: none (plain fit of eq. 12)"]
+    assert err.splitlines() == [f"warning: constrained: CV share {100 * share:.0f} % is below the target 99 %; "
+                                "calibrate with --coverage"]
+    assert _report_generalisation({"constrained": (est, cases)}, share) == []
