@@ -172,18 +172,19 @@ def _sqlite_scan(where: Path, reader, meta: dict) -> BagScan:
     except Exception as exc:
         reader.close()
         raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
-    channels, counts, by_id = {}, {}, {}
-    for i, c in enumerate(conns, start=1):
-        fmt = getattr(c.ext, "serialization_format", "cdr")
-        channels[i] = Channel(i, c.topic, fmt, c.msgtype, "ros2msg", (c.msgdef.data or "").encode())
-        counts[i] = int(c.msgcount)
-        by_id[i] = c
+    channels, counts, by_id, key = {}, {}, {}, {}
+    for c in conns:                  # connections of one topic and type (other QoS) become one channel
+        i = key.setdefault((c.topic, c.msgtype), len(key) + 1)
+        if i not in channels:
+            fmt = getattr(c.ext, "serialization_format", "cdr")
+            channels[i] = Channel(i, c.topic, fmt, c.msgtype, "ros2msg", (c.msgdef.data or "").encode())
+            by_id[i] = c
+        counts[i] = counts.get(i, 0) + int(c.msgcount)
     cache: dict[int, tuple[list[bytes], list[int]]] = {}
 
     def load(cid: int) -> tuple[list[bytes], list[int]]:
         # one pass over the messages table for every channel: each query of rosbags scans it
         if not cache:
-            key = {(c.topic, c.msgtype): i for i, c in by_id.items()}
             for i in by_id:
                 cache[i] = ([], [])
             try:
