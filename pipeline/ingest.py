@@ -441,8 +441,9 @@ def _implausible(role: str, st: np.ndarray, val: np.ndarray, logs: np.ndarray | 
         bad |= np.any(np.abs(val[:, 3:6]) > TORQUE_PLAUSIBLE_NM, axis=1)
     else:
         bad |= np.any(np.abs(val[:, :3]) > POSITION_PLAUSIBLE_M, axis=1)
-        qn = np.linalg.norm(val[:, 3:7], axis=1)
-        bad |= ~(np.abs(qn - 1.0) <= QUAT_NORM_TOL)
+        if role != "desired":        # ingest never uses x_d's orientation; controllers may leave it zero
+            qn = np.linalg.norm(val[:, 3:7], axis=1)
+            bad |= ~(np.abs(qn - 1.0) <= QUAT_NORM_TOL)
     if logs is not None and logs.size == st.size and st.size:
         dev = np.abs((logs - st).astype(float) - float(np.median(logs - st)))
         if np.quantile(dev, 0.99) < 0.1 * STAMP_LOG_TOL_S * 1e9:   # a recorder with a steady latency

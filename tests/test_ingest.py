@@ -509,3 +509,11 @@ def test_retare_soon_after_a_collision_ends_it():
     ev = detect_events(t, F, 3.0)
     assert len(ev) == 2 and ev[0].i_end <= 1025 and abs(ev[1].onset_ns - 2400e6) < 1.5e6
     np.testing.assert_allclose(ev[1].baseline, [0.0, 5.0, 0.0], atol=0.1)
+
+
+def test_desired_pose_without_orientation_is_fine(tmp_path, small_session):
+    """Controllers may publish x_d with a zero quaternion; ingest never uses it, so keeps the samples."""
+    streams = copy.deepcopy(small_session.streams)
+    next(s for s in streams if "desired" in s.topic).values[:, 3:] = 0.0
+    res = _ingest(_write(tmp_path, small_session, streams, name="noquat.mcap"))
+    assert len(res.cases) >= 3 and not any("desired: dropped" in n for n in res.notes)
