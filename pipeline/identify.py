@@ -43,7 +43,7 @@ class, which the model file and the verification need:
 2. Eq. 12 is solved on F alone: m_h, d_h, k_h, W, V. F is then split into folds, each refitted
    on the rest (a short Nelder–Mead from F's optimum) and checked on its fold: how far held-out cases
    leave the set above (s⁺) and below (s⁻) gives the shape of the inflation, a⁺ and a⁻ with
-   a⁺ + a⁻ = 2, each at least 0.1 (0.5/0.5 would be symmetric). Only F is used so far.
+   a⁺ + a⁻ = 2, neither below about 0.1 (1/1 is symmetric). Only F is used so far.
 3. Score of a case: s = max over its samples of max((f − hi)/a⁺, (lo − f)/a⁻, 0), in N; the case
    conforms to the model with V widened to [V.lo − a⁻·δ, V.hi + a⁺·δ] exactly when s ≤ δ.
    δ is the k-th smallest score of the n_c calibration cases, k = ⌈(n_c + 1)(1 − α)⌉ (if k > n_c,
@@ -468,7 +468,7 @@ class SplitConformal:
         n = cases.m
         n_cal = self.n_calibration(n)
         if n - n_cal < 3 or n_cal < 1:
-            raise InputError(f"{cases.kind}: {n} case(s) are too few to calibrate (need at least 4)")
+            raise InputError(f"{cases.kind}: {n} case(s) are too few to calibrate (need at least 4; the plain fit needs 3)")
         order = np.random.default_rng(ident.seed + 1).permutation(n)
         cal, fit = np.sort(order[:n_cal]), np.sort(order[n_cal:])
         F, C = cases.subset(fit), cases.subset(cal)
