@@ -1,0 +1,542 @@
+"""A serial arm from its URDF: kinematics, limits and a capsule occupancy.
+
+Why: every ROS arm already ships a URDF with its joint limits and collision geometry, so a lab
+should not have to hand-code its robot to verify a motion. This module reads one with yourdfpy
+(the XML itself is parsed by lxml; nothing here is a hand-written XML parser), extracts the
+serial chain from the root link to a tip link, and turns every ``<collision>`` element that moves
+with that chain into a capsule that *contains* it — the verification's occupancy is a promise, so
+a bound may be larger than the part, never smaller:
+
+* sphere, cylinder, capsule: as they are (a cylinder is bounded by the capsule of its axis and
+  radius; ``<capsule radius length>``, an extension some descriptions use, is read as itself);
+* box: the capsule along its longest edge whose radius is the half-diagonal of the cross-section;
+* mesh: the smallest capsule along one of the vertices' principal axes that contains every
+  vertex (so, being convex, the whole mesh), loaded with trimesh, ``scale`` applied.
+
+Links hanging off the chain through fixed joints (flanges, tool frames, covers) move rigidly with
+the chain link they hang from and are included. A link behind a moving joint that is not on the
+chain (a gripper finger, a second arm) cannot be bounded from the chain's state alone: that is an
+error, not an omission.
+
+Acceleration limits are not part of URDF. A joint may carry one as the attribute
+``nmrf:acceleration`` of its ``<limit>`` (namespace ``urn:nmrf:urdf:1``, rad/s² or m/s²); the
+shipped LWA 4P description does. Joints without one get ``default_qdd_max``
+(:data:`DEFAULT_QDD_MAX`), deliberately low: a fail-safe braking plan that assumes more
+deceleration than the drives can give would be tracked badly, one that assumes less only brakes
+longer (the verification then proves less, never something false).
+
+Forward kinematics are batched numpy (``frames(q)`` for any leading shape), fast enough to
+precompute a recorded path of 10⁴ configurations in milliseconds.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import numpy as np
+
+from nmrf.errors import InputError
+
+#: acceleration limit [rad/s² for revolute, m/s² for prismatic joints] of joints whose URDF gives none
+DEFAULT_QDD_MAX = 2.0
+#: XML namespace of nmrf's URDF extensions (the ``acceleration`` attribute of ``<limit>``)
+NMRF_NS = "urn:nmrf:urdf:1"
+MOVING = ("revolute", "continuous", "prismatic")
+
+
+@dataclass(frozen=True)
+class LinkCapsule:
+    """A capsule fixed in one chain frame: the segment p1–p2 [m] in that frame, inflated by radius [m].
+    A sphere has p1 = p2. ``source`` says which collision element it bounds."""
+
+    link: str
+    frame: int
+    p1: tuple
+    p2: tuple
+    radius: float
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class ChainJoint:
+    name: str
+    type: str                 # revolute, continuous, prismatic or fixed
+    parent: str
+    child: str
+    origin: np.ndarray        # (4, 4) child joint frame in the parent link frame
+    axis: np.ndarray          # (3,) unit vector in the joint frame
+
+
+@dataclass
+class UrdfArm:
+    """The serial chain base → tip of a URDF robot.
+
+    ``frames(q)`` returns one homogeneous transform per link on the chain, in the root link's
+    frame: index 0 is the root link (identity), index i the child link of the i-th chain joint
+    (fixed joints included). ``q`` holds only the moving joints, in chain order (``joint_names``).
+    """
+
+    name: str
+    source: str
+    links: tuple              # link name of each frame
+    chain: tuple              # ChainJoint of frames 1..n
+    joint_names: tuple
+    joint_types: tuple
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_max: np.ndarray
+    qdd_max: np.ndarray
+    shapes: tuple = field(default_factory=tuple)    # LinkCapsule, in chain frames
+
+    def __post_init__(self):
+        self._Rc = np.stack([j.origin[:3, :3] for j in self.chain]) if self.chain else np.zeros((0, 3, 3))
+        self._pc = np.stack([j.origin[:3, 3] for j in self.chain]) if self.chain else np.zeros((0, 3))
+        self._qi = []
+        k = 0
+        for j in self.chain:
+            if j.type in MOVING:
+                self._qi.append(k)
+                k += 1
+            else:
+                self._qi.append(-1)
+        self._K = []
+        for j in self.chain:
+            a = j.axis
+            K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+            self._K.append((K, K @ K))
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def tip_link(self) -> str:
+        return self.links[-1]
+
+    def frame_of(self, link: str) -> int:
+        return self.links.index(link)
+
+    def frames(self, q) -> np.ndarray:
+        """Transforms of every chain link in the root frame: (..., n_links, 4, 4)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape[-1] != self.n_joints:
+            raise ValueError(f"expected {self.n_joints} joint values, got {q.shape[-1]}")
+        batch = q.shape[:-1]
+        qf = q.reshape(-1, self.n_joints)
+        N = qf.shape[0]
+        T = np.zeros((N, len(self.links), 4, 4))
+        T[:, :, 3, 3] = 1.0
+        R = np.broadcast_to(np.eye(3), (N, 3, 3))
+        p = np.zeros((N, 3))
+        T[:, 0, :3, :3] = R
+        for i, j in enumerate(self.chain):
+            # (N, 3, 3) @ (3, 3) as one (3N, 3) @ (3, 3) product: batched 3x3 matmuls are slow
+            Rf = np.ascontiguousarray(R).reshape(3 * N, 3)
+            A = Rf @ self._Rc[i]                                  # (3N, 3)
+            p = p + (Rf @ self._pc[i]).reshape(N, 3)
+            k = self._qi[i]
+            if j.type in ("revolute", "continuous"):
+                K, K2 = self._K[i]
+                th = qf[:, k]
+                s = np.repeat(np.sin(th), 3)[:, None]
+                c1 = np.repeat(1.0 - np.cos(th), 3)[:, None]
+                A = A + s * (A @ K) + c1 * (A @ K2)
+            elif j.type == "prismatic":
+                p = p + qf[:, k][:, None] * (A @ j.axis).reshape(N, 3)
+            R = A.reshape(N, 3, 3)
+            T[:, i + 1, :3, :3] = R
+            T[:, i + 1, :3, 3] = p
+        return T.reshape(batch + T.shape[1:])
+
+    def capsules(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every shape in the root frame: p1, p2 (..., n_shapes, 3) [m] and radii (n_shapes,) [m]."""
+        F = self.frames(q)
+        idx = np.array([s.frame for s in self.shapes], dtype=int)
+        a = np.array([s.p1 for s in self.shapes], dtype=float).reshape(-1, 3)
+        b = np.array([s.p2 for s in self.shapes], dtype=float).reshape(-1, 3)
+        Fi = F[..., idx, :, :]
+        P1 = np.einsum("...ij,...j->...i", Fi[..., :3, :3], a) + Fi[..., :3, 3]
+        P2 = np.einsum("...ij,...j->...i", Fi[..., :3, :3], b) + Fi[..., :3, 3]
+        return P1, P2, np.array([s.radius for s in self.shapes], dtype=float)
+
+    def with_shapes(self, shapes) -> "UrdfArm":
+        return replace(self, shapes=tuple(shapes))
+
+
+# ------------------------------------------------------------------------------------------ loading
+
+def _where(path: Path, el) -> str:
+    line = getattr(el, "sourceline", None)
+    return f"{path}:{line}" if line else str(path)
+
+
+def _describe(el) -> str:
+    name = el.get("name")
+    return f"<{el.tag} name={name!r}>" if name is not None else f"<{el.tag}>"
+
+
+def _parse_xml(path: Path):
+    from lxml import etree
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the URDF ({exc.strerror or exc})") from None
+    try:
+        root = etree.fromstring(data, parser=etree.XMLParser(remove_comments=True, resolve_entities=False))
+    except etree.XMLSyntaxError as exc:
+        raise InputError(f"{path}:{exc.lineno or '?'}: not a URDF: {' '.join(str(exc.msg).split())}") from None
+    if etree.QName(root).localname != "robot":
+        raise InputError(f"{_where(path, root)}: not a URDF: the root element is <{root.tag}>, expected <robot>")
+    return root
+
+
+def _check_structure(path: Path, root) -> dict:
+    """The checks yourdfpy leaves to its callers, each naming the element (file:line)."""
+    joints = {}
+    links = {}
+    for el in root.findall("link"):
+        name = el.get("name")
+        if not name:
+            raise InputError(f"{_where(path, el)}: <link> without a name")
+        if name in links:
+            raise InputError(f"{_where(path, el)}: {_describe(el)} is defined twice")
+        links[name] = el
+    for el in root.findall("joint"):
+        name = el.get("name")
+        if not name:
+            raise InputError(f"{_where(path, el)}: <joint> without a name")
+        if name in joints:
+            raise InputError(f"{_where(path, el)}: {_describe(el)} is defined twice")
+        for tag in ("parent", "child"):
+            sub = el.find(tag)
+            if sub is None or not sub.get("link"):
+                raise InputError(f"{_where(path, el)}: {_describe(el)} has no <{tag} link=...>")
+            if sub.get("link") not in links:
+                raise InputError(f"{_where(path, sub)}: {_describe(el)} refers to the undefined link "
+                                 f"{sub.get('link')!r}")
+        joints[name] = el
+    if not links:
+        raise InputError(f"{path}: the URDF defines no <link>")
+    for el in root.iter("geometry"):
+        kids = [k for k in el if isinstance(k.tag, str)]
+        if len(kids) != 1:
+            raise InputError(f"{_where(path, el)}: <geometry> must hold exactly one shape, it holds {len(kids)}")
+        if kids[0].tag not in ("box", "cylinder", "sphere", "mesh", "capsule"):
+            raise InputError(f"{_where(path, kids[0])}: unsupported geometry <{kids[0].tag}> "
+                             "(box, cylinder, sphere, capsule or mesh)")
+    return {"links": links, "joints": joints}
+
+
+def _number(path, el, attr, what) -> float:
+    text = el.get(attr)
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise InputError(f"{_where(path, el)}: {what}: attribute {attr}={text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{_where(path, el)}: {what}: attribute {attr}={text!r} is not finite")
+    return v
+
+
+def _capsules_as_cylinders(root) -> set:
+    """yourdfpy knows no <capsule>: hand it a cylinder of the same radius and length and remember
+    which collision elements were capsules (by link name and index)."""
+    found = set()
+    for link in root.findall("link"):
+        for i, col in enumerate(link.findall("collision")):
+            geo = col.find("geometry")
+            cap = geo.find("capsule") if geo is not None else None
+            if cap is not None:
+                cap.tag = "cylinder"
+                found.add((link.get("name"), i))
+    return found
+
+
+def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAULT_QDD_MAX) -> UrdfArm:
+    """Read ``path`` and return the chain from its root link to ``tip_link`` (default: the one leaf).
+
+    Raises InputError naming the file, line and element for anything it cannot use soundly."""
+    import yourdfpy
+    from lxml import etree
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such URDF file")
+    if not (math.isfinite(default_qdd_max) and default_qdd_max > 0):
+        raise InputError(f"default acceleration limit must be positive, got {default_qdd_max:g}")
+    root = _parse_xml(path)
+    els = _check_structure(path, root)
+    capsule_keys = _capsules_as_cylinders(root)
+    try:
+        urdf = yourdfpy.URDF.load(io.BytesIO(etree.tostring(root)), build_scene_graph=False,
+                                  load_meshes=False, load_collision_meshes=False)
+    except Exception as exc:  # noqa: BLE001 - yourdfpy raises bare ValueError/KeyError/AttributeError
+        raise InputError(f"{path}: not a usable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    robot = urdf.robot
+    links = {lk.name: lk for lk in robot.links}
+    joints = {j.name: j for j in robot.joints}
+    by_child: dict[str, list] = {}
+    children: dict[str, list] = {n: [] for n in links}
+    for j in robot.joints:
+        by_child.setdefault(j.child, []).append(j)
+        children[j.parent].append(j)
+    for child, js in by_child.items():
+        if len(js) > 1:
+            raise InputError(f"{_where(path, els['joints'][js[1].name])}: link {child!r} is the child of "
+                             f"{len(js)} joints ({', '.join(j.name for j in js)}): a closed loop, not a tree")
+    roots = [n for n in links if n not in by_child]
+    if len(roots) != 1:
+        if not roots:
+            raise InputError(f"{path}: every link has a parent joint: the joints form a loop")
+        raise InputError(f"{path}: the URDF has {len(roots)} root links ({', '.join(sorted(roots))}); "
+                         "expected one tree")
+    base = roots[0]
+    # a loop that does not touch the root would leave links unreachable from it
+    seen, stack = set(), [base]
+    while stack:
+        n = stack.pop()
+        seen.add(n)
+        stack.extend(j.child for j in children[n])
+    if len(seen) != len(links):
+        rest = sorted(set(links) - seen)
+        raise InputError(f"{path}: links {', '.join(rest)} are not reachable from the root {base!r}: "
+                         "their joints form a loop")
+    leaves = sorted(n for n in links if not children[n])
+    if tip_link is None:
+        if len(leaves) != 1:
+            raise InputError(f"{path}: the robot branches; choose the tip link, one of: {', '.join(leaves)}")
+        tip_link = leaves[0]
+    if tip_link not in links:
+        raise InputError(f"{path}: tip link {tip_link!r} is not a link of the URDF (leaves: {', '.join(leaves)})")
+
+    # the chain: walk up from the tip
+    chain_js = []
+    n = tip_link
+    while n != base:
+        j = by_child[n][0]
+        chain_js.append(j)
+        n = j.parent
+    chain_js.reverse()
+    chain_links = [base] + [j.child for j in chain_js]
+
+    chain = []
+    names, types, lo, hi, vel, acc = [], [], [], [], [], []
+    for j in chain_js:
+        el = els["joints"][j.name]
+        where = f"{_where(path, el)}: {_describe(el)}"
+        if j.type not in MOVING + ("fixed",):
+            raise InputError(f"{where}: joint type {j.type!r} is not supported on the chain "
+                             "(revolute, continuous, prismatic, fixed)")
+        if j.mimic is not None and j.type in MOVING:
+            raise InputError(f"{where}: <mimic> joints are not supported on the chain")
+        origin = np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
+        axis = np.array([1.0, 0.0, 0.0]) if j.axis is None else np.asarray(j.axis, dtype=float)
+        if j.type in MOVING:
+            na = float(np.linalg.norm(axis))
+            if not (math.isfinite(na) and na > 1e-12):
+                raise InputError(f"{where}: <axis> is zero or not finite")
+            axis = axis / na
+            lim_el = el.find("limit")
+            if lim_el is None:
+                raise InputError(f"{where}: has no <limit> (position and velocity limits are required)")
+            if j.type == "continuous":
+                lo.append(-math.inf)
+                hi.append(math.inf)
+            else:
+                for attr in ("lower", "upper"):
+                    if lim_el.get(attr) is None:
+                        raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)} has no {attr}= "
+                                         "position limit")
+                a, b = (_number(path, lim_el, k, f"<limit> of {_describe(el)}") for k in ("lower", "upper"))
+                if not a <= b:
+                    raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: lower {a:g} > upper {b:g}")
+                lo.append(a)
+                hi.append(b)
+            if lim_el.get("velocity") is None:
+                raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)} has no velocity= limit")
+            v = _number(path, lim_el, "velocity", f"<limit> of {_describe(el)}")
+            if v <= 0:
+                raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: velocity must be positive")
+            vel.append(v)
+            a_text = lim_el.get(f"{{{NMRF_NS}}}acceleration")
+            if a_text is not None:
+                av = _number(path, lim_el, f"{{{NMRF_NS}}}acceleration", f"<limit> of {_describe(el)}")
+                if av <= 0:
+                    raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: acceleration must be positive")
+                acc.append(av)
+            else:
+                acc.append(float(default_qdd_max))
+            names.append(j.name)
+            types.append(j.type)
+        chain.append(ChainJoint(j.name, j.type, j.parent, j.child, origin, axis))
+
+    # every link that moves rigidly with a chain link: itself and whatever hangs from it by fixed joints
+    on_chain = set(chain_links)
+    attached: list[tuple[str, int, np.ndarray]] = []      # (link, frame index, link pose in that frame)
+    for fi, ln in enumerate(chain_links):
+        stack = [(ln, np.eye(4))]
+        while stack:
+            cur, T = stack.pop()
+            attached.append((cur, fi, T))
+            for j in children[cur]:
+                if j.child in on_chain:
+                    continue
+                if j.type != "fixed":
+                    el = els["joints"][j.name]
+                    raise InputError(f"{_where(path, el)}: {_describe(el)} ({j.type}) hangs off the chain "
+                                     f"{base} → {tip_link} at link {cur!r}: the geometry behind it cannot be "
+                                     "bounded from the chain's joints (choose another tip link, or make it fixed)")
+                To = np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
+                stack.append((j.child, T @ To))
+
+    shapes = []
+    for ln, fi, T in attached:
+        link_el = els["links"][ln]
+        col_els = link_el.findall("collision")
+        for ci, col in enumerate(links[ln].collisions):
+            el = col_els[ci]
+            To = np.eye(4) if col.origin is None else np.asarray(col.origin, dtype=float)
+            M = T @ To
+            for p1, p2, r, src in _bound(path, el, ln, col.geometry, (ln, ci) in capsule_keys, M):
+                shapes.append(LinkCapsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r), src))
+    shapes = _drop_contained(shapes)
+    return UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
+                   np.array(lo), np.array(hi), np.array(vel), np.array(acc), tuple(shapes))
+
+
+def _bound(path, el, link, geo, is_capsule, M):
+    """Capsules (p1, p2, radius, source) in the chain frame that contain one collision element
+    whose frame is M (4x4) in that chain frame."""
+    R, t = M[:3, :3], M[:3, 3]
+    where = f"{_where(path, el)}: <collision> of link {link!r}"
+
+    def pt(v):
+        return R @ np.asarray(v, dtype=float) + t
+
+    def positive(x, what):
+        if not (math.isfinite(x) and x >= 0):
+            raise InputError(f"{where}: {what} must be finite and non-negative, got {x!r}")
+        return x
+    if geo.sphere is not None:
+        r = positive(float(geo.sphere.radius), "sphere radius")
+        return [(t, t, r, "sphere")]
+    if geo.cylinder is not None:
+        r = positive(float(geo.cylinder.radius), "radius")
+        h = positive(float(geo.cylinder.length), "length") / 2
+        kind = "capsule" if is_capsule else "cylinder"
+        return [(pt([0, 0, -h]), pt([0, 0, h]), r, kind)]
+    if geo.box is not None:
+        size = np.asarray(geo.box.size, dtype=float).reshape(-1)
+        if size.size != 3:
+            raise InputError(f"{where}: box size needs three numbers")
+        for s in size:
+            positive(float(s), "box size")
+        k = int(np.argmax(size))
+        axis = np.zeros(3)
+        axis[k] = size[k] / 2
+        rho = 0.5 * float(np.linalg.norm(np.delete(size, k)))
+        return [(pt(-axis), pt(axis), rho, "box")]
+    if geo.mesh is not None:
+        verts = _mesh_vertices(path, el, link, geo.mesh)
+        p1, p2, r = capsule_around(verts)
+        return [(pt(p1), pt(p2), r, f"mesh {geo.mesh.filename}")]
+    raise InputError(f"{where}: no geometry")
+
+
+def _resolve(path: Path, fname: str) -> Path:
+    """A mesh filename from a URDF as a local path: package://PKG/… (looked up in the URDF's
+    ancestor folders), file://…, absolute, or relative to the URDF."""
+    if fname.startswith("package://"):
+        rest = fname[len("package://"):]
+        pkg, _, sub = rest.partition("/")
+        for anc in [path.parent, *path.parent.parents]:
+            if anc.name == pkg and (anc / sub).is_file():
+                return anc / sub
+            if (anc / pkg / sub).is_file():
+                return anc / pkg / sub
+        return path.parent / sub
+    if fname.startswith("file://"):
+        return Path(unquote(urlparse(fname).path))
+    p = Path(fname)
+    return p if p.is_absolute() else path.parent / p
+
+
+def _mesh_vertices(path, el, link, mesh) -> np.ndarray:
+    import trimesh
+    where = f"{_where(path, el)}: <collision> of link {link!r}"
+    fname = mesh.filename or ""
+    f = _resolve(path, fname)
+    if not f.is_file():
+        raise InputError(f"{where}: mesh {fname!r} not found (looked for {f})")
+    try:
+        m = trimesh.load(str(f), force="mesh", process=False)
+        v = np.asarray(m.vertices, dtype=float)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds for unreadable files
+        raise InputError(f"{where}: mesh {fname!r} cannot be read ({type(exc).__name__}: {exc})") from None
+    if v.ndim != 2 or v.shape[0] == 0 or not np.all(np.isfinite(v)):
+        raise InputError(f"{where}: mesh {fname!r} has no usable vertices")
+    scale = mesh.scale
+    if scale is not None:
+        s = np.broadcast_to(np.asarray(scale, dtype=float).reshape(-1), (3,))
+        v = v * s
+    return v
+
+
+def capsule_around(points: np.ndarray, margin: float = 1e-9) -> tuple[np.ndarray, np.ndarray, float]:
+    """The smallest-volume capsule, among those along one of the points' principal axes (through
+    their centroid) with the smallest radius for that axis, that contains every point.
+
+    For axis u, radius R = the largest distance of a point from the axis; the segment [a, b] along
+    u is the shortest one within R of every point: a point at axial position t and distance ρ
+    needs b >= t - √(R² - ρ²) or a <= t + √(R² - ρ²) when it lies beyond the ends. Since a
+    capsule is convex, it then holds the points' convex hull (a mesh's every triangle)."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    c = P.mean(axis=0)
+    X = P - c
+    if P.shape[0] < 2 or float(np.abs(X).max()) == 0.0:
+        return c, c.copy(), margin
+    _, _, Vt = np.linalg.svd(X, full_matrices=False)
+    best = None
+    for u in Vt:
+        u = u / np.linalg.norm(u)
+        t = X @ u
+        rho = np.linalg.norm(X - t[:, None] * u, axis=1)
+        R = float(rho.max())
+        s = np.sqrt(np.maximum(R * R - rho * rho, 0.0))
+        b = float(np.max(t - s))
+        a = float(np.min(t + s))
+        if a > b:                      # short object: one point serves
+            a = b = 0.5 * (a + b)
+        vol = math.pi * R * R * (b - a) + 4.0 / 3.0 * math.pi * R ** 3
+        if best is None or vol < best[0]:
+            best = (vol, c + a * u, c + b * u, R)
+    _, p1, p2, R = best
+    # pad for rounding: every point must test inside
+    R = R * (1 + 1e-9) + margin
+    return p1, p2, R
+
+
+def _drop_contained(shapes: list) -> list:
+    """Drop spheres that another kept shape of the same frame contains (e.g. the end caps that a
+    description adds to a cylinder to make it a capsule): fewer shapes, the same occupancy."""
+    keep = [s for s in shapes if s.p1 != s.p2]
+    for s in shapes:
+        if s.p1 != s.p2:
+            continue
+        c = np.asarray(s.p1)
+        if not any(o.frame == s.frame and _seg_dist(c, np.asarray(o.p1), np.asarray(o.p2)) + s.radius <= o.radius
+                   for o in keep):
+            keep.append(s)
+    order = {id(s): i for i, s in enumerate(shapes)}
+    return sorted(keep, key=lambda s: order[id(s)])
+
+
+def _seg_dist(p, a, b) -> float:
+    ab = b - a
+    L2 = float(ab @ ab)
+    t = 0.0 if L2 <= 1e-18 else min(max(float((p - a) @ ab) / L2, 0.0), 1.0)
+    return float(np.linalg.norm(p - a - t * ab))
