@@ -33,32 +33,20 @@ from __future__ import annotations
 
 import io
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
 import numpy as np
 
 from nmrf.errors import InputError
+from nmrf.models.robot import Capsule, SerialRobot, Tool
 
 #: acceleration limit [rad/s² for revolute, m/s² for prismatic joints] of joints whose URDF gives none
 DEFAULT_QDD_MAX = 2.0
 #: XML namespace of nmrf's URDF extensions (the ``acceleration`` attribute of ``<limit>``)
 NMRF_NS = "urn:nmrf:urdf:1"
 MOVING = ("revolute", "continuous", "prismatic")
-
-
-@dataclass(frozen=True)
-class LinkCapsule:
-    """A capsule fixed in one chain frame: the segment p1–p2 [m] in that frame, inflated by radius [m].
-    A sphere has p1 = p2. ``source`` says which collision element it bounds."""
-
-    link: str
-    frame: int
-    p1: tuple
-    p2: tuple
-    radius: float
-    source: str = ""
 
 
 @dataclass(frozen=True)
@@ -71,28 +59,38 @@ class ChainJoint:
     axis: np.ndarray          # (3,) unit vector in the joint frame
 
 
-@dataclass
-class UrdfArm:
-    """The serial chain base → tip of a URDF robot.
+class UrdfArm(SerialRobot):
+    """The serial chain base → tip of a URDF robot, as a ``SerialRobot``.
 
     ``frames(q)`` returns one homogeneous transform per link on the chain, in the root link's
     frame: index 0 is the root link (identity), index i the child link of the i-th chain joint
     (fixed joints included). ``q`` holds only the moving joints, in chain order (``joint_names``).
+    Joint i turns about (or, prismatic, slides along) its URDF axis through the origin of its
+    child link's frame. The tool mounts on the tip link: from its origin along its z axis, unless
+    the URDF marks a tool link (``nmrf:tool="true"`` on a link hanging from the tip by a fixed
+    joint, holding one cylinder/capsule on its z axis from its origin), whose capsule is then the
+    default tool that ``with_tool`` replaces.
     """
 
-    name: str
-    source: str
-    links: tuple              # link name of each frame
-    chain: tuple              # ChainJoint of frames 1..n
-    joint_names: tuple
-    joint_types: tuple
-    q_min: np.ndarray
-    q_max: np.ndarray
-    qd_max: np.ndarray
-    qdd_max: np.ndarray
-    shapes: tuple = field(default_factory=tuple)    # LinkCapsule, in chain frames
-
-    def __post_init__(self):
+    def __init__(self, name, source, links, chain, joint_names, joint_types, q_min, q_max, qd_max,
+                 qdd_max, shapes, sources, tool=Tool(), tool_frame=None):
+        self.name = name
+        self.source = source
+        self.links = tuple(links)
+        self.chain = tuple(chain)
+        self.joint_names = tuple(joint_names)
+        self.joint_types = tuple(joint_types)
+        self.q_min, self.q_max = np.asarray(q_min, float), np.asarray(q_max, float)
+        self.qd_max, self.qdd_max = np.asarray(qd_max, float), np.asarray(qdd_max, float)
+        self.shapes = tuple(shapes)
+        self.shape_sources = tuple(sources)
+        self.tool = tool
+        self.flange_frame = len(self.links) - 1 if tool_frame is None else tool_frame
+        self.flange_face_m = 0.0
+        moving = [i for i, j in enumerate(self.chain) if j.type in MOVING]
+        self.first_moved = tuple(i + 1 for i in moving)     # joint i moves its child frame and all after
+        self.axis_frames = self.first_moved                   # its axis passes through that frame's origin
+        self._axis = np.array([self.chain[i].axis for i in moving]).reshape(-1, 3)
         self._Rc = np.stack([j.origin[:3, :3] for j in self.chain]) if self.chain else np.zeros((0, 3, 3))
         self._pc = np.stack([j.origin[:3, 3] for j in self.chain]) if self.chain else np.zeros((0, 3))
         self._qi = []
@@ -110,15 +108,30 @@ class UrdfArm:
             self._K.append((K, K @ K))
 
     @property
-    def n_joints(self) -> int:
-        return len(self.joint_names)
-
-    @property
     def tip_link(self) -> str:
         return self.links[-1]
 
     def frame_of(self, link: str) -> int:
         return self.links.index(link)
+
+    def joint_axes(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        idx = list(self.axis_frames)
+        R = F[..., idx, :3, :3]
+        return F[..., idx, :3, 3], np.einsum("...nij,nj->...ni", R, self._axis)
+
+    def _revolute_only(self, what):
+        bad = [n for n, t in zip(self.joint_names, self.joint_types) if t == "prismatic"]
+        if bad:
+            raise InputError(f"{self.source}: {what} is derived for turning joints only; prismatic joint(s) "
+                             f"{', '.join(bad)} are not supported there yet")
+
+    def surface_speed(self, q, dq):
+        self._revolute_only("the surface-speed bound")
+        return super().surface_speed(q, dq)
+
+    def lever_arms(self):
+        self._revolute_only("the lever-arm bound")
+        return super().lever_arms()
 
     def frames(self, q) -> np.ndarray:
         """Transforms of every chain link in the root frame: (..., n_links, 4, 4)."""
@@ -151,20 +164,6 @@ class UrdfArm:
             T[:, i + 1, :3, :3] = R
             T[:, i + 1, :3, 3] = p
         return T.reshape(batch + T.shape[1:])
-
-    def capsules(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every shape in the root frame: p1, p2 (..., n_shapes, 3) [m] and radii (n_shapes,) [m]."""
-        F = self.frames(q)
-        idx = np.array([s.frame for s in self.shapes], dtype=int)
-        a = np.array([s.p1 for s in self.shapes], dtype=float).reshape(-1, 3)
-        b = np.array([s.p2 for s in self.shapes], dtype=float).reshape(-1, 3)
-        Fi = F[..., idx, :, :]
-        P1 = np.einsum("...ij,...j->...i", Fi[..., :3, :3], a) + Fi[..., :3, 3]
-        P2 = np.einsum("...ij,...j->...i", Fi[..., :3, :3], b) + Fi[..., :3, 3]
-        return P1, P2, np.array([s.radius for s in self.shapes], dtype=float)
-
-    def with_shapes(self, shapes) -> "UrdfArm":
-        return replace(self, shapes=tuple(shapes))
 
 
 # ------------------------------------------------------------------------------------------ loading
@@ -393,19 +392,38 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
                 To = np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
                 stack.append((j.child, T @ To))
 
-    shapes = []
+    tip_el = els["links"][tip_link]
+    is_tool = (tip_el.get(f"{{{NMRF_NS}}}tool") or "").strip().lower() in ("true", "1")
+    shapes, sources, tool = [], [], Tool()
     for ln, fi, T in attached:
         link_el = els["links"][ln]
         col_els = link_el.findall("collision")
+        bounds = []
         for ci, col in enumerate(links[ln].collisions):
             el = col_els[ci]
             To = np.eye(4) if col.origin is None else np.asarray(col.origin, dtype=float)
-            M = T @ To
-            for p1, p2, r, src in _bound(path, el, ln, col.geometry, (ln, ci) in capsule_keys, M):
-                shapes.append(LinkCapsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r), src))
-    shapes = _drop_contained(shapes)
+            bounds += [(el, b) for b in _bound(path, el, ln, col.geometry, (ln, ci) in capsule_keys, T @ To)]
+        if is_tool and ln == tip_link:
+            tool = _tool_of(path, tip_el, bounds)
+            continue
+        for el, (p1, p2, r, src) in bounds:
+            shapes.append(Capsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r)))
+            sources.append(src)
+    shapes, sources = _drop_contained(shapes, sources)
     return UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
-                   np.array(lo), np.array(hi), np.array(vel), np.array(acc), tuple(shapes))
+                   np.array(lo), np.array(hi), np.array(vel), np.array(acc), shapes, sources, tool)
+
+
+def _tool_of(path, el, bounds) -> Tool:
+    """The default tool from a tool link: one cylinder or capsule from its origin along +z."""
+    where = f"{_where(path, el)}: tool link {el.get('name')!r}"
+    if len(bounds) != 1 or bounds[0][1][3] not in ("cylinder", "capsule"):
+        raise InputError(f"{where}: needs exactly one <collision> cylinder or capsule (the tool)")
+    p1, p2, r, _ = bounds[0][1]
+    L = float(p2[2])
+    if not (np.allclose(p1, 0.0, atol=1e-9) and np.allclose(p2[:2], 0.0, atol=1e-9) and L >= 0):
+        raise InputError(f"{where}: the tool's cylinder must run from the link's origin along +z")
+    return Tool(L, float(r))
 
 
 def _bound(path, el, link, geo, is_capsule, M):
@@ -520,19 +538,26 @@ def capsule_around(points: np.ndarray, margin: float = 1e-9) -> tuple[np.ndarray
     return p1, p2, R
 
 
-def _drop_contained(shapes: list) -> list:
+def _drop_contained(shapes: list, sources: list) -> tuple[tuple, tuple]:
     """Drop spheres that another kept shape of the same frame contains (e.g. the end caps that a
-    description adds to a cylinder to make it a capsule): fewer shapes, the same occupancy."""
-    keep = [s for s in shapes if s.p1 != s.p2]
-    for s in shapes:
+    description adds to a cylinder to make it a capsule): fewer shapes, the same occupancy. A
+    sphere that sticks out by no more than rounding (1e-9 m) grows its container to hold it."""
+    shapes = list(shapes)
+    keep = [i for i, s in enumerate(shapes) if s.p1 != s.p2]
+    for i, s in enumerate(shapes):
         if s.p1 != s.p2:
             continue
         c = np.asarray(s.p1)
-        if not any(o.frame == s.frame and _seg_dist(c, np.asarray(o.p1), np.asarray(o.p2)) + s.radius <= o.radius
-                   for o in keep):
-            keep.append(s)
-    order = {id(s): i for i, s in enumerate(shapes)}
-    return sorted(keep, key=lambda s: order[id(s)])
+        for k in keep:
+            o = shapes[k]
+            need = _seg_dist(c, np.asarray(o.p1), np.asarray(o.p2)) + s.radius
+            if o.frame == s.frame and need <= o.radius + 1e-9:
+                shapes[k] = Capsule(o.link, o.frame, o.p1, o.p2, max(o.radius, need))
+                break
+        else:
+            keep.append(i)
+    keep.sort()
+    return tuple(shapes[i] for i in keep), tuple(sources[i] for i in keep)
 
 
 def _seg_dist(p, a, b) -> float:
