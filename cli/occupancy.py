@@ -51,16 +51,16 @@ def occupancy_list(robot, q) -> list[dict]:
 
 
 def occupancy(
-    q: str = typer.Option(..., "--q", metavar="Q1,...,Q6", help="Joint angles [rad]."),
-    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME", help="Robot model (built in: lwa4p)."),
+    q: str = typer.Option(..., "--q", metavar="Q1,...,Qn", help="Joint positions [rad, m], one per moving joint in chain order."),
+    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot model: built in (lwa4p) or a URDF file."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
     tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: the robot's default tool (lwa4p: 0.10,0.04, an F/T sensor plus blunt impactor)."),
     as_json: bool = typer.Option(False, "--json", help="Print the JSON list [{link, p1, p2, radius}] [m, base frame]."),
 ) -> None:
     """The capsules [m, base frame] that contain the robot (and its tool) at configuration Q."""
-    from nmrf.models.lwa4p import DEFAULT_TOOL_M
-    from nmrf.models.robot import robot_by_name
-    arm = robot_by_name(robot)
-    length, radius = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
+    from nmrf.models.urdf import default_tool, resolve_robot
+    arm = resolve_robot(robot, tip_link)
+    length, radius = parse_tool(tool) if tool is not None else default_tool(arm)
     arm = arm.with_tool(length, radius)
     caps = occupancy_list(arm, parse_q(q, arm))
     if as_json:

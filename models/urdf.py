@@ -565,3 +565,26 @@ def _seg_dist(p, a, b) -> float:
     L2 = float(ab @ ab)
     t = 0.0 if L2 <= 1e-18 else min(max(float((p - a) @ ab) / L2, 0.0), 1.0)
     return float(np.linalg.norm(p - a - t * ab))
+
+
+#: the LWA 4P as shipped with nmrf (kinematics of ``models/lwa4p.py``, the note's capsules, a tool link)
+LWA4P_URDF = Path(__file__).resolve().parent / "data" / "lwa4p.urdf"
+
+
+def resolve_robot(spec: str, tip_link: str | None = None, default_qdd_max: float = DEFAULT_QDD_MAX):
+    """A robot from a built-in name (``lwa4p``) or the path of a URDF file."""
+    from nmrf.models.robot import robot_by_name
+    if not spec.lower().endswith(".urdf") and not Path(spec).is_file():
+        if tip_link is not None:
+            raise InputError(f"tip link {tip_link!r}: only a URDF robot has a choice of tip link")
+        return robot_by_name(spec)
+    return load_urdf(Path(spec), tip_link=tip_link, default_qdd_max=default_qdd_max)
+
+
+def default_tool(robot) -> tuple[float, float]:
+    """The tool [m] a robot carries unless told otherwise: the LWA 4P's default F/T sensor plus
+    impactor, a URDF's tool link, else none."""
+    if isinstance(robot, UrdfArm):
+        return robot.tool.length, robot.tool.radius
+    from nmrf.models.lwa4p import DEFAULT_TOOL_M
+    return DEFAULT_TOOL_M
