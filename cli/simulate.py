@@ -22,6 +22,8 @@ def simulate(
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap", help="ROS 2 MCAP log to write."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]."),
+    robot: Optional[str] = typer.Option(None, "--robot", metavar="NAME|URDF", help="--kind trajectory: the robot that moves (built in lwa4p, or a URDF file); default lwa4p."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -35,7 +37,9 @@ def simulate(
     if kind not in KINDS:
         raise InputError(f"--kind: unknown kind {kind!r} (expected {', '.join(KINDS)})")
     if kind == "trajectory":
-        return _trajectory(seed, out, truth)
+        return _trajectory(seed, out, truth, robot, tip_link)
+    if robot is not None or tip_link is not None:
+        raise InputError("--robot, --tip-link: only for --kind trajectory")
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
     if cases < 1:
@@ -64,16 +68,21 @@ def simulate(
           f"peak forces {min(peaks):.1f}..{max(peaks):.1f} N" + (f"; truth in {truth}" if truth else ""))
 
 
-def _trajectory(seed: int, out: Path, truth) -> None:
+def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None) -> None:
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate_traj import simulate_trajectory
+    arm = None
+    if robot is not None and robot != "lwa4p" or tip_link is not None:
+        from nmrf.models.urdf import default_tool, resolve_robot
+        arm = resolve_robot(robot or "lwa4p", tip_link)
+        arm = arm.with_tool(*default_tool(arm))
     check_writable(out, "--out")
     if truth is not None:
         check_writable(truth, "--truth")
-    ses = simulate_trajectory(seed)
+    ses = simulate_trajectory(seed, arm)
     with atomic_outputs(out, truth) as (tmp, tmp_truth):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
-    print(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
+    print(f"wrote {out}: {ses.metadata['robot']} moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
           f"{sum(s.stamp_ns.size for s in ses.streams)} messages")

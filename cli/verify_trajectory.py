@@ -15,6 +15,7 @@ from rich.console import Console
 from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.errors import InputError
+from nmrf.models.urdf import DEFAULT_QDD_MAX
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
 COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified",
@@ -48,6 +49,10 @@ def verify_trajectory(
     v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
     tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
     tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),
+    joint_map: Optional[str] = typer.Option(None, "--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names."),
+    acc_limit: float = typer.Option(DEFAULT_QDD_MAX, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
@@ -55,7 +60,6 @@ def verify_trajectory(
     when the motion completes."""
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
-    from nmrf.models.lwa4p import LWA4P
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
     from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
@@ -65,8 +69,13 @@ def verify_trajectory(
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
     from nmrf.cli.occupancy import parse_tool
-    from nmrf.models.lwa4p import DEFAULT_TOOL_M
-    tool_l, tool_r = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
+    from nmrf.models.urdf import default_tool, resolve_robot
+    from nmrf.pipeline.trajectory import parse_joint_map
+    if not (math.isfinite(acc_limit) and acc_limit > 0):
+        raise InputError(f"--acc-limit: must be a positive acceleration, got {acc_limit:g}")
+    names = parse_joint_map(joint_map, "--joint-map")
+    base_arm = resolve_robot(robot, tip_link, acc_limit)
+    tool_l, tool_r = parse_tool(tool) if tool is not None else default_tool(base_arm)
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
@@ -82,7 +91,7 @@ def verify_trajectory(
     check_output_dir(out, OUR_FILES, "verify-trajectory")
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    trajectory = read_trajectory(traj, joint_topic, sc=sc)
+    trajectory = read_trajectory(traj, joint_topic, arm=base_arm, sc=sc, joint_map=names)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -92,7 +101,7 @@ def verify_trajectory(
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
-    arm = LWA4P().with_tool(tool_l, tool_r)
+    arm = base_arm.with_tool(tool_l, tool_r)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
     result = run(path, verifier, settings)
@@ -116,7 +125,8 @@ def verify_trajectory(
         "tracking": tracking,
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
-        "assumptions": {"robot": arm.name, "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
+        "assumptions": {"robot": arm.name, "robot_source": getattr(arm, "source", robot),
+                        "joints": list(arm.joint_names), "qdd_max": [float(x) for x in arm.qdd_max], "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
                         "public collision geometry and the tool, inflated by the position tracking error",
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,

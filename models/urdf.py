@@ -115,9 +115,8 @@ class UrdfArm(SerialRobot):
         return self.links.index(link)
 
     def joint_axes(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        idx = list(self.axis_frames)
-        R = F[..., idx, :3, :3]
-        return F[..., idx, :3, 3], np.einsum("...nij,nj->...ni", R, self._axis)
+        Fi = F[..., list(self.axis_frames), :, :]
+        return Fi[..., :3, 3], np.einsum("...nij,nj->...ni", Fi[..., :3, :3], self._axis)
 
     def _revolute_only(self, what):
         bad = [n for n, t in zip(self.joint_names, self.joint_types) if t == "prismatic"]

@@ -65,10 +65,27 @@ class TrajectorySession:
     truth: dict
 
 
-def simulate_trajectory(seed: int = 0) -> TrajectorySession:
+def poses_for(arm) -> tuple[np.ndarray, np.ndarray]:
+    """The two poses of the scenario for any arm: the LWA 4P's (axis 1 swings from 90° to -45°,
+    the others bent), cut to the robot's joint count and clipped into its limits. The hand
+    placement below assumes, as for the LWA 4P, that joint 1 turns about the base z axis."""
+    n = arm.n_joints
+    qa = np.zeros(n)
+    qa[:min(n, 6)] = Q1[:min(n, 6)]
+    qb = qa.copy()
+    qb[0] = Q2[0]
+    lo, hi = np.asarray(arm.q_min, dtype=float), np.asarray(arm.q_max, dtype=float)
+    return np.clip(qa, lo, hi), np.clip(qb, lo, hi)
+
+
+def simulate_trajectory(seed: int = 0, arm=None) -> TrajectorySession:
+    """The scenario on the LWA 4P, or on ``arm`` (any ``SerialRobot``, e.g. from a URDF)."""
     rng = np.random.default_rng(seed)
-    arm = LWA4P()
-    moves = [(Q1, Q2), (Q2, Q1)] * 3
+    if arm is None:
+        arm, (q_a, q_b), names = LWA4P(), (Q1, Q2), JOINT_NAMES
+    else:
+        (q_a, q_b), names = poses_for(arm), arm.joint_names
+    moves = [(q_a, q_b), (q_b, q_a)] * 3
     t, pieces, starts = 0.5, [], []
     for qa, qb in moves:
         T, f = trapezoid(qa, qb, arm)
@@ -77,20 +94,20 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
         t += T + PAUSE_S
     t_end = t
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
-    q = np.tile(Q1, (tj.size, 1))
+    q = np.tile(q_a, (tj.size, 1))
     qd = np.zeros_like(q)
     for t0, T, f, qa, qb in pieces:
         sel = tj >= t0
         qq, vv = f(tj[sel] - t0)
         q[sel], qd[sel] = qq, np.where((tj[sel] - t0 <= T)[:, None], vv, 0.0)
     stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
-    payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
+    payloads = [encode_joint_state(int(s), "", list(names), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
     joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
     joints.payloads = payloads
 
     # the hand: far (run 1), beside the path (run 2), on the path (run 3); base frame, metres
-    z = float(arm.tool_point(Q1)[2])
-    r_path = float(np.linalg.norm(arm.tool_point(Q1)[:2]))
+    z = float(arm.tool_point(q_a)[2])
+    r_path = float(np.linalg.norm(arm.tool_point(q_a)[:2]))
     phi = np.radians(30.0)
     far = np.array([-0.55, -0.85, 0.30])           # about 1 m from the swept path
     beside = np.array([np.cos(phi), np.sin(phi), 0.0]) * (r_path + 0.20) + np.array([0, 0, z])
@@ -112,7 +129,7 @@ def simulate_trajectory(seed: int = 0) -> TrajectorySession:
     hand = Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
                   hs + (2e6 + rng.exponential(1.5e6, hs.size)).astype(np.int64))
     truth = {"format": "nmrf-trajectory-truth/1", "moves_start_s": starts, "duration_s": t_end,
-             "q1": Q1.tolist(), "q2": Q2.tolist(), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
+             "q1": q_a.tolist(), "q2": q_b.tolist(), "joint_names": list(names), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
              "hand_on_path": on_path.tolist(), "run_2_hand_from_s": run2, "run_3_hand_from_s": run3}
-    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P", "generator": "nmrf simulate", "seed": str(seed)}
+    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P" if isinstance(arm, LWA4P) else arm.name, "generator": "nmrf simulate", "seed": str(seed)}
     return TrajectorySession([joints, hand], meta, truth)

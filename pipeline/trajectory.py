@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.errors import InputError
-from nmrf.models.lwa4p import JOINT_NAMES, LWA4P
+from nmrf.models.lwa4p import LWA4P
 from nmrf.pipeline.mcapscan import McapScan, scan
 from nmrf.pipeline.tables import read_table
 from nmrf.pipeline.topics import POSE, clean, decode, find_channel, generic_decoder, normalise_type
@@ -37,6 +37,16 @@ def _csv(path: Path, columns: list[str], what: str) -> np.ndarray:
     return arr
 
 
+def _csv_frame(path: Path, df, columns: list[str], what: str, expected: str) -> np.ndarray:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(f"{path}: {what} CSV lacks column(s) {', '.join(missing)} (expected {expected})")
+    try:
+        return df[columns].to_numpy(dtype=float)
+    except ValueError:
+        raise InputError(f"{path}: {what} CSV has non-numeric values") from None
+
+
 def _sorted_unique(t, x, path, what):
     keep = np.all(np.isfinite(x), axis=1) & np.isfinite(t)
     t, x = t[keep], x[keep]
@@ -49,11 +59,41 @@ def _sorted_unique(t, x, path, what):
     return t, x
 
 
-def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | None = None,
-                    sc: McapScan | None = None) -> Trajectory:
+def parse_joint_map(text: str | None, setting: str = "joint map") -> dict[str, str]:
+    """``old=new,...`` (recorded joint name = robot joint name) as a dict."""
+    out: dict[str, str] = {}
+    if not text:
+        return out
+    for item in text.split(","):
+        old, sep, new = (x.strip() for x in item.partition("="))
+        if not sep or not old or not new:
+            raise InputError(f"{setting}: expected OLD=NEW pairs separated by commas, got {item!r}")
+        if old in out:
+            raise InputError(f"{setting}: {old!r} is mapped twice")
+        out[old] = new
+    if len(set(out.values())) != len(out):
+        raise InputError(f"{setting}: two recorded joints map to the same robot joint")
+    return out
+
+
+def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: McapScan | None = None,
+                    joint_map: dict[str, str] | None = None) -> Trajectory:
+    """Joint positions of ``arm`` (default: the LWA 4P) over time. JointState messages are matched
+    to the robot's joints by name (``joint_map`` renames recorded names first); messages that hold
+    none of them (another publisher) are skipped; if no message holds all of them, the error names
+    the missing ones. A CSV has columns t and either the joint names or q1..qn."""
     arm = arm or LWA4P()
+    want = list(arm.joint_names)
+    n = len(want)
+    jm = joint_map or {}
     if path.suffix.lower() == ".csv":
-        arr = _csv(path, ["t", "q1", "q2", "q3", "q4", "q5", "q6"], "trajectory")
+        df = read_table(path, "CSV", ["t"], "a trajectory CSV")
+        renamed = [jm.get(c, c) for c in df.columns]
+        cols = want if all(w in renamed for w in want) else [f"q{i + 1}" for i in range(n)]
+        if cols is want:
+            df = df.set_axis(renamed, axis=1)
+        arr = _csv_frame(path, df, ["t"] + cols, "trajectory",
+                         f"t and either the joints {', '.join(want)} or q1..q{n}")
         t, q = _sorted_unique(arr[:, 0], arr[:, 1:], path, "the trajectory")
     else:
         sc = sc or scan(path)
@@ -66,30 +106,37 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm: LWA4P | No
                              "expected sensor_msgs/msg/JointState")
         dec = generic_decoder(ch)
         ts, qs = [], []
+        best_missing = None
         for _, log_ns, data in sc.iter_messages([joint_topic]):
             try:
                 m = dec(data)
             except Exception:
                 continue
-            names = list(m.name)
+            names = [jm.get(x, x) for x in m.name]
             pos = list(m.position)
-            if all(n in names for n in JOINT_NAMES):
-                row = [pos[names.index(n)] if names.index(n) < len(pos) else np.nan for n in JOINT_NAMES]
-            elif len(pos) >= 6:
-                row = pos[:6]
-            else:
+            index = {x: i for i, x in enumerate(names) if i < len(pos)}
+            missing = [w for w in want if w not in index]
+            if missing:
+                if best_missing is None or len(missing) < len(best_missing[0]):
+                    best_missing = (missing, list(m.name))
                 continue
             stamp = int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)
             ts.append((stamp if stamp > 0 else log_ns) * 1e-9)
-            qs.append(row)
+            qs.append([pos[index[w]] for w in want])
         if not ts:
-            raise InputError(f"{path}: no JointState message on {joint_topic!r} holds the six arm joints")
+            if best_missing is None:
+                raise InputError(f"{path}: no readable JointState message on {joint_topic!r}")
+            missing, seen = best_missing
+            raise InputError(f"{path}: the JointState messages on {joint_topic!r} lack the robot's joint(s) "
+                             f"{', '.join(missing)} (recorded names: {', '.join(seen) or 'none'}; "
+                             "rename them with the joint map OLD=NEW)")
         t, q = _sorted_unique(np.asarray(ts), np.asarray(qs, dtype=float), path, "the trajectory")
-    over = np.abs(q) > np.asarray(arm.q_max) + 1e-6
+    lo, hi = np.asarray(arm.q_min, dtype=float), np.asarray(arm.q_max, dtype=float)
+    over = (q < lo - 1e-6) | (q > hi + 1e-6)
     if np.any(over):
         i, j = np.argwhere(over)[0]
-        raise InputError(f"{path}: joint {j + 1} at {np.degrees(q[i, j]):.1f}° exceeds its limit "
-                         f"±{np.degrees(arm.q_max[j]):.0f}° at t = {t[i] - t[0]:.3f} s")
+        raise InputError(f"{path}: joint {want[j]} at {q[i, j]:.4f} (rad or m) is outside its limits "
+                         f"[{lo[j]:.4f}, {hi[j]:.4f}] at t = {t[i] - t[0]:.3f} s")
     return Trajectory(t, q, path.name)
 
 
