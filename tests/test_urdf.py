@@ -330,3 +330,82 @@ def test_tip_link_must_exist_and_missing_acceleration_gets_the_default(tmp_path)
     with pytest.raises(InputError, match="'zz'"):
         load_urdf(f, tip_link="zz")
     assert load_urdf(f, default_qdd_max=3.5).qdd_max.tolist() == [3.5]
+
+
+# ------------------------------------------------------------------ joint states and the CLI
+
+UR5_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
+              "wrist_3_joint")
+LWA_TO_UR5 = ",".join(f"arm_{i + 1}_joint={n}" for i, n in enumerate(UR5_JOINTS))
+
+
+def test_joint_states_are_matched_by_name_and_renamed_by_the_joint_map():
+    from nmrf.conventions import TOPIC_JOINTS
+    from nmrf.pipeline.trajectory import parse_joint_map, read_trajectory
+    from tests.conftest import SAMPLE
+    ur5 = load_urdf(erd(UR5), tip_link="tool0")
+    src = SAMPLE / "lwa4p_runs.mcap"
+    with pytest.raises(InputError) as e:
+        read_trajectory(src, TOPIC_JOINTS, arm=ur5)
+    assert all(n in str(e.value) for n in UR5_JOINTS) and "arm_1_joint" in str(e.value)
+    lwa = read_trajectory(src, TOPIC_JOINTS)
+    mapped = read_trajectory(src, TOPIC_JOINTS, arm=ur5, joint_map=parse_joint_map(LWA_TO_UR5))
+    np.testing.assert_array_equal(mapped.q, lwa.q)
+    # the order of the robot's joints, not the recording's, decides the columns
+    rev = parse_joint_map(",".join(f"arm_{i + 1}_joint={n}" for i, n in enumerate(reversed(UR5_JOINTS))))
+    np.testing.assert_array_equal(read_trajectory(src, TOPIC_JOINTS, arm=ur5, joint_map=rev).q, lwa.q[:, ::-1])
+    for bad in ("a", "a=b,a=c", "a=x,b=x", "=b"):
+        with pytest.raises(InputError, match="joint map"):
+            parse_joint_map(bad)
+
+
+def test_csv_trajectory_by_joint_names(tmp_path):
+    from nmrf.pipeline.trajectory import read_trajectory
+    ur5 = load_urdf(erd(UR5), tip_link="tool0")
+    t = np.linspace(0, 1, 11)
+    q = np.outer(t, np.arange(1, 7) * 0.1)
+    cols = {"t": t, **{f"rec_{n}": q[:, i] for i, n in enumerate(UR5_JOINTS)}}
+    import pandas as pd
+    f = tmp_path / "traj.csv"
+    pd.DataFrame(cols).iloc[:, ::-1].to_csv(f, index=False)
+    got = read_trajectory(f, arm=ur5, joint_map={f"rec_{n}": n for n in UR5_JOINTS})
+    np.testing.assert_allclose(got.q, q)
+    with pytest.raises(InputError, match="q1"):
+        read_trajectory(f, arm=ur5)
+
+
+def test_cli_names_the_missing_joints(tmp_path):
+    from tests.conftest import SAMPLE
+    r = nmrf("verify-trajectory", str(SAMPLE / "lwa4p_runs.mcap"), "--robot", str(erd(UR5)), "--tip-link", "tool0",
+             "--out", str(tmp_path / "out"), "--no-tracking")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+    assert "shoulder_pan_joint" in r.stderr and "lwa4p_runs.mcap" in r.stderr
+
+
+@pytest.mark.slow
+def test_third_party_robot_end_to_end(tmp_path):
+    """A UR5 from example-robot-data: simulate its motion, print its occupancy, verify it."""
+    f = str(erd(UR5))
+    log = tmp_path / "ur5.mcap"
+    r = nmrf("simulate", "--kind", "trajectory", "--robot", f, "--tip-link", "tool0", "--out", str(log),
+             "--truth", str(tmp_path / "truth.json"))
+    assert r.returncode == 0, r.stderr
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["joint_names"] == list(UR5_JOINTS)
+    q = ",".join(repr(float(x)) for x in truth["q1"])
+    occ = nmrf("occupancy", "--robot", f, "--tip-link", "tool0", "--q", q, "--tool", "0.1,0.04", "--json")
+    assert occ.returncode == 0, occ.stderr
+    caps = json.loads(occ.stdout)
+    tip = load_urdf(f, tip_link="tool0").with_tool(0.1, 0.04).tool_point(np.array(truth["q1"]))
+    np.testing.assert_allclose(caps[-1]["p2"], tip, atol=1e-12)
+    out = tmp_path / "v"
+    r = nmrf("verify-trajectory", str(log), "--robot", f, "--tip-link", "tool0", "--tool", "0.1,0.04",
+             "--out", str(out))
+    assert r.returncode in (0, 1), r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["assumptions"]["robot"] == "ur5" and s["assumptions"]["joints"] == list(UR5_JOINTS)
+    assert s["completed"] and 0.0 < s["verified_share"] < 1.0        # run 3 puts the hand on the path
+    import pandas as pd
+    df = pd.read_csv(out / "verification.csv")
+    # where the hand sits on the path (run 3), contact is possible and the cycles get force bounds
+    assert df.hand_distance_m.min() < 0.0 and np.isfinite(df.f_tra_pred).any()
