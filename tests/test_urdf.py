@@ -145,9 +145,10 @@ def test_ur5_mesh_capsules_contain_every_sampled_surface_point():
             assert excess.max() <= 1e-9, (s.link, excess.max())
 
 
-def test_ur5_rate_bounds_hold_for_body_points():
+@pytest.mark.parametrize("which", ["ur5", "lwa4p"])
+def test_rate_bounds_hold_for_body_points(which):
     """surface_speed and lever_arms (SerialRobot's bounds) hold for a URDF arm's capsules."""
-    arm = load_urdf(erd(UR5), tip_link="tool0").with_tool(0.1, 0.04)
+    arm = (load_urdf(erd(UR5), tip_link="tool0") if which == "ur5" else load_urdf(LWA4P_URDF)).with_tool(0.1, 0.04)
     R = arm.lever_arms()
     a = arm._arrays()
     for _ in range(10):
