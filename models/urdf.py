@@ -372,29 +372,34 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
             types.append(j.type)
         chain.append(ChainJoint(j.name, j.type, j.parent, j.child, origin, axis))
 
-    # every link that moves rigidly with a chain link: itself and whatever hangs from it by fixed joints
+    # every link that moves with a chain link: rigidly (behind fixed joints), or behind one moving
+    # joint off the chain (a gripper finger), whose whole range of motion is then bounded
     on_chain = set(chain_links)
-    attached: list[tuple[str, int, np.ndarray]] = []      # (link, frame index, link pose in that frame)
+    attached = []        # (link, frame index, link pose in the chain frame, off-chain joint or None, joint pose)
     for fi, ln in enumerate(chain_links):
-        stack = [(ln, np.eye(4))]
+        stack = [(ln, np.eye(4), None, np.eye(4))]
         while stack:
-            cur, T = stack.pop()
-            attached.append((cur, fi, T))
+            cur, T, sj, Mj = stack.pop()
+            attached.append((cur, fi, T, sj, Mj))
             for j in children[cur]:
                 if j.child in on_chain:
                     continue
-                if j.type != "fixed":
-                    el = els["joints"][j.name]
-                    raise InputError(f"{_where(path, el)}: {_describe(el)} ({j.type}) hangs off the chain "
-                                     f"{base} → {tip_link} at link {cur!r}: the geometry behind it cannot be "
-                                     "bounded from the chain's joints (choose another tip link, or make it fixed)")
                 To = np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
-                stack.append((j.child, T @ To))
+                if j.type == "fixed":
+                    stack.append((j.child, T @ To, sj, Mj))
+                    continue
+                el = els["joints"][j.name]
+                if sj is not None or j.type not in MOVING:
+                    raise InputError(f"{_where(path, el)}: {_describe(el)} ({j.type}) hangs off the chain "
+                                     f"{base} → {tip_link} behind another moving joint or is not revolute/prismatic: "
+                                     "the geometry behind it cannot be bounded (choose another tip link)")
+                # the subtree's poses are taken relative to this joint's frame; the sweep is bounded later
+                stack.append((j.child, np.eye(4), _OffChain(path, el, j), T @ To))
 
     tip_el = els["links"][tip_link]
     is_tool = (tip_el.get(f"{{{NMRF_NS}}}tool") or "").strip().lower() in ("true", "1")
     shapes, sources, tool = [], [], Tool()
-    for ln, fi, T in attached:
+    for ln, fi, T, sj, Mj in attached:
         link_el = els["links"][ln]
         col_els = link_el.findall("collision")
         bounds = []
@@ -406,11 +411,49 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
             tool = _tool_of(path, tip_el, bounds)
             continue
         for el, (p1, p2, r, src) in bounds:
+            if sj is not None:               # bound the joint's whole range, then place it in the chain frame
+                p1, p2, r = sj.sweep(np.asarray(p1), np.asarray(p2), r)
+                p1, p2 = Mj[:3, :3] @ p1 + Mj[:3, 3], Mj[:3, :3] @ p2 + Mj[:3, 3]
+                src = f"{src} swept over joint {sj.name}"
             shapes.append(Capsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r)))
             sources.append(src)
     shapes, sources = _drop_contained(shapes, sources)
     return UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
                    np.array(lo), np.array(hi), np.array(vel), np.array(acc), shapes, sources, tool)
+
+
+class _OffChain:
+    """A moving joint off the chain: capsules behind it (in its frame at q = 0) are bounded over
+    its whole range. Prismatic: the capsule moves along the axis over [lower, upper]; the swept
+    set is within r of the parallelogram of the end points, so the capsule around its four
+    corners, inflated by r, holds it (distance to a segment is convex). Revolute or continuous:
+    the capsule around the joint axis over the end points' axial extent, with radius the largest
+    distance of an end point from the axis plus r, holds every rotation (limits not needed)."""
+
+    def __init__(self, path, el, joint):
+        self.name, self.type = joint.name, joint.type
+        axis = np.array([1.0, 0.0, 0.0]) if joint.axis is None else np.asarray(joint.axis, dtype=float)
+        na = float(np.linalg.norm(axis))
+        if not (math.isfinite(na) and na > 1e-12):
+            raise InputError(f"{_where(path, el)}: {_describe(el)}: <axis> is zero or not finite")
+        self.axis = axis / na
+        if self.type == "prismatic":
+            lim = el.find("limit")
+            if lim is None or lim.get("lower") is None or lim.get("upper") is None:
+                raise InputError(f"{_where(path, el)}: {_describe(el)} has no lower/upper <limit>: the "
+                                 "geometry behind it cannot be bounded")
+            self.lo = _number(path, lim, "lower", f"<limit> of {_describe(el)}")
+            self.hi = _number(path, lim, "upper", f"<limit> of {_describe(el)}")
+
+    def sweep(self, p1, p2, r):
+        a = self.axis
+        if self.type == "prismatic":
+            pts = np.array([p1 + self.lo * a, p1 + self.hi * a, p2 + self.lo * a, p2 + self.hi * a])
+            c1, c2, R = capsule_around(pts)
+            return c1, c2, R + r
+        t = np.array([p1 @ a, p2 @ a])
+        rho = max(float(np.linalg.norm(p1 - t[0] * a)), float(np.linalg.norm(p2 - t[1] * a)))
+        return t.min() * a, t.max() * a, rho * (1 + 1e-12) + r
 
 
 def _tool_of(path, el, bounds) -> Tool:

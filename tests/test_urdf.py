@@ -314,15 +314,79 @@ def test_bad_urdf_is_one_line_naming_file_and_element(tmp_path, text, needles):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and str(f) in r.stderr, r.stderr
 
 
-def test_geometry_behind_an_off_chain_moving_joint_is_refused(tmp_path):
+def test_geometry_behind_off_chain_joints_is_bounded_over_their_range(tmp_path):
+    """A prismatic finger and a revolute flap hang off the chain: their capsules must hold the
+    geometry at every joint value (pinocchio places it); a second moving joint behind is refused."""
+    pin = pytest.importorskip("pinocchio")
+    text = ("<robot name='x'><link name='a'/><link name='b'/>"
+            "<link name='c'><collision><origin xyz='0.05 0.02 0.1' rpy='0.3 0 0'/><geometry><box size='0.02 0.03 0.06'/>"
+            "</geometry></collision></link>"
+            "<link name='d'><collision><origin xyz='0.1 0 0.03'/><geometry><cylinder radius='0.02' length='0.1'/>"
+            "</geometry></collision></link>" + GOOD_JOINT +
+            "<joint name='finger' type='prismatic'><parent link='b'/><child link='c'/><origin xyz='0 0.1 0'/>"
+            "<axis xyz='0 1 0.2'/><limit lower='-0.01' upper='0.04' velocity='1' effort='1'/></joint>"
+            "<joint name='flap' type='revolute'><parent link='b'/><child link='d'/><origin xyz='0 0 0.2' rpy='0 1 0'/>"
+            "<axis xyz='1 0 0'/><limit lower='-0.5' upper='0.5' velocity='1' effort='1'/></joint></robot>")
     f = tmp_path / "hand.urdf"
-    f.write_text("<robot name='x'><link name='a'/><link name='b'/><link name='c'><collision><geometry>"
-                 "<sphere radius='0.1'/></geometry></collision></link>" + GOOD_JOINT +
-                 "<joint name='finger' type='prismatic'><parent link='b'/><child link='c'/>"
-                 "<limit lower='0' upper='0.04' velocity='1' effort='1'/></joint></robot>")
-    with pytest.raises(InputError, match="'finger'.*hangs off the chain"):
+    f.write_text(text)
+    arm = load_urdf(f, tip_link="b")
+    assert [s.link for s in arm.shapes] == ["c", "d"] or sorted(s.link for s in arm.shapes) == ["c", "d"]
+    model = pin.buildModelFromXML(text)
+    data = model.createData()
+    names = list(model.names[1:])
+    box = _surface("box", np.array([0.02, 0.03, 0.06]))
+    M_box = np.eye(4)
+    M_box[:3, :3], M_box[:3, 3] = _rpy(0.3, 0, 0), [0.05, 0.02, 0.1]
+    cyl = _surface("cylinder", np.array([0.02, 0.1])) + [0.1, 0, 0.03]
+    for _ in range(40):
+        qj = {"j": RNG.uniform(-1, 1), "finger": RNG.uniform(-0.01, 0.04), "flap": RNG.uniform(-3, 3)}
+        pin.framesForwardKinematics(model, data, np.array([qj[n] for n in names]))
+        p1, p2, r = arm.capsules(np.array([qj["j"]]))
+        for link, pts in (("c", box @ M_box[:3, :3].T + M_box[:3, 3]), ("d", cyl)):
+            T = data.oMf[model.getFrameId(link)].homogeneous
+            assert _inside(pts @ T[:3, :3].T + T[:3, 3], p1, p2, r).max() <= 1e-9, (link, qj)
+    f.write_text(text.replace("</robot>", "<link name='e'><collision><geometry><sphere radius='0.01'/></geometry>"
+                              "</collision></link><joint name='tip2' type='revolute'><parent link='c'/><child link='e'/>"
+                              "<limit lower='0' upper='1' velocity='1' effort='1'/></joint></robot>"))
+    with pytest.raises(InputError, match="'tip2'.*behind another moving joint"):
         load_urdf(f, tip_link="b")
-    assert load_urdf(f).links == ("a", "b", "c")           # with the finger as the tip it is on the chain
+
+
+def test_panda_with_its_hand_contains_fingers_at_every_opening():
+    """A Franka Panda (example-robot-data) with tip panda_hand: the fingers hang off the chain."""
+    pin = pytest.importorskip("pinocchio")
+    import trimesh
+    import yourdfpy
+    f = erd("panda_description/urdf/panda.urdf")
+    arm = load_urdf(f, tip_link="panda_hand")
+    model = pin.buildModelFromUrdf(str(f))
+    data = model.createData()
+    ref = yourdfpy.URDF.load(str(f), load_meshes=False)
+    samples = {}
+    for link in ref.robot.links:
+        pts = []
+        for col in link.collisions:
+            g, M = col.geometry, (np.eye(4) if col.origin is None else col.origin)
+            if g.box is not None:
+                local = _surface("box", np.asarray(g.box.size, dtype=float))
+            elif g.mesh is not None:
+                rel = g.mesh.filename.split("package://example-robot-data/robots/")[1]
+                local = trimesh.load(str(erd(rel)), force="mesh").vertices * (g.mesh.scale if g.mesh.scale is not None else 1.0)
+            elif g.sphere is not None:
+                local = _surface("sphere", np.array([g.sphere.radius]))
+            else:
+                local = _surface("cylinder", np.array([g.cylinder.radius, g.cylinder.length]))
+            pts.append(local @ M[:3, :3].T + M[:3, 3])
+        if pts:
+            samples[link.name] = np.concatenate(pts)
+    assert {"panda_leftfinger", "panda_rightfinger", "panda_hand"} <= set(samples)
+    for _ in range(5):
+        q = RNG.uniform(model.lowerPositionLimit, model.upperPositionLimit)
+        pin.framesForwardKinematics(model, data, q)
+        p1, p2, r = arm.capsules(q[:7])
+        for link, pts in samples.items():
+            T = data.oMf[model.getFrameId(link)].homogeneous
+            assert _inside(pts @ T[:3, :3].T + T[:3, 3], p1, p2, r).max() <= 1e-9, link
 
 
 def test_tip_link_must_exist_and_missing_acceleration_gets_the_default(tmp_path):
