@@ -1,4 +1,13 @@
-"""Reading robot trajectories (JointState MCAP or CSV t,q1..q6) and hand tracks (pose MCAP or CSV t,x,y,z)."""
+"""Reading robot trajectories (JointState MCAP, or CSV with t and joint names or q1..qn) and hand tracks (pose MCAP or CSV t,x,y,z).
+
+Why so strict with joint data: the verifier interpolates the recording with a spline and then
+proves things about the interpolated motion. Across a gap in the data (missing or non-finite
+samples) the spline would invent the motion, so a gap longer than ``GAP_FACTOR`` times the
+recording's own median sample interval is refused. Joint states are matched to the arm by
+name (reordered when the names match; refused, naming the missing joints, when they do not),
+never by position in the message. Hand tracks are only cleaned here; their faults (jumps,
+dropouts, implausible positions) are judged per cycle by the verifier's ``HandMonitor``.
+"""
 
 from __future__ import annotations
 
@@ -35,6 +44,23 @@ def _csv(path: Path, columns: list[str], what: str) -> np.ndarray:
     except ValueError:
         raise InputError(f"{path}: {what} CSV has non-numeric values") from None
     return arr
+
+
+#: a joint recording may lose at most this many times its median sample interval between samples
+GAP_FACTOR = 2.5
+
+
+def _check_gaps(t: np.ndarray, path, what: str, dropped: int) -> None:
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    tol = GAP_FACTOR * med
+    big = np.flatnonzero(dt > tol)
+    if big.size:
+        i = int(big[0])
+        extra = f"; {dropped} samples were missing or not finite" if dropped else ""
+        raise InputError(f"{path}: {what} has no samples for {dt[i]:.3f} s after t = {t[i] - t[0]:.3f} s "
+                         f"(tolerated: {GAP_FACTOR:g} × its {1e3 * med:.3g} ms sample interval{extra}); "
+                         "a motion across a gap cannot be verified")
 
 
 def _csv_frame(path: Path, df, columns: list[str], what: str, expected: str) -> np.ndarray:
@@ -95,6 +121,7 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: M
         arr = _csv_frame(path, df, ["t"] + cols, "trajectory",
                          f"t and either the joints {', '.join(want)} or q1..q{n}")
         t, q = _sorted_unique(arr[:, 0], arr[:, 1:], path, "the trajectory")
+        dropped = arr.shape[0] - t.size
     else:
         sc = sc or scan(path)
         chans = [c for c in sc.channels.values() if c.topic == joint_topic]
@@ -106,8 +133,9 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: M
                              "expected sensor_msgs/msg/JointState")
         dec = generic_decoder(ch)
         ts, qs = [], []
-        best_missing = None
+        best_missing, n_msgs = None, 0
         for _, log_ns, data in sc.iter_messages([joint_topic]):
+            n_msgs += 1
             try:
                 m = dec(data)
             except Exception:
@@ -119,7 +147,7 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: M
             if missing:
                 if best_missing is None or len(missing) < len(best_missing[0]):
                     best_missing = (missing, list(m.name))
-                continue
+                continue                      # not this arm's state (or incomplete): a gap if it matters
             stamp = int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)
             ts.append((stamp if stamp > 0 else log_ns) * 1e-9)
             qs.append([pos[index[w]] for w in want])
@@ -127,10 +155,12 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: M
             if best_missing is None:
                 raise InputError(f"{path}: no readable JointState message on {joint_topic!r}")
             missing, seen = best_missing
-            raise InputError(f"{path}: the JointState messages on {joint_topic!r} lack the robot's joint(s) "
-                             f"{', '.join(missing)} (recorded names: {', '.join(seen) or 'none'}; "
-                             "rename them with the joint map OLD=NEW)")
+            raise InputError(f"{path}: no JointState message on {joint_topic!r} names all joints of the "
+                             f"{arm.name}: missing {', '.join(missing)} (the messages name "
+                             f"{', '.join(seen) or 'no joints'}; rename them with the joint map OLD=NEW)")
         t, q = _sorted_unique(np.asarray(ts), np.asarray(qs, dtype=float), path, "the trajectory")
+        dropped = n_msgs - t.size
+    _check_gaps(t, path, "the trajectory", dropped)
     lo, hi = np.asarray(arm.q_min, dtype=float), np.asarray(arm.q_max, dtype=float)
     over = (q < lo - 1e-6) | (q > hi + 1e-6)
     if np.any(over):
