@@ -165,8 +165,11 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: M
     over = (q < lo - 1e-6) | (q > hi + 1e-6)
     if np.any(over):
         i, j = np.argwhere(over)[0]
-        raise InputError(f"{path}: joint {want[j]} at {q[i, j]:.4f} (rad or m) is outside its limits "
-                         f"[{lo[j]:.4f}, {hi[j]:.4f}] at t = {t[i] - t[0]:.3f} s")
+        types = getattr(arm, "joint_types", ("revolute",) * n)
+        def show(v):
+            return f"{v:.4f} m" if types[j] == "prismatic" else f"{np.degrees(v):.1f}°"
+        raise InputError(f"{path}: joint {j + 1} ({want[j]}) at {show(q[i, j])} exceeds its limits "
+                         f"[{show(lo[j])}, {show(hi[j])}] at t = {t[i] - t[0]:.3f} s")
     return Trajectory(t, q, path.name)
 
 
