@@ -189,6 +189,10 @@ def _parse_xml(path: Path):
         raise InputError(f"{path}:{exc.lineno or '?'}: not a URDF: {' '.join(str(exc.msg).split())}") from None
     if etree.QName(root).localname != "robot":
         raise InputError(f"{_where(path, root)}: not a URDF: the root element is <{root.tag}>, expected <robot>")
+    for el in root.iter():
+        if isinstance(el.tag, str) and "xacro" in (etree.QName(el).namespace or ""):
+            raise InputError(f"{_where(path, el)}: <{etree.QName(el).localname}> is a xacro macro, not URDF: "
+                             "expand the file first (xacro FILE.urdf.xacro > FILE.urdf)")
     return root
 
 
@@ -534,6 +538,8 @@ def _mesh_vertices(path, el, link, mesh) -> np.ndarray:
         raise InputError(f"{where}: mesh {fname!r} not found (looked for {f})")
     try:
         m = trimesh.load(str(f), force="mesh", process=False)
+        if getattr(m, "units", None) not in (None, "meters", "meter", "m"):
+            m.convert_units("meters")        # COLLADA <unit meter=...>, applied as ROS tools apply it
         v = np.asarray(m.vertices, dtype=float)
     except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds for unreadable files
         raise InputError(f"{where}: mesh {fname!r} cannot be read ({type(exc).__name__}: {exc})") from None

@@ -262,6 +262,19 @@ def test_primitives_continuous_and_prismatic_joints(tmp_path):
     assert r[3] == pytest.approx(0.03) and r[2] == pytest.approx(0.06)
 
 
+def test_collada_units_are_applied(tmp_path):
+    """A COLLADA mesh in millimetres (<unit meter="0.001">) is bounded in metres, as ROS shows it."""
+    import re
+    import trimesh
+    dae = trimesh.exchange.dae.export_collada(trimesh.creation.box(extents=[100.0, 200.0, 300.0]))
+    dae = dae.decode() if isinstance(dae, bytes) else dae
+    (tmp_path / "mm.dae").write_text(re.sub(r"<asset>", '<asset><unit name="millimeter" meter="0.001"/>', dae, count=1))
+    (tmp_path / "r.urdf").write_text("<robot name='x'><link name='a'/><link name='b'><collision><geometry>"
+                                     "<mesh filename='mm.dae'/></geometry></collision></link>" + GOOD_JOINT + "</robot>")
+    r = load_urdf(tmp_path / "r.urdf").shapes[0].radius
+    assert 0.5 * np.hypot(0.1, 0.2) - 1e-6 <= r <= 0.5 * np.hypot(0.1, 0.2) + 1e-3
+
+
 def test_mesh_capsule_is_tight_for_a_cylinder_mesh():
     import trimesh
     m = trimesh.creation.cylinder(radius=0.05, height=0.4, sections=64)
@@ -299,6 +312,8 @@ GOOD_JOINT = ('<joint name="j" type="revolute"><parent link="a"/><child link="b"
      "</geometry></collision></link>" + GOOD_JOINT + "</robot>", ["'b'", "nowhere/m.stl", "not found"]),
     ("<robot name='x'><link name='a'/><link name='b'><collision><geometry><cone radius='1'/>"
      "</geometry></collision></link>" + GOOD_JOINT + "</robot>", ["<cone>"]),
+    ("<robot name='x' xmlns:xacro='http://www.ros.org/wiki/xacro'><xacro:include filename='arm.xacro'/>"
+     "<link name='a'/></robot>", ["xacro", ":1"]),
     ("<robot name='x'><link name='a'/><link name='b'/><link name='c'/>" + GOOD_JOINT +
      "<joint name='f' type='revolute'><parent link='a'/><child link='c'/><limit lower='-1' upper='1' velocity='1' effort='1'/>"
      "</joint></robot>", ["branches"]),
