@@ -54,7 +54,7 @@ def occupancy(
     q: str = typer.Option(..., "--q", metavar="Q1,...,Qn", help="Joint positions [rad, m], one per moving joint in chain order."),
     robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot model: built in (lwa4p) or a URDF file."),
     tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: the robot's default tool (lwa4p: 0.10,0.04, an F/T sensor plus blunt impactor)."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus blunt impactor); 0,0 for none."),
     as_json: bool = typer.Option(False, "--json", help="Print the JSON list [{link, p1, p2, radius}] [m, base frame]."),
 ) -> None:
     """The capsules [m, base frame] that contain the robot (and its tool) at configuration Q."""

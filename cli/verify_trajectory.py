@@ -47,7 +47,7 @@ def verify_trajectory(
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
     v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus a blunt impactor); 0,0 for none."),
     tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
     robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
     tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),

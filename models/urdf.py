@@ -630,9 +630,11 @@ def resolve_robot(spec: str, tip_link: str | None = None, default_qdd_max: float
 
 
 def default_tool(robot) -> tuple[float, float]:
-    """The tool [m] a robot carries unless told otherwise: the LWA 4P's default F/T sensor plus
-    impactor, a URDF's tool link, else none."""
-    if isinstance(robot, UrdfArm):
+    """The tool [m] a robot carries unless told otherwise: a URDF's tool link if it has one, else
+    the default F/T sensor plus blunt impactor of the LWA 4P (``DEFAULT_TOOL_M``) on the tip link's
+    z axis — a tool assumed away would make the occupancy smaller than the robot; ``--tool 0,0``
+    says there is none."""
+    if isinstance(robot, UrdfArm) and (robot.tool.length > 0 or robot.tool.radius > 0):
         return robot.tool.length, robot.tool.radius
     from nmrf.models.lwa4p import DEFAULT_TOOL_M
     return DEFAULT_TOOL_M

@@ -47,3 +47,23 @@ def test_one_cycle_lwa4p_urdf_with_tracking(benchmark):
         mans.append(Maneuver(sig, sig, 1.0, 1.0, 0.01, path.brake_rate(sig + 0.01, 1.0), path.rest_sigma(sig + 0.01)))
     it = iter(range(10**9))
     benchmark(lambda: v.check(mans[next(it) % len(mans)]))
+
+
+def test_cold_load_ur5_including_the_parser_imports(benchmark):
+    """What a fresh ``nmrf verify-trajectory --robot UR5.urdf`` pays on top of its own imports:
+    importing yourdfpy and trimesh, then loading the URDF with its meshes (target: <= 1 s)."""
+    import subprocess
+    import sys
+    f = Path(md.distribution("example-robot-data").locate_file(UR5))
+    code = ("import time, nmrf.pipeline.verify, nmrf.models.modelfile\n"
+            "t = time.perf_counter()\n"
+            "from nmrf.models.urdf import load_urdf\n"
+            f"load_urdf({str(f)!r}, tip_link='tool0')\n"
+            "print(time.perf_counter() - t)\n")
+    seconds = []
+
+    def once():
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        seconds.append(float(out.stdout.strip()))
+    benchmark.pedantic(once, rounds=3, iterations=1)
+    benchmark.extra_info["import_and_load_s"] = seconds
