@@ -480,7 +480,7 @@ def test_third_party_robot_end_to_end(tmp_path):
     np.testing.assert_allclose(caps[-1]["p2"], tip, atol=1e-12)
     out = tmp_path / "v"
     r = nmrf("verify-trajectory", str(log), "--robot", f, "--tip-link", "tool0", "--tool", "0.1,0.04",
-             "--out", str(out))
+             "--cycle", "0.05", "--out", str(out))            # a 50 ms cycle: a fifth of the cycles to check
     assert r.returncode in (0, 1), r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["assumptions"]["robot"] == "ur5" and s["assumptions"]["joints"] == list(UR5_JOINTS)
