@@ -14,9 +14,10 @@ a bound may be larger than the part, never smaller:
   vertex (so, being convex, the whole mesh), loaded with trimesh, ``scale`` applied.
 
 Links hanging off the chain through fixed joints (flanges, tool frames, covers) move rigidly with
-the chain link they hang from and are included. A link behind a moving joint that is not on the
-chain (a gripper finger, a second arm) cannot be bounded from the chain's state alone: that is an
-error, not an omission.
+the chain link they hang from and are included. Links behind one moving joint that is not on the
+chain (a gripper's fingers) are bounded over that joint's whole range (``_OffChain``); behind two
+such joints the geometry is refused, never ignored. A tip link marked ``nmrf:tool="true"`` holds
+the default tool (one cylinder from its origin along z), which ``with_tool`` replaces.
 
 Acceleration limits are not part of URDF. A joint may carry one as the attribute
 ``nmrf:acceleration`` of its ``<limit>`` (namespace ``urn:nmrf:urdf:1``, rad/s² or m/s²); the
@@ -280,7 +281,6 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
         raise InputError(f"{path}: not a usable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     robot = urdf.robot
     links = {lk.name: lk for lk in robot.links}
-    joints = {j.name: j for j in robot.joints}
     by_child: dict[str, list] = {}
     children: dict[str, list] = {n: [] for n in links}
     for j in robot.joints:
