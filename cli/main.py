@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 import typer
 
@@ -22,7 +23,8 @@ from nmrf.cli.occupancy import occupancy
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
-from nmrf.errors import InputError
+from nmrf.cli.options import release_outputs
+from nmrf.errors import InputError, VerificationError
 
 app = typer.Typer(
     name="nmrf",
@@ -75,7 +77,19 @@ def _silence_stdout() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     try:
-        rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
+        _main(argv)
+    finally:
+        release_outputs()
+
+
+def _main(argv: list[str] | None) -> None:
+    try:
+        with warnings.catch_warnings():
+            # a floating-point overflow means a result built on inf: fail with the reason instead of
+            # printing a RuntimeWarning above an exit code 0 (the inputs that cause it are refused
+            # up front by nmrf.limits; this catches what slips through)
+            warnings.filterwarnings("error", message=r"overflow encountered", category=RuntimeWarning)
+            rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
     except InputError as exc:
         _fail(str(exc))
     except typer.Exit as exc:
@@ -95,6 +109,10 @@ def main(argv: list[str] | None = None) -> None:
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         _fail(" ".join(message.split()) + hint)
+    except VerificationError as exc:
+        _fail(f"numerical failure: {' '.join(str(exc).split())}; nothing was verified")
+    except (OverflowError, FloatingPointError, RuntimeWarning) as exc:
+        _fail(f"numerical overflow ({' '.join(str(exc).split())}): an input is too large; nothing was verified")
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
               "number of steps)")
