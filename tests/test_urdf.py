@@ -54,6 +54,13 @@ def test_lwa4p_urdf_fk_matches_the_dh_chain():
                                atol=1e-9)
 
 
+def test_shipped_lwa4p_urdf_is_the_export_of_the_python_model():
+    """One home for the arm: models/lwa4p.py; the URDF is regenerated from it
+    (python -m nmrf.models.lwa4p_urdf) and must not drift."""
+    from nmrf.models.lwa4p_urdf import lwa4p_urdf_text
+    assert LWA4P_URDF.read_text() == lwa4p_urdf_text()
+
+
 def _contained(a1, a2, ra, b1, b2, rb):
     """Is capsule a inside some capsule b? (both end points within rb - ra: convexity)."""
     for P in (a1, a2):

@@ -1,44 +1,36 @@
 <?xml version="1.0"?>
-<!-- Schunk LWA 4P for nmrf, generated from the DH table and capsule set of nmrf/models/lwa4p.py.
-     Kinematics: standard DH, base frame at the mounting surface; link i = DH frame i-1 turned by
-     Rz(theta0_i + q_i), so joint i turns about its link's z axis; arm_flange_link = DH frame 6.
-     Collision geometry: capsules (a cylinder with a sphere on each end) that contain the public
-     meshes and capsule sets summarised in shared/notes/lwa4p-geometry.md (see models/lwa4p.py).
-     Limits: +-170 deg (joint 3 +-155 deg), 72 deg/s; nmrf:acceleration [rad/s^2]: 250 deg/s^2 for
-     joints 1-4 and 500 deg/s^2 for 5-6 (not part of URDF; other parsers ignore the attribute).
-     arm_tool_link is the tool (F/T sensor + blunt impactor) on the flange's mounting face, 0.010 m
-     beyond the DH flange frame; the nmrf tool option (LENGTH,RADIUS) replaces its cylinder. -->
+<!-- Schunk LWA 4P for nmrf: written by nmrf.models.lwa4p_urdf from nmrf/models/lwa4p.py
+     (DH table, limits, capsules that contain the public geometry of
+     shared/notes/lwa4p-geometry.md). Do not edit by hand; regenerate.
+     Link i is DH frame i-1 turned by Rz(theta0_i + q_i); arm_flange_link is DH frame 6.
+     Capsules are written as a cylinder with a sphere on each end.
+     nmrf:acceleration [rad/s^2] is not part of URDF; other parsers ignore it.
+     arm_tool_link is the tool (F/T sensor + blunt impactor) on the mounting face; the
+     nmrf tool option (LENGTH,RADIUS) replaces its cylinder. -->
 <robot name="lwa4p" xmlns:nmrf="urn:nmrf:urdf:1">
   <link name="arm_base_link">
-    <!-- base: capsule r 0.095 m -->
     <collision name="base"><origin xyz="0.0 0.0 0.07" rpy="0.0 0.0 0.0"/><geometry><cylinder radius="0.095" length="0.14"/></geometry></collision>
     <collision name="base_cap1"><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.095"/></geometry></collision>
     <collision name="base_cap2"><origin xyz="0.0 0.0 0.14" rpy="0 0 0"/><geometry><sphere radius="0.095"/></geometry></collision>
   </link>
   <link name="arm_1_link">
-    <!-- shoulder_ball: capsule r 0.105 m -->
     <collision name="shoulder_ball"><origin xyz="0.0 0.0 0.205" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
   </link>
   <link name="arm_2_link">
-    <!-- upper_arm_tube: capsule r 0.08 m -->
     <collision name="upper_arm_tube"><origin xyz="0.175 0.0 0.114" rpy="0.0 1.570796326794897 0.0"/><geometry><cylinder radius="0.08" length="0.46"/></geometry></collision>
     <collision name="upper_arm_tube_cap1"><origin xyz="-0.055 0.0 0.114" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry></collision>
     <collision name="upper_arm_tube_cap2"><origin xyz="0.405 0.0 0.114" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry></collision>
-    <!-- elbow_ball: capsule r 0.105 m -->
     <collision name="elbow_ball"><origin xyz="0.35 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
   </link>
   <link name="arm_3_link"/>
   <link name="arm_4_link">
-    <!-- forearm: capsule r 0.105 m -->
     <collision name="forearm"><origin xyz="0.0 0.0 0.1525" rpy="0.0 0.0 0.0"/><geometry><cylinder radius="0.105" length="0.305"/></geometry></collision>
     <collision name="forearm_cap1"><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
     <collision name="forearm_cap2"><origin xyz="0.0 0.0 0.305" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
-    <!-- wrist_ball: capsule r 0.075 m -->
     <collision name="wrist_ball"><origin xyz="0.0 0.0 0.305" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
   </link>
   <link name="arm_5_link"/>
   <link name="arm_6_link">
-    <!-- flange: capsule r 0.05 m -->
     <collision name="flange"><origin xyz="0.0 0.0 0.0425" rpy="0.0 0.0 0.0"/><geometry><cylinder radius="0.05" length="0.085"/></geometry></collision>
     <collision name="flange_cap1"><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
     <collision name="flange_cap2"><origin xyz="0.0 0.0 0.085" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
