@@ -496,3 +496,12 @@ def test_third_party_robot_end_to_end(tmp_path):
     df = pd.read_csv(out / "verification.csv")
     # where the hand sits on the path (run 3), contact is possible and the cycles get force bounds
     assert df.hand_distance_m.min() < 0.0 and np.isfinite(df.f_tra_pred).any()
+
+
+def test_simulate_robot_options_belong_to_the_trajectory_kind(tmp_path):
+    r = nmrf("simulate", "--kind", "unconstrained", "--cases", "1", "--robot", str(LWA4P_URDF),
+             "--out", str(tmp_path / "x.mcap"))
+    assert r.returncode == 2 and "--robot" in r.stderr and not (tmp_path / "x.mcap").exists()
+    r = nmrf("simulate", "--kind", "trajectory", "--robot", "lwa4p", "--tip-link", "arm_6_link",
+             "--out", str(tmp_path / "x.mcap"))
+    assert r.returncode == 2 and "tip link" in r.stderr and not (tmp_path / "x.mcap").exists()
