@@ -126,8 +126,12 @@ def verify_trajectory(
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
         "assumptions": {"robot": arm.name, "robot_source": getattr(arm, "source", robot),
-                        "joints": list(arm.joint_names), "qdd_max": [float(x) for x in arm.qdd_max], "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
-                        "public collision geometry and the tool, inflated by the position tracking error",
+                        "joints": list(arm.joint_names), "qdd_max": [float(x) for x in arm.qdd_max], "tool_m": [tool_l, tool_r],
+                        "qdd_max_source": list(getattr(arm, "qdd_source", ["built-in"] * arm.n_joints)),
+                        "occupancy": ("capsules containing every <collision> element of the URDF that moves with "
+                                      "the chain" if hasattr(arm, "shape_sources") else "capsules containing the "
+                                      "arm's public collision geometry") + " and the tool, inflated by the position "
+                                      "tracking error",
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,
                         "hand_faults": "cycles with a hand fault are verified as without tracking"},

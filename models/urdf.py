@@ -326,7 +326,7 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
     chain_links = [base] + [j.child for j in chain_js]
 
     chain = []
-    names, types, lo, hi, vel, acc = [], [], [], [], [], []
+    names, types, lo, hi, vel, acc, acc_src = [], [], [], [], [], [], []
     for j in chain_js:
         el = els["joints"][j.name]
         where = f"{_where(path, el)}: {_describe(el)}"
@@ -370,8 +370,10 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
                 if av <= 0:
                     raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: acceleration must be positive")
                 acc.append(av)
+                acc_src.append("urdf")
             else:
                 acc.append(float(default_qdd_max))
+                acc_src.append("default")
             names.append(j.name)
             types.append(j.type)
         chain.append(ChainJoint(j.name, j.type, j.parent, j.child, origin, axis))
@@ -422,8 +424,10 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
             shapes.append(Capsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r)))
             sources.append(src)
     shapes, sources = _drop_contained(shapes, sources)
-    return UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
-                   np.array(lo), np.array(hi), np.array(vel), np.array(acc), shapes, sources, tool)
+    arm = UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
+                  np.array(lo), np.array(hi), np.array(vel), np.array(acc), shapes, sources, tool)
+    arm.qdd_source = tuple(acc_src)          # per joint: "urdf" (nmrf:acceleration) or "default"
+    return arm
 
 
 class _OffChain:

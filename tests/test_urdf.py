@@ -45,6 +45,7 @@ def test_lwa4p_urdf_fk_matches_the_dh_chain():
     np.testing.assert_allclose(u.q_max, d.q_max, atol=1e-12)
     np.testing.assert_allclose(u.qd_max, d.qd_max, atol=1e-12)
     np.testing.assert_allclose(u.qdd_max, d.qdd_max, atol=1e-12)      # nmrf:acceleration
+    assert u.qdd_source == ("urdf",) * 6
     q = RNG.uniform(d.q_min, d.q_max, (1000, 6))
     Fu, Fd = u.frames(q), d.frames(q)
     # URDF link i+1 has the origin of DH frame i; the flange link is DH frame 6
@@ -491,6 +492,7 @@ def test_third_party_robot_end_to_end(tmp_path):
     assert r.returncode in (0, 1), r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["assumptions"]["robot"] == "ur5" and s["assumptions"]["joints"] == list(UR5_JOINTS)
+    assert s["assumptions"]["qdd_max_source"] == ["default"] * 6 and "URDF" in s["assumptions"]["occupancy"]
     assert s["completed"] and 0.0 < s["verified_share"] < 1.0        # run 3 puts the hand on the path
     import pandas as pd
     df = pd.read_csv(out / "verification.csv")
