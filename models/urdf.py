@@ -119,19 +119,62 @@ class UrdfArm(SerialRobot):
         Fi = F[..., list(self.axis_frames), :, :]
         return Fi[..., :3, 3], np.einsum("...nij,nj->...ni", Fi[..., :3, :3], self._axis)
 
-    def _revolute_only(self, what):
-        bad = [n for n, t in zip(self.joint_names, self.joint_types) if t == "prismatic"]
-        if bad:
-            raise InputError(f"{self.source}: {what} is derived for turning joints only; prismatic joint(s) "
-                             f"{', '.join(bad)} are not supported there yet")
+    def _prismatic(self) -> np.ndarray:
+        return np.array([t == "prismatic" for t in self.joint_types], dtype=bool)
 
-    def surface_speed(self, q, dq):
-        self._revolute_only("the surface-speed bound")
-        return super().surface_speed(q, dq)
+    def surface_speed(self, q, dq) -> np.ndarray:
+        """As ``SerialRobot.surface_speed``, with prismatic joints: a joint sliding along d adds
+        d·q̇ to the velocity of every point it moves and nothing to the angular velocity, so
+        v(p) = v(p1) + Ω × (p − p1) still holds on each capsule and max(|v(p1)|, |v(p2)|) + |Ω| r
+        bounds its every point."""
+        pri = self._prismatic()
+        if not pri.any():
+            return super().surface_speed(q, dq)
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        F = self.frames(q)
+        p1, p2, r = self.capsules_from_frames(F)
+        o, z = self.joint_axes(F)                                # (..., n, 3)
+        a = self._arrays()
+        moves = (a["frame"][:, None] >= np.asarray(self.first_moved)[None, :]).astype(float)   # (k, n)
+        rate = z * dq[..., :, None]                              # (..., n, 3)
+        w = np.where(pri[:, None], 0.0, rate)                    # angular velocity contributions
+        lin = np.where(pri[:, None], rate, 0.0)                  # sliding contributions
+        omega = np.einsum("kn,...nj->...kj", moves, w)
+        slide = np.einsum("kn,...nj->...kj", moves, lin)
 
-    def lever_arms(self):
-        self._revolute_only("the lever-arm bound")
-        return super().lever_arms()
+        def vel(p):
+            c = np.cross(w[..., None, :, :], p[..., :, None, :] - o[..., None, :, :])   # (..., k, n, 3)
+            return np.einsum("kn,...knj->...kj", moves, c) + slide
+        v1 = np.linalg.norm(vel(p1), axis=-1)
+        v2 = np.linalg.norm(vel(p2), axis=-1)
+        return np.maximum(v1, v2) + np.linalg.norm(omega, axis=-1) * r
+
+    def lever_arms(self) -> np.ndarray:
+        """As ``SerialRobot.lever_arms``, valid with prismatic joints in the chain: a prismatic
+        step between frames is at most its offset plus the larger of |lower|, |upper| long (within
+        the limits), a prismatic joint's own "lever arm" is 1 (|∂p/∂q| = |d| = 1), and every
+        second partial derivative of p is bounded by the largest of these (|z × d| <= 1)."""
+        pri = self._prismatic()
+        if not pri.any():
+            return super().lever_arms()
+        step = np.linalg.norm(self._pc, axis=1)
+        for i, j in enumerate(self.chain):
+            k = self._qi[i]
+            if k >= 0 and pri[k]:
+                step[i] += max(abs(self.q_min[k]), abs(self.q_max[k]))
+        cum = np.concatenate([[0.0], np.cumsum(step)])
+        a = self._arrays()
+        ext = np.maximum(np.linalg.norm(a["p1"], axis=1), np.linalg.norm(a["p2"], axis=1)) + a["r"]
+        R = np.zeros(self.n_joints)
+        for i in range(self.n_joints):
+            if pri[i]:
+                R[i] = 1.0
+                continue
+            moved = a["frame"] >= self.first_moved[i]
+            if np.any(moved):
+                R[i] = float(np.max(cum[a["frame"][moved]] - cum[self.axis_frames[i]] + ext[moved]))
+        return R
 
     def frames(self, q) -> np.ndarray:
         """Transforms of every chain link in the root frame: (..., n_links, 4, 4)."""

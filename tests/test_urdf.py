@@ -153,25 +153,40 @@ def test_ur5_mesh_capsules_contain_every_sampled_surface_point():
             assert excess.max() <= 1e-9, (s.link, excess.max())
 
 
-@pytest.mark.parametrize("which", ["ur5", "lwa4p"])
-def test_rate_bounds_hold_for_body_points(which):
-    """surface_speed and lever_arms (SerialRobot's bounds) hold for a URDF arm's capsules."""
-    arm = (load_urdf(erd(UR5), tip_link="tool0") if which == "ur5" else load_urdf(LWA4P_URDF)).with_tool(0.1, 0.04)
+@pytest.mark.parametrize("which", ["ur5", "lwa4p", "prismatic"])
+def test_rate_bounds_hold_for_body_points(which, tmp_path):
+    """surface_speed and lever_arms (the verifier's bounds) hold for a URDF arm's capsules:
+    |p'| and |p''| of random body points along random joint paths, by finite differences
+    (the "prismatic" arm has a continuous and a prismatic joint, within its limits)."""
+    if which == "ur5":
+        arm = load_urdf(erd(UR5), tip_link="tool0")
+    elif which == "lwa4p":
+        arm = load_urdf(LWA4P_URDF)
+    else:
+        (tmp_path / "s.urdf").write_text(SHAPES)
+        arm = load_urdf(tmp_path / "s.urdf", tip_link="b")
+    arm = arm.with_tool(0.1, 0.04)
     R = arm.lever_arms()
     a = arm._arrays()
+    lo, hi = np.maximum(arm.q_min, -2.0), np.minimum(arm.q_max, 2.0)
     for _ in range(10):
-        q0, v = RNG.uniform(-2, 2, 6), RNG.uniform(-1.5, 1.5, 6)
-        h = 1e-6
-        F = arm.frames(np.stack([q0 - h * v, q0 + h * v]))
+        q0 = RNG.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo))
+        v, w = RNG.uniform(-1.5, 1.5, arm.n_joints), RNG.uniform(-5, 5, arm.n_joints)
+        h = 1e-4
+        sv = np.array([-h, 0.0, h])
+        F = arm.frames(q0 + np.outer(sv, v) + 0.5 * np.outer(sv * sv, w))     # q' = v, q'' = w at s = 0
         k = a["frame"].size
         e = RNG.normal(size=(k, 3))
         e *= (a["r"] * RNG.uniform(0, 1, k) ** (1 / 3) / np.linalg.norm(e, axis=1))[:, None]
         local = a["p1"] + RNG.uniform(0, 1, k)[:, None] * (a["p2"] - a["p1"]) + e
         Fk = F[:, a["frame"]]
         p = np.einsum("skij,kj->ski", Fk[..., :3, :3], local) + Fk[..., :3, 3]
-        speed = np.linalg.norm((p[1] - p[0]) / (2 * h), axis=1)
-        assert np.all(speed <= arm.surface_speed(q0, v) + 1e-5)
-        assert np.all(speed <= np.abs(v) @ R + 1e-5)
+        speed = np.linalg.norm((p[2] - p[0]) / (2 * h), axis=1)
+        acc = np.linalg.norm((p[2] - 2 * p[1] + p[0]) / h ** 2, axis=1)
+        assert np.all(speed <= arm.surface_speed(q0, v) + 1e-6)
+        assert np.all(speed <= np.abs(v) @ R + 1e-6)
+        s1, s2 = np.abs(v).sum(), np.abs(w).sum()
+        assert np.all(acc <= R.max() * (s1 * s1 + s2) + 1e-3)
 
 
 def test_cli_occupancy_of_the_ur5():
