@@ -69,6 +69,8 @@ def _csv_frame(path: Path, df, columns: list[str], what: str, expected: str) -> 
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise InputError(f"{path}: {what} CSV lacks column(s) {', '.join(missing)} (expected {expected})")
+    if df.empty:
+        raise InputError(f"{path}: {what} CSV has a header but no rows")
     try:
         return df[columns].to_numpy(dtype=float)
     except ValueError:
