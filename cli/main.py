@@ -19,7 +19,9 @@ from nmrf import __version__
 from nmrf.cli.conform_check import conform_check
 from nmrf.cli.identify import identify
 from nmrf.cli.ingest import ingest
+from nmrf.cli.iso import iso
 from nmrf.cli.occupancy import occupancy
+from nmrf.cli.output import with_output
 from nmrf.cli.reach import reach
 from nmrf.cli.simulate import simulate
 from nmrf.cli.verify_trajectory import verify_trajectory
@@ -50,13 +52,15 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     pass
 
 
-app.command("reach")(reach)
-app.command("simulate")(simulate)
-app.command("ingest")(ingest)
-app.command("identify")(identify)
-app.command("conform-check")(conform_check)
-app.command("verify-trajectory")(verify_trajectory)
-app.command("occupancy")(occupancy)
+# with_output gives every command --quiet and --json (nmrf.cli.output)
+app.command("reach")(with_output(reach))
+app.command("simulate")(with_output(simulate))
+app.command("ingest")(with_output(ingest))
+app.command("identify")(with_output(identify))
+app.command("conform-check")(with_output(conform_check))
+app.command("verify-trajectory")(with_output(verify_trajectory))
+app.command("occupancy")(occupancy)        # has its own --json contract (a JSON list of capsules)
+app.command("iso")(with_output(iso))
 
 USAGE = "usage: nmrf [--version] COMMAND [ARGS]... (see 'nmrf --help')"
 
@@ -90,8 +94,8 @@ def _main(argv: list[str] | None) -> None:
             # up front by nmrf.limits; this catches what slips through)
             warnings.filterwarnings("error", message=r"overflow encountered", category=RuntimeWarning)
             rv = app(args=argv, prog_name="nmrf", standalone_mode=False)
-    except InputError as exc:
-        _fail(str(exc))
+    except InputError as exc:   # library errors name a setting; here it becomes the flag
+        _fail(exc.render("--" + exc.option.replace("_", "-")) if exc.option else str(exc))
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):
@@ -116,7 +120,7 @@ def _main(argv: list[str] | None) -> None:
     except MemoryError:
         _fail("out of memory: the problem is too large for this machine (reduce the horizon or the "
               "number of steps)")
-    except Exception as exc:  # noqa: BLE001 - the error contract: one line, never a traceback
+    except Exception as exc:
         if os.environ.get("NMRF_DEBUG"):
             raise
         text = " ".join(str(exc).split()) or "no message"

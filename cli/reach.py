@@ -6,27 +6,23 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from nmrf.cli.options import atomic_outputs, check_writable, parse_range, positive_seconds
+from nmrf.cli.options import Kind, atomic_outputs, check_writable, parse_range, positive_seconds
+from nmrf.cli.output import current
+from nmrf.conventions import STEP_S
 from nmrf.errors import InputError, VerificationError
 from nmrf.limits import MAX_INPUT_MPS2, MAX_SPEED_MPS, check_horizon, check_magnitude
-from nmrf.models import modelfile
-from nmrf.models.collision import KINDS
-from nmrf.reach import ReachProblem, check_substep_budget, solve, steps_for
 
 
 def reach(
     model: str = typer.Argument(..., metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper)."),
-    collision: str = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
+    collision: Kind = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
     robot_speed: str = typer.Option(..., "--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5."),
     hand_speed: str = typer.Option("0:0", "--hand-speed", metavar="LO:HI", help="Hand velocity at contact [m/s] (unconstrained only)."),
     input_: str = typer.Option(..., "--input", metavar="LO:HI", help="Input u of eq. 9 [m/s^2], any signal within LO:HI, e.g. --input=-1:1."),
     horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Prediction horizon [s]; default: the model's horizon_s."),
-    dt: float = typer.Option(0.001, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
+    dt: float = typer.Option(STEP_S, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
     out: Optional[Path] = typer.Option(None, "--out", metavar="FILE.csv", help="Write t_start,t_end,f_lo,f_hi [s,s,N,N], one row per interval."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Write a plot of the force band over time."),
 ) -> None:
@@ -36,8 +32,9 @@ def reach(
     (positions 0), every input signal within --input and every disturbance in the
     model's W and V, at every instant — not only at the grid points.
     """
-    if collision not in KINDS:
-        raise InputError(f"--collision: unknown collision kind {collision!r} (expected {' or '.join(KINDS)})")
+    from nmrf.models import modelfile
+    from nmrf.reach import ReachProblem, check_substep_budget, solve, steps_for
+
     vr = parse_range(robot_speed, "--robot-speed")
     vh = parse_range(hand_speed, "--hand-speed")
     u = parse_range(input_, "--input")
@@ -79,20 +76,26 @@ def reach(
             title = (f"{collision} collision, model '{model}': robot {vr.lo:g}..{vr.hi:g} m/s"
                      + (f", hand {vh.lo:g}..{vh.hi:g} m/s" if collision == "unconstrained" else "")
                      + f", u in [{u.lo:g}, {u.hi:g}] m/s²")
-            plot_reach(bounds, tmp_png, title)
+            plot_reach(bounds, tmp_png, title, f_qs=f_qs if collision == "constrained" else None)
 
     _print_summary(bounds, collision, out, plot)
-    print(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")
+    current().line(f"f_tra={bounds.f_tra:.6g} f_qs={f_qs:.6g}")
+    current().result({"command": "reach", "model": model, "collision": collision, "f_tra_N": bounds.f_tra,
+                      "f_qs_N": f_qs, "horizon_s": horizon, "dt_s": dt, "n_intervals": int(bounds.lo.size),
+                      "robot_speed_mps": [vr.lo, vr.hi], "hand_speed_mps": [vh.lo, vh.hi], "input_mps2": [u.lo, u.hi],
+                      "csv": out, "plot": plot})
 
 
 def _write_csv(path: Path, bounds) -> None:
+    import numpy as np
     data = np.column_stack([bounds.t_start, bounds.t_end, bounds.lo, bounds.hi])
     header = "t_start,t_end,f_lo,f_hi"
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
 
 
 def _print_summary(bounds, collision: str, out, plot) -> None:
-    console = Console(stderr=False, highlight=False)
+    import numpy as np
+    from rich.table import Table
     n = bounds.lo.size
     rows = sorted(set(np.linspace(0, n - 1, min(n, 12)).round().astype(int).tolist()))
     table = Table(title=f"reachable force, {collision} model ({n} intervals of {bounds.dt * 1e3:g} ms"
@@ -101,6 +104,4 @@ def _print_summary(bounds, collision: str, out, plot) -> None:
         table.add_column(col, justify="right")
     for k in rows:
         table.add_row(f"{bounds.t_start[k]:.4f}", f"{bounds.t_end[k]:.4f}", f"{bounds.lo[k]:.2f}", f"{bounds.hi[k]:.2f}")
-    console.print(table)
-    if plot:
-        console.print(f"plot written to {plot}")
+    current().say(table, *([f"plot written to {plot}"] if plot else []))
