@@ -11,10 +11,9 @@ import typer
 
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.cli.output import current
-from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
+from nmrf.conventions import (CYCLE_S_DEFAULT, QDD_MAX_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
                               V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
-from nmrf.models.urdf import DEFAULT_QDD_MAX
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
 COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified",
@@ -65,7 +64,7 @@ def verify_trajectory(
     robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
     tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),
     joint_map: Optional[str] = typer.Option(None, "--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names."),
-    acc_limit: float = typer.Option(DEFAULT_QDD_MAX, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
+    acc_limit: float = typer.Option(QDD_MAX_DEFAULT, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is

@@ -40,11 +40,12 @@ from urllib.parse import unquote, urlparse
 
 import numpy as np
 
+from nmrf.conventions import QDD_MAX_DEFAULT
 from nmrf.errors import InputError
 from nmrf.models.robot import Capsule, SerialRobot, Tool
 
 #: acceleration limit [rad/s² for revolute, m/s² for prismatic joints] of joints whose URDF gives none
-DEFAULT_QDD_MAX = 2.0
+DEFAULT_QDD_MAX = QDD_MAX_DEFAULT
 #: XML namespace of nmrf's URDF extensions (the ``acceleration`` attribute of ``<limit>``)
 NMRF_NS = "urn:nmrf:urdf:1"
 MOVING = ("revolute", "continuous", "prismatic")

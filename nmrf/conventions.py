@@ -39,6 +39,8 @@ SCENARIO_BETA_DEFAULT = 1e-3
 CYCLE_S_DEFAULT = 0.01
 V_HAND_MAX_MPS_DEFAULT = 2.0
 TRACKING_ERROR_DEFAULT = (0.01, 0.05)
+#: acceleration limit [rad/s², m/s² prismatic] of URDF joints that give none (URDF has no such field)
+QDD_MAX_DEFAULT = 2.0
 
 
 def state_dim(kind: str) -> int:
