@@ -67,7 +67,7 @@ def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None) -> None:
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate_traj import simulate_trajectory
     arm = None
-    if robot is not None and robot != "lwa4p" or tip_link is not None:
+    if (robot is not None and robot != "lwa4p") or tip_link is not None:
         from nmrf.models.urdf import default_tool, resolve_robot
         arm = resolve_robot(robot or "lwa4p", tip_link)
         arm = arm.with_tool(*default_tool(arm))

@@ -35,6 +35,7 @@ from __future__ import annotations
 import io
 import math
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
@@ -86,6 +87,8 @@ class UrdfArm(SerialRobot):
         self.qd_max, self.qdd_max = np.asarray(qd_max, float), np.asarray(qdd_max, float)
         self.shapes = tuple(shapes)
         self.shape_sources = tuple(sources)
+        #: per joint, where its acceleration limit came from: "urdf" (nmrf:acceleration) or "default"
+        self.qdd_source: tuple[str, ...] = ("default",) * len(self.joint_names)
         self.tool = tool
         self.flange_frame = len(self.links) - 1 if tool_frame is None else tool_frame
         self.flange_face_m = 0.0
@@ -160,7 +163,7 @@ class UrdfArm(SerialRobot):
         if not pri.any():
             return super().lever_arms()
         step = np.linalg.norm(self._pc, axis=1)
-        for i, j in enumerate(self.chain):
+        for i in range(len(self.chain)):
             k = self._qi[i]
             if k >= 0 and pri[k]:
                 step[i] += max(abs(self.q_min[k]), abs(self.q_max[k]))
@@ -321,7 +324,7 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
     try:
         urdf = yourdfpy.URDF.load(io.BytesIO(etree.tostring(root)), build_scene_graph=False,
                                   load_meshes=False, load_collision_meshes=False)
-    except Exception as exc:  # noqa: BLE001 - yourdfpy raises bare ValueError/KeyError/AttributeError
+    except Exception as exc:  # yourdfpy raises bare ValueError/KeyError/AttributeError
         raise InputError(f"{path}: not a usable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     robot = urdf.robot
     links = {lk.name: lk for lk in robot.links}
@@ -460,18 +463,22 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
         if is_tool and ln == tip_link:
             tool = _tool_of(path, tip_el, bounds)
             continue
-        for el, (p1, p2, r, src) in bounds:
+        for _el, (p1, p2, r, src) in bounds:
             if sj is not None:               # bound the joint's whole range, then place it in the chain frame
                 p1, p2, r = sj.sweep(np.asarray(p1), np.asarray(p2), r)
                 p1, p2 = Mj[:3, :3] @ p1 + Mj[:3, 3], Mj[:3, :3] @ p2 + Mj[:3, 3]
                 src = f"{src} swept over joint {sj.name}"
-            shapes.append(Capsule(ln, fi, tuple(map(float, p1)), tuple(map(float, p2)), float(r)))
+            shapes.append(Capsule(ln, fi, _xyz(p1), _xyz(p2), float(r)))
             sources.append(src)
-    shapes, sources = _drop_contained(shapes, sources)
+    kept, kept_sources = _drop_contained(shapes, sources)
     arm = UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
-                  np.array(lo), np.array(hi), np.array(vel), np.array(acc), shapes, sources, tool)
-    arm.qdd_source = tuple(acc_src)          # per joint: "urdf" (nmrf:acceleration) or "default"
+                  np.array(lo), np.array(hi), np.array(vel), np.array(acc), kept, kept_sources, tool)
+    arm.qdd_source = tuple(acc_src)
     return arm
+
+
+def _xyz(p) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
 
 
 class _OffChain:
@@ -585,11 +592,11 @@ def _mesh_vertices(path, el, link, mesh) -> np.ndarray:
     if not f.is_file():
         raise InputError(f"{where}: mesh {fname!r} not found (looked for {f})")
     try:
-        m = trimesh.load(str(f), force="mesh", process=False)
+        m: Any = trimesh.load(str(f), force="mesh", process=False)
         if getattr(m, "units", None) not in (None, "meters", "meter", "m"):
             m.convert_units("meters")        # COLLADA <unit meter=...>, applied as ROS tools apply it
-        v = np.asarray(m.vertices, dtype=float)
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds for unreadable files
+        v = np.asarray(m.vertices, dtype=np.float64)
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
         raise InputError(f"{where}: mesh {fname!r} cannot be read ({type(exc).__name__}: {exc})") from None
     if v.ndim != 2 or v.shape[0] == 0 or not np.all(np.isfinite(v)):
         raise InputError(f"{where}: mesh {fname!r} has no usable vertices")
@@ -628,6 +635,7 @@ def capsule_around(points: np.ndarray, margin: float = 1e-9) -> tuple[np.ndarray
         vol = math.pi * R * R * (b - a) + 4.0 / 3.0 * math.pi * R ** 3
         if best is None or vol < best[0]:
             best = (vol, c + a * u, c + b * u, R)
+    assert best is not None                  # Vt has at least one row
     _, p1, p2, R = best
     # pad for rounding: every point must test inside
     R = R * (1 + 1e-9) + margin

@@ -386,7 +386,7 @@ def test_geometry_behind_off_chain_joints_is_bounded_over_their_range(tmp_path):
     f.write_text(text.replace("</robot>", "<link name='e'><collision><geometry><sphere radius='0.01'/></geometry>"
                               "</collision></link><joint name='tip2' type='revolute'><parent link='c'/><child link='e'/>"
                               "<limit lower='0' upper='1' velocity='1' effort='1'/></joint></robot>"))
-    with pytest.raises(InputError, match="'tip2'.*behind another moving joint"):
+    with pytest.raises(InputError, match=r"'tip2'.*behind another moving joint"):
         load_urdf(f, tip_link="b")
 
 
