@@ -26,6 +26,8 @@ def simulate(
     storage: str = typer.Option("mcap", "--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory)."),
     clock: str = typer.Option("synced", "--clock", metavar="C", help="Header-stamp clock against the recorder's: synced, boot (sensor time since boot) or skewed (2.5 s ahead)."),
     resting_hands: float = typer.Option(0.0, "--resting-hands", metavar="FRACTION", help="Share of free-hand collisions after which the hand rests on the impactor (0..1)."),
+    robot: Optional[str] = typer.Option(None, "--robot", metavar="NAME|URDF", help="--kind trajectory: the robot that moves (built in lwa4p, or a URDF file); default lwa4p."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -37,7 +39,9 @@ def simulate(
     from nmrf.pipeline.simulate import CLOCKS, RECORDINGS, simulate_session
 
     if kind == "trajectory":
-        return _trajectory(seed, out, truth)
+        return _trajectory(seed, out, truth, robot, tip_link)
+    if robot is not None or tip_link is not None:
+        raise InputError("--robot, --tip-link: only for --kind trajectory")
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
     if recording not in RECORDINGS:
@@ -103,20 +107,25 @@ def _rename_storage(bag: Path, name: str) -> None:
             meta.write_text(meta.read_text().replace(f.name, new.name))
 
 
-def _trajectory(seed: int, out: Path, truth) -> None:
+def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None) -> None:
     from nmrf.pipeline.mcaplog import write_streams
     from nmrf.pipeline.simulate_traj import simulate_trajectory
+    arm = None
+    if (robot is not None and robot != "lwa4p") or tip_link is not None:
+        from nmrf.models.urdf import default_tool, resolve_robot
+        arm = resolve_robot(robot or "lwa4p", tip_link)
+        arm = arm.with_tool(*default_tool(arm))
     check_writable(out, "--out")
     if truth is not None:
         check_writable(truth, "--truth")
-    with current().progress("simulating the LWA 4P runs"):
-        ses = simulate_trajectory(seed)
+    with current().progress(f"simulating the {'LWA 4P' if arm is None else arm.name} runs"):
+        ses = simulate_trajectory(seed, arm)
     with atomic_outputs(out, truth) as (tmp, tmp_truth):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
     n_msgs = sum(s.stamp_ns.size for s in ses.streams)
-    current().line(f"wrote {out}: LWA 4P moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
+    current().line(f"wrote {out}: {ses.metadata['robot']} moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
                    f"{n_msgs} messages")
     current().result({"command": "simulate", "kind": "trajectory", "out": out, "seed": seed, "messages": n_msgs,
                       "duration_s": ses.truth["duration_s"], "truth": truth})
