@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import List, Optional
 
@@ -14,6 +15,12 @@ from nmrf.errors import InputError, VerificationError
 from nmrf.limits import SEED_MAX
 
 
+#: default --coverage: the issue's goal (95 % of new collisions inside); 19 calibration cases reach it
+DEFAULT_COVERAGE = 0.95
+#: the share below which identify warns when neither --coverage nor --require-coverage is given
+DEFAULT_TARGET = 0.95
+
+
 def identify(
     cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
     out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
@@ -22,12 +29,16 @@ def identify(
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
     seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
+    coverage: float = typer.Option(DEFAULT_COVERAGE, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee)."),
+    require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 
-    Every measured sample of every case lies in its reachable force set, and the summed
-    width of the sets [N·s] is as small as the search can make it. Also reports k-fold
-    cross-validation and a scenario bound on the chance that a new collision is not contained.
+    By default the sets in force are calibrated (--coverage 0.95): a new collision exchangeable
+    with the cases conforms with probability >= 0.95 (finite-sample guarantee, split conformal).
+    --coverage 0 gives the paper's plain fit: every sample of every case lies in its reachable
+    force set and the summed width of the sets [N·s] is as small as the search can make it.
+    Both report k-fold cross-validation of the plain fit and a scenario bound.
     """
     from nmrf.models.modelfile import ModelFile
     from nmrf.pipeline.cases import read_cases
@@ -35,6 +46,11 @@ def identify(
 
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
+    if coverage != 0.0 and not (0.0 < coverage < 1.0):
+        raise InputError(f"--coverage: must be 0 (plain fit) or lie in (0, 1), got {coverage:g}")
+    if require_coverage is not None and not (0.0 < require_coverage < 1.0):
+        raise InputError(f"--require-coverage: must lie in (0, 1), got {require_coverage:g}")
+    coverage = coverage or None
     check_writable(out, "--out", inputs=cases)
     if plot is not None:
         check_plot_dir(plot, "--plot", inputs=cases)
@@ -45,7 +61,7 @@ def identify(
                          f"{sorted(robots)}; identify them separately with --kind")
     fitted = {}
     for k, cs in sets.items():
-        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta)
+        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=coverage)
         what = f"identifying {k} ({cs.m} cases)"
         with current().progress(what, unit="evaluations") as update:
             try:
@@ -57,6 +73,7 @@ def identify(
     models = {k: est.model_ for k, (est, _) in fitted.items()}
     mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),
                    fit={k: est.fit_record(cs) for k, (est, cs) in fitted.items()},
+                   validity={k: est.validity_ for k, (est, _) in fitted.items()},
                    extra={"description": "identified by nmrf identify from " + ", ".join(p.name for p in cases)})
     with atomic_outputs(out) as (tmp,):
         mf.save(tmp)
@@ -77,7 +94,12 @@ def identify(
                                    "and measurements (black)")
                 update(n + 1)
     _summary(fitted, out)
-    current().result({"command": "identify", "out": out, "plots": plot, "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
+    target = require_coverage if require_coverage is not None else (coverage if coverage is not None else DEFAULT_TARGET)
+    short = _report_generalisation(fitted, target)
+    current().result({"command": "identify", "out": out, "plots": plot, "target_share": target, "below_target": short,
+                      "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
+    if require_coverage is not None and short:
+        raise typer.Exit(1)
 
 
 def _record(est, cs) -> dict:
@@ -87,7 +109,10 @@ def _record(est, cs) -> dict:
             "cases": cs.m, "samples": int(cs.f.size), "outer_evaluations": est.n_evaluations_,
             "inner_solves": est.n_inner_solves_, "seconds": est.seconds_,
             "cv_inside_share": est.cv_conformant_share_, "cv_worst_miss_N": est.cv_worst_violation_N_,
-            "scenario_epsilon": est.scenario_epsilon_, "scenario_beta": est.beta}
+            "scenario_epsilon": est.scenario_epsilon_, "scenario_beta": est.beta,
+            "sets_in_force": "in_sample" if est.calibration_ is None else "calibrated",
+            "coverage_target": est.coverage, "guaranteed_coverage": est.guaranteed_coverage_,
+            "plain_V_lo_N": est.plain_model_.V.lo, "plain_V_hi_N": est.plain_model_.V.hi, "plain_cost_Ns": est.plain_cost_}
 
 
 def _summary(fitted, out: Path) -> None:
@@ -108,7 +133,13 @@ def _summary(fitted, out: Path) -> None:
     row("k_h [N/m]", lambda e, c: f"{e.params_['k_h']:.4g}")
     row("W (on dz/dt)", w_txt)
     row("V [N]", lambda e, c: f"[{e.V_.lo:.2f}, {e.V_.hi:.2f}]")
-    row("cost, eq. 12a [N·s]", lambda e, c: f"{e.cost_:.1f}")
+    row("sets in force", lambda e, c: "plain fit" if e.calibration_ is None else f"calibrated ({100 * e.coverage:g} %)")
+    if any(e.calibration_ is not None for e, _ in fitted.values()):
+        row("plain fit V [N]", lambda e, c: f"[{e.plain_model_.V.lo:.2f}, {e.plain_model_.V.hi:.2f}]")
+        row("fit / calibration cases", lambda e, c: "—" if e.calibration_ is None else
+            f"{e.calibration_.n_fit_} / {e.calibration_.n_calibration_}")
+    row("cost, eq. 12a [N·s]", lambda e, c: f"{e.cost_:.1f}" + ("" if e.calibration_ is None else f" (plain {e.plain_cost_:.1f})"))
+    row("mean set width [N]", lambda e, c: f"{e.cost_ / (c.m * c.t[-1]):.1f}")
     row("cases / samples", lambda e, c: f"{c.m} / {c.f.size}")
     row("outer evaluations / LPs", lambda e, c: f"{e.n_evaluations_} / {e.n_inner_solves_}")
     row("seconds", lambda e, c: f"{e.seconds_:.1f}")
@@ -117,3 +148,31 @@ def _summary(fitted, out: Path) -> None:
     row("scenario ε (confidence 1-β)", lambda e, c: f"{e.scenario_epsilon_:.3f} ({1 - e.beta:g})")
     current().say(table)
     current().line(f"model written to {out}")
+
+
+def _report_generalisation(fitted, target: float) -> list[str]:
+    """One summary line per kind (CV share and guarantee), one warning line per kind below target.
+    Returns the kinds below the target."""
+    short = []
+    for k, (est, cs) in fitted.items():
+        cv = ("CV not run (--folds 0)" if est.cv_conformant_share_ is None else
+              f"{est.folds}-fold CV{' of the plain fit' if est.calibration_ else ''}: "
+              f"{100 * est.cv_conformant_share_:.0f} % of held-out cases inside (worst miss {est.cv_worst_violation_N_:.1f} N)")
+        cal = est.calibration_
+        if cal is None:
+            g = "guarantee: none (plain fit of eq. 12)"
+        else:
+            g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
+                 f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
+                 f"-{cal.shape_[1] * cal.delta_N_:.2f}/+{cal.shape_[0] * cal.delta_N_:.2f} N)")
+        current().line(f"{k}: {cv}; {g}")
+        share = est.generalisation_share_()
+        if share is None or share < target - 1e-12:
+            short.append(k)
+            what = ("is not measured (--folds 0, no --coverage)" if share is None else
+                    (f"guarantee {share:.3f}" if cal is not None else f"CV share {100 * share:.0f} %")
+                    + f" is below the target {100 * target:g} %")
+            hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
+                    if cal is not None else "; calibrate with --coverage")
+            print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
+    return short

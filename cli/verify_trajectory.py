@@ -12,7 +12,8 @@ import typer
 
 from nmrf.cli.options import atomic_directory, check_output_dir
 from nmrf.cli.output import current
-from nmrf.conventions import (CYCLE_S_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TOPIC_WRENCH, TRACKING_ERROR_DEFAULT,
+from nmrf.conventions import (CYCLE_S_DEFAULT, QDD_MAX_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TOPIC_WRENCH,
+                              TRACKING_ERROR_DEFAULT,
                               V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
@@ -84,8 +85,12 @@ def verify_trajectory(
     v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0); must be > 0."),
     hand_impact_speed: Optional[str] = typer.Option(None, "--hand-impact-speed", metavar="LO:HI|V", help="Hand speeds [m/s] at the impact in the unconstrained force model (its initial hand speed v_h0; V means -V:V; the bound is computed over the symmetric interval [-max|LO|,|HI|, max], which contains LO:HI). Default: -v:v with v = --v-hand-max, as in the paper. ISO/TS 15066 Annex A instead takes the body region at rest (0) and the robot's speed as the relative speed. Write negative ranges as --hand-impact-speed=-1:1."),
     wrench_topic: str = typer.Option(TOPIC_WRENCH, "--wrench-topic", metavar="T", help="WrenchStamped topic of the F/T sensor in TRAJ; in check mode the collisions found on it are compared with the transient bound of the cycle in which each began (none listed if TRAJ has no such topic)."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus a blunt impactor); 0,0 for none."),
     tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),
+    joint_map: Optional[str] = typer.Option(None, "--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names."),
+    acc_limit: float = typer.Option(QDD_MAX_DEFAULT, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
@@ -96,7 +101,6 @@ def verify_trajectory(
 
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
-    from nmrf.models.lwa4p import LWA4P
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
     from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
@@ -107,8 +111,13 @@ def verify_trajectory(
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
     from nmrf.cli.occupancy import parse_tool
-    from nmrf.models.lwa4p import DEFAULT_TOOL_M
-    tool_l, tool_r = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
+    from nmrf.models.urdf import default_tool, resolve_robot
+    from nmrf.pipeline.trajectory import parse_joint_map
+    if not (math.isfinite(acc_limit) and acc_limit > 0):
+        raise InputError(f"--acc-limit: must be a positive acceleration, got {acc_limit:g}")
+    names = parse_joint_map(joint_map, "--joint-map")
+    base_arm = resolve_robot(robot, tip_link, acc_limit)
+    tool_l, tool_r = parse_tool(tool) if tool is not None else default_tool(base_arm)
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
     impact_asked, v_impact = _hand_impact(hand_impact_speed, v_hand_max)
     region = region_of(body_region)
@@ -125,8 +134,8 @@ def verify_trajectory(
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    arm = LWA4P().with_tool(tool_l, tool_r)
-    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc)
+    arm = base_arm.with_tool(tool_l, tool_r)
+    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc, joint_map=names)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -166,8 +175,13 @@ def verify_trajectory(
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle,
                    "hand_impact_speed_mps": list(impact_asked),
                    "hand_impact_speed_used_mps": [-v_impact, v_impact]},
-        "assumptions": {"robot": arm.name, "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
-                        "public collision geometry and the tool, inflated by the position tracking error",
+        "assumptions": {"robot": arm.name, "robot_source": getattr(arm, "source", robot),
+                        "joints": list(arm.joint_names), "qdd_max": [float(x) for x in arm.qdd_max], "tool_m": [tool_l, tool_r],
+                        "qdd_max_source": list(getattr(arm, "qdd_source", ["built-in"] * arm.n_joints)),
+                        "occupancy": ("capsules containing every <collision> element of the URDF that moves with "
+                                      "the chain" if hasattr(arm, "shape_sources") else "capsules containing the "
+                                      "arm's public collision geometry") + " and the tool, inflated by the position "
+                                      "tracking error",
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,
                         "hand_faults": "cycles with a hand fault are verified as without tracking"},
@@ -199,8 +213,10 @@ def verify_trajectory(
                    + f"; occupancy: hand up to {v_hand_max:g} m/s")
     current().line(_collision_line(collisions, coll_note))
     current().line(domain_line(domain))
-    current().line(f"limits of body region {region.key}: f_tra {lim_tra:g} N, f_qs {lim_qs:g} N "
-                   f"(collision model from {model}); report: {out}")
+    given = [name for name, v in (("f_tra", f_tra_lim), ("f_qs", f_qs_lim)) if v is not None]
+    current().line(f"limits f_tra {lim_tra:g} N, f_qs {lim_qs:g} N ("
+                   + (f"{' and '.join(given)} given, otherwise " if given else "") + f"body region {region.key}; "
+                   f"collision model from {model}); report: {out}")
     verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
     current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:

@@ -183,8 +183,12 @@ def plot_case_grid(cases, chk, path: Path, title: str, indices=None, ncols: int 
         ax.set_ylabel("")
     for ax in list(axes.flat)[len(idx):]:
         ax.axis("off")
-    for ax in axes[-1, :]:
-        ax.set_xlabel("time since onset [ms]", fontsize=7)
+    for col in range(ncols):                  # the lowest panel of each column carries the time axis
+        filled = [r for r in range(rows) if r * ncols + col < len(idx)]
+        if filled:
+            ax = axes[filled[-1], col]
+            ax.xaxis.set_tick_params(labelbottom=True)
+            ax.set_xlabel("time since onset [ms]", fontsize=7)
     for ax in axes[:, 0]:
         ax.set_ylabel("force [N]", fontsize=7)
     handles, labels = axes.flat[0].get_legend_handles_labels()
@@ -303,11 +307,9 @@ def plot_simulated_trajectory(session, path: Path) -> None:
     ax.grid(True, alpha=0.3)
     ax2 = ax.twinx()
     th = (hand.stamp_ns - t0) * 1e-9
-    from nmrf.models.lwa4p import LWA4P
-    from nmrf.pipeline.simulate_traj import TOOL_OFFSET_M
     joints = next(s for s in session.streams if s.topic.endswith("joint_states"))
     tj = (joints.stamp_ns - t0) * 1e-9
-    p_imp = LWA4P(tool=(TOOL_OFFSET_M, 0.0)).tool_point(joints.values)
+    p_imp = session.impactor.tool_point(joints.values)
     p_imp_h = np.column_stack([np.interp(th, tj, p_imp[:, j]) for j in range(3)])
     inside = th <= tj[-1]
     d = np.linalg.norm(hand.values[inside, :3] - p_imp_h[inside], axis=1)

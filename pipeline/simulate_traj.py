@@ -53,7 +53,7 @@ PAUSE_S = 0.6
 JOINT_RATE_HZ = 100
 HAND_RATE_HZ = 200
 WRENCH_RATE_HZ = 1000
-TOOL_OFFSET_M = DEFAULT_TOOL_M[0] - IMPACTOR_RADIUS   # impactor centre beyond the mounting face [m]
+TOOL_OFFSET_M = DEFAULT_TOOL_M[0] - IMPACTOR_RADIUS   # LWA 4P: impactor centre beyond the mounting face [m]
 STRIKE_PRE_S = 0.15             # simulated window before the planned contact
 STRIKE_POST_S = 0.6             # and after it (the arm's impedance settles, the hand retreats)
 STRIKE_SPACING_S = 1.3          # between planned contacts: the hand must get back at < 2 m/s
@@ -103,6 +103,7 @@ class TrajectorySession:
     metadata: dict
     truth: dict
     strikes: list            # per strike: dict of 10 kHz arrays (t, fext, xr, xd, xh) for plots
+    impactor: object = None  # the arm whose tool point is the impactor's centre (for plots)
 
 
 def _hermite(t, t0, t1, p0, v0, p1, v1):
@@ -131,12 +132,12 @@ def _hermite_cyl(t, t0, t1, p0, v0, p1, v1):
 class _Nominal:
     """The planned joint motion q(t), q'(t) [rad, rad/s] for any times t [s]."""
 
-    def __init__(self, pieces):
-        self.pieces = pieces
+    def __init__(self, pieces, q_start, arm):
+        self.pieces, self.q_start, self.arm = pieces, q_start, arm
 
     def __call__(self, t):
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        q = np.tile(Q1, (t.size, 1))
+        q = np.tile(self.q_start, (t.size, 1))
         qd = np.zeros_like(q)
         for t0, T, f, _qa, _qb in self.pieces:
             sel = t >= t0
@@ -188,7 +189,8 @@ def _strike_normal(impactor, nominal, t, v_tool, rng):
 
 def _flange_axis(nominal, t):
     q, _ = nominal(t)
-    return LWA4P().frames(q[0])[6, :3, 2]
+    arm = nominal.arm
+    return arm.frames(q[0])[arm.flange_frame, :3, 2]
 
 
 def _impactor_velocity(impactor, nominal, t, h=1e-4):
@@ -299,13 +301,33 @@ def _hand_checks(th, p, sims, nominal, impactor, t_end):
     return speed, clearance
 
 
-def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> TrajectorySession:
+def poses_for(arm) -> tuple[np.ndarray, np.ndarray]:
+    """The two poses of the scenario for any arm: the LWA 4P's (axis 1 swings from 90° to -45°,
+    the others bent), cut to the robot's joint count and clipped into its limits. The hand
+    placement below assumes, as for the LWA 4P, that joint 1 turns about the base z axis."""
+    n = arm.n_joints
+    qa = np.zeros(n)
+    qa[:min(n, 6)] = Q1[:min(n, 6)]
+    qb = qa.copy()
+    qb[0] = Q2[0]
+    lo, hi = np.asarray(arm.q_min, dtype=float), np.asarray(arm.q_max, dtype=float)
+    return np.clip(qa, lo, hi), np.clip(qb, lo, hi)
+
+
+def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES) -> TrajectorySession:
+    """The scenario on the LWA 4P, or on ``arm`` (any ``SerialRobot``, e.g. from a URDF); the
+    impactor sits at the end of the arm's tool (the default tool if it has none)."""
     if not 0 <= strikes <= MAX_STRIKES:
         raise InputError(f"trajectory simulation: {strikes} strikes requested, run 3 holds 0 to {MAX_STRIKES}")
     rng = np.random.default_rng(seed)
-    arm = LWA4P()
-    impactor = LWA4P(tool=(TOOL_OFFSET_M, 0.0))          # its tool point: the impactor's centre
-    moves = [(Q1, Q2), (Q2, Q1)] * 3
+    if arm is None:
+        arm, (q_a, q_b), names = LWA4P(), (Q1, Q2), JOINT_NAMES
+    else:
+        (q_a, q_b), names = poses_for(arm), arm.joint_names
+    tool_len = arm.tool.length if arm.tool.length > IMPACTOR_RADIUS else DEFAULT_TOOL_M[0]
+    impactor_offset = tool_len - IMPACTOR_RADIUS
+    impactor = arm.with_tool(impactor_offset, 0.0)       # its tool point: the impactor's centre
+    moves = [(q_a, q_b), (q_b, q_a)] * 3
     t, pieces, starts = 0.5, [], []
     for qa, qb in moves:
         T, f = trapezoid(qa, qb, arm)
@@ -313,11 +335,11 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
         starts.append(t)
         t += T + PAUSE_S
     t_end = t
-    nominal = _Nominal(pieces)
+    nominal = _Nominal(pieces, q_a, arm)
 
     # the hand: far (run 1), beside the path (run 2), striking the tool (run 3); base frame, metres
-    z = float(arm.tool_point(Q1)[2])
-    r_path = float(np.linalg.norm(arm.tool_point(Q1)[:2]))
+    z = float(arm.tool_point(q_a)[2])
+    r_path = float(np.linalg.norm(arm.tool_point(q_a)[:2]))
     phi = np.radians(30.0)
     far = np.array([-0.55, -0.85, 0.30])           # about 1 m from the swept path
     beside = np.array([np.cos(phi), np.sin(phi), 0.0]) * (r_path + 0.20) + np.array([0, 0, z])
@@ -348,7 +370,7 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
         q[i] = q[i] + Jp @ e[i]
         qd[i] = qd[i] + Jp @ de[i]
     stamps = EPOCH_NS + np.round(tj * 1e9).astype(np.int64)
-    payloads = [encode_joint_state(int(s), "", list(JOINT_NAMES), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
+    payloads = [encode_joint_state(int(s), "", list(names), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
     joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
     joints.payloads = payloads
 
@@ -365,22 +387,22 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
               "bandwidth_Hz": float(rng.uniform(300, 600))}
     tw = np.arange(int(round(t_end * WRENCH_RATE_HZ)) + 1) / WRENCH_RATE_HZ
     qw, _ = nominal(tw)
-    Fr = arm.frames(qw)[:, 6, :3, :3]                                 # (K, 3, 3) flange frame
+    Fr = arm.frames(qw)[:, arm.flange_frame, :3, :3]                  # (K, 3, 3) flange frame
     pw = impactor.tool_point(qw)
     aw = np.gradient(np.gradient(pw, 1.0 / WRENCH_RATE_HZ, axis=0), 1.0 / WRENCH_RATE_HZ, axis=0)
     aw += np.gradient(_deflection(tw, sims)[1], 1.0 / WRENCH_RATE_HZ, axis=0)      # the return to the path
     f_world = TOOL_MASS * (G[None, :] - aw)
     f_sens = np.einsum("kji,kj->ki", Fr, f_world)                    # R^T f
-    r_tool = TOOL_OFFSET_M * Fr[:, :, 2]
+    r_tool = impactor_offset * Fr[:, :, 2]
     t_sens = np.einsum("kji,kj->ki", Fr, np.cross(r_tool, f_world))
     filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
     for s in sims:
         qs = s["q"]
-        Rs = arm.frames(qs)[:, 6, :3, :3]
+        Rs = arm.frames(qs)[:, arm.flange_frame, :3, :3]
         fw = s["fext"] + TOOL_MASS * (G[None, :] - s["ar"])
         fs = np.einsum("kji,kj->ki", Rs, fw)
         fn = np.linalg.norm(s["fext"], axis=1)
-        r = TOOL_OFFSET_M * Rs[:, :, 2]
+        r = impactor_offset * Rs[:, :, 2]
         on = fn > 0
         r[on] -= s["fext"][on] / fn[on, None] * IMPACTOR_RADIUS
         ts = np.einsum("kji,kj->ki", Rs, np.cross(r, fw))
@@ -400,10 +422,11 @@ def simulate_trajectory(seed: int = 0, strikes: int = MAX_STRIKES) -> Trajectory
     wrench = _stream("wrench", tw, w, rng, latency_ms=(0.3, 0.7))
 
     truth = {"format": "nmrf-trajectory-truth/2", "moves_start_s": starts, "duration_s": t_end,
-             "q1": Q1.tolist(), "q2": Q2.tolist(), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
-             "run_2_hand_from_s": run2, "strike_windows_s": [[float(x["t"][0]), float(x["t"][-1])] for x in sims], "tool_offset_m": TOOL_OFFSET_M, "impactor_radius_m": IMPACTOR_RADIUS,
+             "q1": q_a.tolist(), "q2": q_b.tolist(), "joint_names": list(names), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
+             "run_2_hand_from_s": run2, "strike_windows_s": [[float(x["t"][0]), float(x["t"][-1])] for x in sims], "tool_offset_m": impactor_offset, "impactor_radius_m": IMPACTOR_RADIUS,
              "max_hand_speed_mps": speed, "sensor": sensor, "plan_draws": attempt + 1,
              "min_hand_clearance_between_strikes_m": clearance,
              "strikes": [s["truth"] for s in sims]}
-    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P", "generator": "nmrf simulate", "seed": str(seed)}
-    return TrajectorySession([joints, hand, wrench], meta, truth, sims)
+    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P" if isinstance(arm, LWA4P) else arm.name,
+            "generator": "nmrf simulate", "seed": str(seed)}
+    return TrajectorySession([joints, hand, wrench], meta, truth, sims, impactor)
