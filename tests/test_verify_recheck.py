@@ -102,7 +102,9 @@ def test_executed_maneuvers_are_sound_against_the_note_geometry(tracking):
     assert st["checked"] > 20 and st["unsound"] == 0, st
 
 
-if __name__ == "__main__":      # the full re-check for the report
-    for tracking in (True, False):
-        print("tracking" if tracking else "no tracking", recheck(int(sys.argv[1]) if len(sys.argv) > 1 else 1, tracking,
-                                                                per_part=int(sys.argv[2]) if len(sys.argv) > 2 else 80), flush=True)
+if __name__ == "__main__":      # the full re-check for the report: [STEP [POINTS_PER_PART [tracking|no-tracking]]]
+    step = int(sys.argv[1]) if len(sys.argv) > 1 else 1
+    per_part = int(sys.argv[2]) if len(sys.argv) > 2 else 80
+    modes = {"tracking": (True,), "no-tracking": (False,)}.get(sys.argv[3] if len(sys.argv) > 3 else "", (True, False))
+    for tracking in modes:
+        print("tracking" if tracking else "no tracking", recheck(step, tracking, per_part=per_part), flush=True)
