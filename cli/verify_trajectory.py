@@ -52,7 +52,11 @@ def verify_trajectory(
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
     not verified; --limit-speed runs the robot as fast as the verification allows and exits 0
-    when the motion completes."""
+    when the motion completes (exit 1, with one line saying why, when it stops early because
+    nothing can be verified any more). The occupancy contains the arm's public geometry and the
+    tool (--tool); hand-track faults (jumps faster than --v-hand-max, dropouts, implausible
+    positions) are flagged per cycle and verified as without tracking. Recordings with gaps,
+    unknown joint names or ends in motion are refused."""
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
     from nmrf.models.lwa4p import LWA4P
