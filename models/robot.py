@@ -49,7 +49,12 @@ class Tool:
 
 
 class SerialRobot:
-    """Base class; subclasses set the attributes below and implement ``frames``."""
+    """Base class; subclasses set the attributes below and implement ``frames``.
+
+    A loader for another description (e.g. URDF) provides: ``frames(q)`` with one frame per link
+    (frame 0 = base), ``axis_frames``/``first_moved`` (and ``joint_axes`` if an axis is not the z
+    axis of its frame; it must pass through that frame's origin, which ``lever_arms`` relies on),
+    the limits, ``shapes`` in link frames and the flange. Everything else is derived."""
 
     name: str = "robot"
     joint_names: tuple[str, ...] = ()
