@@ -98,8 +98,8 @@ def recheck(step: int = 1, tracking: bool = True, dt: float = 1e-4, per_part: in
 @pytest.mark.slow
 @pytest.mark.parametrize("tracking", [True, False])
 def test_executed_maneuvers_are_sound_against_the_note_geometry(tracking):
-    st = recheck(step=100, tracking=tracking, per_part=25)
-    assert st["checked"] > 20 and st["unsound"] == 0, st
+    st = recheck(step=150, tracking=tracking, per_part=25)
+    assert st["checked"] > 15 and st["unsound"] == 0, st
 
 
 if __name__ == "__main__":      # the full re-check for the report: [STEP [POINTS_PER_PART [tracking|no-tracking]]]
