@@ -1,6 +1,7 @@
 """One verification cycle (occupancy + both reachable sets) and the whole sample run in
 --limit-speed mode (run with ``./dev bench``). Targets: 200 µs median, 1 ms p99; 10 s."""
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,17 @@ def test_one_cycle_with_tracking(benchmark):
 
 def test_sample_run_limit_speed(benchmark):
     path, v, s = _setup(limit=True)
+    check, cpu = v.check, []
+
+    def timed(man):                 # CPU time of the cycle too: wall-clock p99 on a shared machine is preemption
+        c0 = time.thread_time()
+        res = check(man)
+        cpu.append(time.thread_time() - c0)
+        return res
+    v.check = timed
     r = benchmark.pedantic(lambda: run(path, v, s), rounds=1, iterations=1)
+    benchmark.extra_info["cycle_cpu_median_us"] = float(np.median(cpu) * 1e6)
+    benchmark.extra_info["cycle_cpu_p99_us"] = float(np.percentile(cpu, 99) * 1e6)
     c = np.array(r.cycle_seconds) * 1e6
     benchmark.extra_info["cycle_median_us"] = float(np.median(c))
     benchmark.extra_info["cycle_p99_us"] = float(np.percentile(c, 99))
