@@ -1,4 +1,4 @@
-"""``nmrf ingest``: collision test cases (Parquet) from ROS 2 MCAP recordings."""
+"""``nmrf ingest``: collision test cases (Parquet) from ROS 2 recordings (MCAP, rosbag2, .db3)."""
 
 from __future__ import annotations
 
@@ -8,20 +8,21 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from nmrf.cli.options import atomic_outputs, check_writable
-from nmrf.conventions import STEP_S
+from nmrf.cli.options import Kind, atomic_outputs, check_writable
+from nmrf.cli.output import current
+from nmrf.conventions import (HORIZON_DEFAULT_S, KINDS, RATE_HZ_DEFAULT, STEP_S, TOPIC_DESIRED, TOPIC_HAND,
+                              TOPIC_ROBOT, TOPIC_WRENCH)
 from nmrf.errors import InputError
 from nmrf.limits import RATE_HZ, check_horizon
-from nmrf.models.collision import KINDS, RobotImpedance
 
+HORIZON_HELP = ("Case length after onset [s]; default "
+                + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + ".")
 TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance"}
 
 
-def parse_impedance(value, where: str) -> RobotImpedance:
+def parse_impedance(value, where: str):
+    from nmrf.models.collision import RobotImpedance
     if isinstance(value, str):
         parts = value.split(",")
     elif isinstance(value, (list, tuple)):
@@ -41,6 +42,8 @@ def parse_impedance(value, where: str) -> RobotImpedance:
 
 
 def read_topics_file(path: Path) -> dict:
+    if path.exists() and not path.is_file():          # a directory, or a FIFO that would block
+        raise InputError(f"{path}: not a regular file, cannot be a topics file")
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -59,26 +62,30 @@ def read_topics_file(path: Path) -> dict:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., metavar="LOG.mcap...", help="ROS 2 MCAP recordings."),
+    logs: List[Path] = typer.Argument(..., metavar="LOG...", help="ROS 2 recordings, in any mix: MCAP files, rosbag2 bag directories (metadata.yaml; mcap or sqlite3 storage, split files) or .db3 files; e.g. trials/*/."),
     out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
-    kind: Optional[str] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
+    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
     impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
-    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help="WrenchStamped topic [default: /ft_sensor/wrench]."),
-    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help="Hand pose topic, TransformStamped or PoseStamped [default: /vicon/hand/hand]."),
-    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help="Impactor pose topic; its orientation is the sensor frame [default: /vicon/impactor/impactor]."),
-    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help="Desired pose x_d topic [default: /impedance_controller/desired_pose]."),
+    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help=f"WrenchStamped topic [default: {TOPIC_WRENCH}]."),
+    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help=f"Hand pose topic, TransformStamped or PoseStamped [default: {TOPIC_HAND}]."),
+    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help=f"Impactor pose topic; its orientation is the sensor frame [default: {TOPIC_ROBOT}]."),
+    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help=f"Desired pose x_d topic [default: {TOPIC_DESIRED}]."),
     topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Case length after onset [s]; default 0.06 unconstrained, 0.5 constrained."),
-    rate: float = typer.Option(1000.0, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help=HORIZON_HELP),
+    rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
+    onset_threshold: float = typer.Option(3.0, "--onset-threshold", metavar="N", help="Force rise over the trailing baseline that starts a collision [N]; well above sensor noise (about 0.1-0.2 N per axis), below the smallest impact worth verifying."),
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
     Each case holds, on a uniform grid from the onset to the horizon: time t [s], the
     measured force magnitude f [N], the input u of eq. 9 along the contact normal [m/s^2],
-    and the robot and hand velocities at onset v_r0, v_h0 [m/s].
+    and the robot and hand velocities at onset v_r0, v_h0 [m/s]. Rejected collisions are
+    printed and written to OUT.rejected.csv (source, case_id, onset_ns, reason).
     """
+    import pandas as pd
+
+    from nmrf.pipeline.bags import open_recording, recording_size
     from nmrf.pipeline.ingest import DEFAULT_TOPICS, IngestSettings, assemble, ingest_scan
-    from nmrf.pipeline.mcapscan import scan
 
     conf = read_topics_file(topics) if topics is not None else {}
     chosen_kind = kind or conf.get("kind")
@@ -94,35 +101,46 @@ def ingest(
         check_horizon(horizon, "--horizon", name="horizon", min_s=STEP_S)
     if not (math.isfinite(rate) and RATE_HZ[0] <= rate <= RATE_HZ[1]):
         raise InputError(f"--rate: {rate:g} Hz is outside the plausible range {RATE_HZ[0]:g}..{RATE_HZ[1]:g} Hz")
+    if not math.isfinite(onset_threshold) or onset_threshold <= 0:
+        raise InputError(f"--onset-threshold: must be a positive force in N, got {onset_threshold:g}")
     if horizon is not None and abs(round(horizon * rate) - horizon * rate) > 1e-6:
         raise InputError(f"--horizon: {horizon:g} s is not a whole number of samples at {rate:g} Hz")
     names = dict(DEFAULT_TOPICS)
     for key, flag in (("wrench", wrench_topic), ("hand", hand_topic), ("robot", robot_topic), ("desired", desired_topic)):
         names[key] = flag or conf.get(key) or names[key]
-    settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate)
+    settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate,
+                              onset_threshold_n=onset_threshold)
     for log in logs:
-        if not log.is_file():
-            raise InputError(f"{log}: no such file")
+        if not log.exists():
+            raise InputError(f"{log}: no such file or bag directory")
+        if not (log.is_file() or log.is_dir()):
+            raise InputError(f"{log}: not a regular file or bag directory")
     _refuse_repeated(logs)
     check_writable(out, "--out", inputs=[*logs, topics])
+    rejected_csv = out.with_name(out.name + ".rejected.csv")
+    check_writable(rejected_csv, "--out", inputs=[*logs, topics])
 
     results = []
     stems: dict[str, int] = {}
-    with Progress(TextColumn("reading {task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
-                  transient=True, disable=False) as bar:
-        for log in logs:
-            task = bar.add_task(log.name, total=log.stat().st_size)
-            sc = scan(log, progress=lambda done, total, t=task: bar.update(t, completed=done))
-            idx = stems.get(log.stem, 0)
-            stems[log.stem] = idx + 1
+    for log in logs:
+        size_mb = recording_size(log) / 1e6
+        with current().progress(f"reading {log.name or log}", total=size_mb, unit="MB") as update:
+            sc = open_recording(log, progress=lambda done, total: update(done / 1e6))
+            stem = log.name if log.is_dir() else log.stem
+            idx = stems.get(stem, 0)
+            stems[stem] = idx + 1
             results.append(ingest_scan(sc, settings, file_index=idx))
     df = assemble(results)
     if df.empty:
         raise InputError("no usable collision in " + ", ".join(str(p) for p in logs)
-                         + "; every detected collision was rejected (see reasons above)")
-    with atomic_outputs(out) as (tmp,):
+                         + "; every detected collision was rejected: "
+                         + "; ".join(f"{c}: {why}" for r in results for c, why, _ in r.rejected[:3]))
+    rej = pd.DataFrame([(r.source, c, int(on), why) for r in results for c, why, on in r.rejected],
+                       columns=["source", "case_id", "onset_ns", "reason"]).astype({"onset_ns": "int64"})
+    with atomic_outputs(out, rejected_csv) as (tmp, tmp_rej):
         df.to_parquet(tmp, index=False)
-    _summary(results, out, df)
+        rej.to_csv(tmp_rej, index=False)
+    _summary(results, out, df, rejected_csv)
 
 
 def _refuse_repeated(logs: List[Path]) -> None:
@@ -138,18 +156,27 @@ def _refuse_repeated(logs: List[Path]) -> None:
         seen[key] = log
 
 
-def _summary(results, out: Path, df) -> None:
-    console = Console(highlight=False)
+def _summary(results, out: Path, df, rejected_csv: Path) -> None:
+    from rich.table import Table
+    say = current().say
     table = Table(title=f"nmrf ingest → {out}")
     for col in ("file", "kind", "collisions", "cases", "rejected"):
         table.add_column(col, justify="right" if col in ("collisions", "cases", "rejected") else "left")
     for r in results:
         table.add_row(r.source, r.kind, str(r.detected), str(len(r.cases)), str(len(r.rejected)))
-    console.print(table)
+    say(table)
     for r in results:
         for case_id, reason, _ in r.rejected:
-            console.print(f"  rejected {case_id}: {reason}")
+            say(f"  rejected {case_id}: {reason}")
         for note in r.notes:
-            console.print(f"  {r.source}: {note}")
-    n_cases = df["case_id"].nunique()
-    console.print(f"{n_cases} cases, {len(df)} samples written to {out}")
+            say(f"  {r.source}: {note}")
+    n_cases = df.groupby(["source", "case_id"]).ngroups
+    n_rej = sum(len(r.rejected) for r in results)
+    current().line(f"{n_cases} cases, {len(df)} samples written to {out}; {n_rej} rejected listed in {rejected_csv}")
+    current().result({"command": "ingest", "out": out, "cases": int(n_cases), "samples": int(len(df)),
+                      "rejected_csv": rejected_csv,
+                      "files": [{"file": r.source, "kind": r.kind, "collisions": r.detected, "cases": len(r.cases),
+                                 "rejected": [{"case_id": c, "reason": why, "onset_ns": int(on)}
+                                              for c, why, on in r.rejected],
+                                 "tool_mass_kg": r.tool_mass_kg,
+                                 "notes": list(r.notes)} for r in results]})

@@ -5,15 +5,14 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
 from nmrf.cli.options import atomic_directory, check_output_dir
+from nmrf.cli.output import current
+from nmrf.conventions import (CYCLE_S_DEFAULT, QDD_MAX_DEFAULT, TOPIC_HAND, TOPIC_JOINTS, TRACKING_ERROR_DEFAULT,
+                              V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
@@ -32,6 +31,20 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return a, b
 
 
+class _Reporting:
+    """The verifier, reporting how far along the path each checked maneuver starts (progress)."""
+
+    def __init__(self, verifier, report):
+        self._verifier, self._report = verifier, report
+
+    def check(self, maneuver):
+        self._report(maneuver.sig0)
+        return self._verifier.check(maneuver)
+
+    def __getattr__(self, name):
+        return getattr(self._verifier, name)
+
+
 def verify_trajectory(
     traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
@@ -39,15 +52,19 @@ def verify_trajectory(
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(0.01, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose limits apply (e.g. hands_fingers, lower_arms_wrists, chest)."),
+    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
+    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
     f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
     f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
     joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
     hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(2.0, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default 0.10,0.04 (an F/T sensor plus a blunt impactor)."),
-    tracking_error: str = typer.Option("0.01,0.05", "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] (ISO 13855: 2.0); must be > 0."),
+    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus a blunt impactor); 0,0 for none."),
+    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
+    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
+    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),
+    joint_map: Optional[str] = typer.Option(None, "--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names."),
+    acc_limit: float = typer.Option(QDD_MAX_DEFAULT, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
@@ -57,9 +74,11 @@ def verify_trajectory(
     tool (--tool); hand-track faults (jumps faster than --v-hand-max, dropouts, implausible
     positions) are flagged per cycle and verified as without tracking. Recordings with gaps,
     unknown joint names or ends in motion are refused."""
+    import numpy as np
+    import pandas as pd
+
     from nmrf.models import modelfile
     from nmrf.models.iso import body_region as region_of
-    from nmrf.models.lwa4p import LWA4P
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
     from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
@@ -69,8 +88,13 @@ def verify_trajectory(
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
     from nmrf.cli.occupancy import parse_tool
-    from nmrf.models.lwa4p import DEFAULT_TOOL_M
-    tool_l, tool_r = parse_tool(tool) if tool is not None else DEFAULT_TOOL_M
+    from nmrf.models.urdf import default_tool, resolve_robot
+    from nmrf.pipeline.trajectory import parse_joint_map
+    if not (math.isfinite(acc_limit) and acc_limit > 0):
+        raise InputError(f"--acc-limit: must be a positive acceleration, got {acc_limit:g}")
+    names = parse_joint_map(joint_map, "--joint-map")
+    base_arm = resolve_robot(robot, tip_link, acc_limit)
+    tool_l, tool_r = parse_tool(tool) if tool is not None else default_tool(base_arm)
     e_pos, e_vel = _pair(tracking_error, "--tracking-error")
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
@@ -82,12 +106,12 @@ def verify_trajectory(
     if mf.unconstrained is None or mf.constrained is None:
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")
     if not traj.is_file():
-        raise InputError(f"{traj}: no such file")
+        raise InputError(f"{traj}: " + ("not a regular file" if traj.exists() else "no such file"))
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
 
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    arm = LWA4P().with_tool(tool_l, tool_r)
-    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc)
+    arm = base_arm.with_tool(tool_l, tool_r)
+    trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc, joint_map=names)
     hand = None
     if not no_tracking:
         if human is not None:
@@ -99,11 +123,13 @@ def verify_trajectory(
                               f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
-    result = run(path, verifier, settings)
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        reporting = cast("Verifier", _Reporting(verifier, lambda sig: update(100.0 * min(sig / path.T, 1.0))))
+        result = run(path, reporting, settings)
     df = pd.DataFrame(result.rows, columns=COLUMNS)
     iso = region.pfl_speed()
     dist = df.hand_distance_m.to_numpy(dtype=float)
-    summary = {
+    summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
         "completed": result.completed,
         "nominal_s": path.T,
@@ -120,8 +146,13 @@ def verify_trajectory(
         "tracking": tracking,
         "limits": {"f_tra_lim_N": lim_tra, "f_qs_lim_N": lim_qs, "body_region": region.key,
                    "v_hand_max_mps": v_hand_max, "tracking_error_m_mps": [e_pos, e_vel], "cycle_s": cycle},
-        "assumptions": {"robot": arm.name, "tool_m": [tool_l, tool_r], "occupancy": "capsules containing the arm's "
-                        "public collision geometry and the tool, inflated by the position tracking error",
+        "assumptions": {"robot": arm.name, "robot_source": getattr(arm, "source", robot),
+                        "joints": list(arm.joint_names), "qdd_max": [float(x) for x in arm.qdd_max], "tool_m": [tool_l, tool_r],
+                        "qdd_max_source": list(getattr(arm, "qdd_source", ["built-in"] * arm.n_joints)),
+                        "occupancy": ("capsules containing every <collision> element of the URDF that moves with "
+                                      "the chain" if hasattr(arm, "shape_sources") else "capsules containing the "
+                                      "arm's public collision geometry") + " and the tool, inflated by the position "
+                                      "tracking error",
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,
                         "hand_faults": "cycles with a hand fault are verified as without tracking"},
@@ -135,9 +166,8 @@ def verify_trajectory(
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         from nmrf.plotting import plot_verification
         plot_verification(df, summary, tmp / "verification.png")
-    console = Console(highlight=False, soft_wrap=True)
     what = "controller" if limit_speed else "check"
-    console.print(f"{what} ({'with' if tracking else 'without'} hand tracking): "
+    current().line(f"{what} ({'with' if tracking else 'without'} hand tracking): "
                   f"{100 * summary['verified_share']:.1f} % of {len(df)} cycles verified, "
                   f"{result.failsafe_activations} fail-safe activations, "
                   + (f"completed in {result.completion_s:.2f} s (nominal {path.T:.2f} s)" if result.completed
@@ -145,8 +175,13 @@ def verify_trajectory(
                   + (f"; {summary['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
                      if summary["hand_fault_cycles"] else ""))
     if result.stuck:
-        console.print(result.stuck)
-    console.print(f"report: {out}")
+        current().line(result.stuck)
+    given = [name for name, v in (("f_tra", f_tra_lim), ("f_qs", f_qs_lim)) if v is not None]
+    current().line(f"limits f_tra {lim_tra:g} N, f_qs {lim_qs:g} N ("
+                   + (f"{' and '.join(given)} given, otherwise " if given else "") + f"body region {region.key}; "
+                   f"collision model from {model}); report: {out}")
+    verdict = bool(result.completed) if limit_speed else bool(df.verified.all())
+    current().result({"command": "verify-trajectory", "verified": verdict, "out": out, **summary})
     if limit_speed:
         if not result.completed:
             raise typer.Exit(1)
