@@ -16,11 +16,11 @@ from nmrf.limits import SEED_MAX
 
 def simulate(
     kind: SimulationKind = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
-    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", min=1, max=10000, help="Number of collisions in the recording (>= 1); not used with --kind trajectory."),
+    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", min=0, max=10000, help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3)."),
     seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Random seed; the same seed gives the same bytes."),
     out: Path = typer.Option(..., "--out", metavar="FILE.mcap|DIR", help="ROS 2 MCAP log to write; a rosbag2 bag directory with --storage sqlite3; a directory of per-trial bags with --recording per-trial."),
     truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N] over time since onset [ms], logged force and hand-impactor distance [m] over time [s]."),
     recording: str = typer.Option("continuous", "--recording", metavar="STYLE", help="continuous (one log), paused (the recorder paused between trials, lead-ins of 0.1-1.2 s) or per-trial (one rosbag2 bag per trial in the directory --out)."),
     retare: bool = typer.Option(False, "--retare", help="Re-tare the F/T sensor before each trial (its bias jumps by a few N)."),
     storage: str = typer.Option("mcap", "--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory)."),
@@ -39,11 +39,13 @@ def simulate(
     from nmrf.pipeline.simulate import CLOCKS, RECORDINGS, simulate_session
 
     if kind == "trajectory":
-        return _trajectory(seed, out, truth, robot, tip_link)
+        return _trajectory(seed, out, truth, robot, tip_link, plot, cases)
     if robot is not None or tip_link is not None:
         raise InputError("--robot, --tip-link: only for --kind trajectory")
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
+    if cases < 1:
+        raise InputError(f"--cases: need at least 1 collision, got {cases}")
     if recording not in RECORDINGS:
         raise InputError(f"--recording: unknown style {recording!r} (expected {', '.join(RECORDINGS)})")
     if storage not in ("mcap", "sqlite3"):
@@ -107,25 +109,36 @@ def _rename_storage(bag: Path, name: str) -> None:
             meta.write_text(meta.read_text().replace(f.name, new.name))
 
 
-def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None) -> None:
+def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None, plot=None, cases=None) -> None:
     from nmrf.pipeline.mcaplog import write_streams
-    from nmrf.pipeline.simulate_traj import simulate_trajectory
+    from nmrf.pipeline.simulate_traj import MAX_STRIKES, simulate_trajectory
+    strikes = MAX_STRIKES if cases is None else cases
+    if not 0 <= strikes <= MAX_STRIKES:
+        raise InputError(f"--cases: with --kind trajectory the number of strikes in run 3 is 0 to {MAX_STRIKES}, "
+                         f"got {cases}")
     arm = None
     if (robot is not None and robot != "lwa4p") or tip_link is not None:
         from nmrf.models.urdf import default_tool, resolve_robot
         arm = resolve_robot(robot or "lwa4p", tip_link)
         arm = arm.with_tool(*default_tool(arm))
-    check_writable(out, "--out")
-    if truth is not None:
-        check_writable(truth, "--truth")
+    for path, opt in ((out, "--out"), (truth, "--truth"), (plot, "--plot")):
+        if path is not None:
+            check_writable(path, opt)
     with current().progress(f"simulating the {'LWA 4P' if arm is None else arm.name} runs"):
-        ses = simulate_trajectory(seed, arm)
-    with atomic_outputs(out, truth) as (tmp, tmp_truth):
+        ses = simulate_trajectory(seed, arm, strikes)
+    with atomic_outputs(out, truth, plot) as (tmp, tmp_truth, tmp_plot):
         write_streams(tmp, ses.streams, ses.metadata, metadata_name="nmrf.trajectory")
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
+        if tmp_plot is not None:
+            from nmrf.plotting import plot_simulated_trajectory
+            plot_simulated_trajectory(ses, tmp_plot)
+    peaks = [s["peak_force_N"] for s in ses.truth["strikes"] if s["contact"]]
     n_msgs = sum(s.stamp_ns.size for s in ses.streams)
-    current().line(f"wrote {out}: {ses.metadata['robot']} moving q1 -> q2 -> q1 three times ({ses.truth['duration_s']:.1f} s), "
-                   f"{n_msgs} messages")
+    current().line(f"wrote {out}: {ses.metadata['robot']} moving q1 -> q2 -> q1 three times "
+                   f"({ses.truth['duration_s']:.1f} s), {len(peaks)} hand strikes in run 3"
+                   + (f" (peak contact forces {min(peaks):.1f}..{max(peaks):.1f} N)" if peaks else "")
+                   + f", {n_msgs} messages" + (f"; truth in {truth}" if truth else ""))
     current().result({"command": "simulate", "kind": "trajectory", "out": out, "seed": seed, "messages": n_msgs,
-                      "duration_s": ses.truth["duration_s"], "truth": truth})
+                      "duration_s": ses.truth["duration_s"], "strikes": len(peaks),
+                      "strike_peak_forces_N": peaks, "truth": truth, "plot": plot})

@@ -23,9 +23,9 @@ Each control cycle [t_k, t_k+1]:
    point over [t_c, t_b] (per-cell bounds × the largest σ' on [t_c, t_b]) plus e_vel; input
    U = [-ū, ū] with ū >= |ẍ_d| + (d_r/m_r)|ẋ_d| + (k_r/m_r)(distance any body point still
    travels after t_c + e_pos), every term a bound over the whole interval; hand speeds
-   [-v_max, v_max]; reachable forces of both models over their horizons (whole multiples of
-   the reach engine's step, else refused); verified iff f_tra <= f_tra,lim and
-   f_qs <= f_qs,lim. Any numerical failure (NaN, an exception) counts as not verified.
+   [-v_h, v_h] (v_h = v_max as in the paper, or the separate hand impact speed); reachable
+   forces of both models over their horizons (whole multiples of the reach engine's step, else
+   refused); verified iff f_tra <= f_tra,lim and f_qs <= f_qs,lim. Any numerical failure (NaN, an exception) counts as not verified.
 4. Execute the candidate when verified. Otherwise the previously verified fail-safe
    maneuver runs on; from it (or from standstill) a recovery, the same candidate shape,
    is tried every cycle and taken as soon as it is verified. A run that is at standstill,
@@ -67,6 +67,7 @@ class VerifySettings:
     f_tra_lim: float = 280.0         # N
     f_qs_lim: float = 140.0          # N
     limit_speed: bool = False
+    v_hand_impact: float | None = None   # m/s, hand speeds [-v, v] in the force model; None: v_hand_max (the paper)
     #: hand-track faults: no frame for longer than this is a dropout [s]
     hand_dropout_s: float = 0.1
     #: a position farther than this from the robot base is implausible (outside any cell; a track in mm) [m]
@@ -234,6 +235,7 @@ class PathKinematics:
         lo, hi = -np.inf, np.inf
         moving = np.abs(d1) > 1e-9
         if np.any(moving):
+            d1 = np.where(moving, d1, 1.0)      # rows at rest are masked below; no overflow from tiny d1
             with np.errstate(divide="ignore", invalid="ignore"):
                 # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a
                 c1, c2 = (-a - d2) / d1, (a - d2) / d1
@@ -258,9 +260,10 @@ class PathKinematics:
             d1, d2 = self.dq[i:j], self.ddq[i:j] * sd2
             a = self.qdd_max
             # braking σ'' = -β: -a <= -β d1 + d2 <= a, i.e. β <= (a + sign(d1) d2) / |d1|; at σ' -> 0: β <= a / |d1|
+            mv = np.abs(d1) > 1e-9
+            ad1 = np.where(mv, np.abs(d1), 1.0)    # rows at rest are masked; no overflow from tiny d1
             with np.errstate(divide="ignore", invalid="ignore"):
-                need = np.where(np.abs(d1) > 1e-9, np.minimum((a + np.sign(d1) * d2) / np.abs(d1),
-                                                               a / np.abs(d1)), np.inf)
+                need = np.where(mv, np.minimum((a + np.sign(d1) * d2) / ad1, a / ad1), np.inf)
             b_new = max(float(np.min(need)), 0.0)
             if b_new >= beta * (1 - 1e-9):
                 break
@@ -396,6 +399,9 @@ class Verifier:
                              "and a constrained section")
         if not (math.isfinite(settings.v_hand_max) and settings.v_hand_max > 0):
             raise InputError(f"v_hand_max must be a positive speed in m/s, got {settings.v_hand_max:g}")
+        vi = settings.v_hand_impact
+        if vi is not None and not (math.isfinite(vi) and vi >= 0):
+            raise InputError(f"v_hand_impact must be a non-negative speed in m/s, got {vi:g}")
         self.robot = model_file.robot
         n1 = _horizon_steps(un, "unconstrained", model_name)
         n2 = _horizon_steps(con, "constrained", model_name)
@@ -405,17 +411,21 @@ class Verifier:
         self.monitor = HandMonitor(hand.t, hand.p, settings) if self.hand is not None else None
 
     def forces(self, v_r: float, u_bar: float) -> tuple[float, float]:
-        """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_hand_max and inputs
-        [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13)."""
-        f1, _ = self.fb1((v_r, self.s.v_hand_max), u_bar)
+        """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_h (the hand impact
+        speed, by default v_hand_max) and inputs [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13)."""
+        f1, _ = self.fb1((v_r, self.v_hand_impact), u_bar)
         f2, f_qs = self.fb2((v_r,), u_bar)
         return max(f1, f2), f_qs
 
     def standstill_forces(self) -> tuple[float, float]:
         """The smallest question any cycle with possible contact asks: the robot at rest within its
-        tracking errors (speed e_vel, input (k_r/m_r) e_pos), the hand at ±v_hand_max."""
+        tracking errors (speed e_vel, input (k_r/m_r) e_pos), the hand at its impact speed."""
         r = self.robot
         return self.forces(self.s.e_vel, r.k_r / r.m_r * self.s.e_pos)
+
+    @property
+    def v_hand_impact(self) -> float:
+        return self.s.v_hand_max if self.s.v_hand_impact is None else self.s.v_hand_impact
 
     def check(self, man: Maneuver) -> CycleResult:
         try:
@@ -568,7 +578,7 @@ def _why_stuck(verifier: Verifier, s: VerifySettings, res: CycleResult, t: float
     where = (f"at t = {t:.2f} s, after the hand track ended" if had_track else f"at t = {t:.2f} s")
     if f_tra0 > s.f_tra_lim or f_qs0 > s.f_qs_lim:
         return (f"nothing can be verified: even at standstill the predicted forces are f_tra = {f_tra0:.1f} N, "
-                f"f_qs = {f_qs0:.1f} N against limits {s.f_tra_lim:g} N / {s.f_qs_lim:g} N (hand at ±{s.v_hand_max:g} m/s, "
+                f"f_qs = {f_qs0:.1f} N against limits {s.f_tra_lim:g} N / {s.f_qs_lim:g} N (hand at ±{verifier.v_hand_impact:g} m/s, "
                 f"robot within {s.e_vel:g} m/s and {s.e_pos:g} m of its path); stopped {where}")
     return (f"no motion from here can be verified: the slowest candidate predicts f_tra = {res.f_tra:.1f} N, "
             f"f_qs = {res.f_qs:.1f} N against limits {s.f_tra_lim:g} N / {s.f_qs_lim:g} N (at standstill: "
@@ -584,4 +594,5 @@ def _row(t, mode, path, sig, sd, res: CycleResult) -> dict:
     return {"t": round(t, 9), "mode": mode, "path_s": float(path.interp(path.path_len, sig)),
             "speed_mps": float(path.interp(path.tool_speed, sig) * sd), "f_tra_pred": res.f_tra,
             "f_qs_pred": res.f_qs, "t_c": res.t_c, "hand_distance_m": res.hand_distance,
-            "verified": bool(res.verified), "hand_fault": res.hand_fault is not None}
+            "verified": bool(res.verified), "hand_fault": res.hand_fault is not None,
+            "v_r_asked": res.v_r, "u_asked": res.u_bar}
