@@ -118,6 +118,12 @@ def small_session():
     return simulate_session("unconstrained", 4, seed=21)
 
 
+@pytest.fixture(scope="module")
+def clean_result(small_session, tmp_path_factory):
+    """Ingest of the untouched small session, the reference of the messy-log tests."""
+    return _ingest(_write(tmp_path_factory.mktemp("clean"), small_session, name="clean.mcap"))
+
+
 def _write(tmp_path, session, streams=None, name="log.mcap", metadata=None):
     path = tmp_path / name
     write_streams(path, streams if streams is not None else session.streams,
@@ -129,8 +135,8 @@ def _ingest(path, **kw):
     return ingest_scan(scan(path), IngestSettings(**kw))
 
 
-def test_unsorted_duplicate_and_nan_messages_do_not_crash(tmp_path, small_session):
-    clean = _ingest(_write(tmp_path, small_session, name="clean.mcap"))
+def test_unsorted_duplicate_and_nan_messages_do_not_crash(tmp_path, small_session, clean_result):
+    clean = clean_result
     streams = copy.deepcopy(small_session.streams)
     rng = np.random.default_rng(0)
     for s in streams:
@@ -424,11 +430,13 @@ def test_tool_weight_fit_says_when_undetermined(sample_cases, tmp_path):
     assert res.tool_mass_kg is None and any("not determined" in n for n in res.notes)
 
 
-def test_implausible_payloads_are_dropped_with_a_note(tmp_path, small_session):
-    """A flipped exponent bit (force ×2^±512), a non-unit quaternion, a stamp off by 2^33 ns."""
+def test_implausible_payloads_are_dropped_with_a_note(tmp_path, small_session, clean_result):
+    """A flipped exponent bit (force ×2^±512), a non-unit quaternion, a stamp off by 2^33 ns; and
+    a desired pose without orientation (controllers may leave it zero; ingest never uses it)."""
     import struct
-    clean = _ingest(_write(tmp_path, small_session, name="clean.mcap"))
+    clean = clean_result
     streams = copy.deepcopy(small_session.streams)
+    next(s for s in streams if "desired" in s.topic).values[:, 3:] = 0.0
     w = next(s for s in streams if s.topic.endswith("wrench"))
     rng = np.random.default_rng(3)
     for i in rng.choice(w.values.shape[0], 5, replace=False):
@@ -440,6 +448,7 @@ def test_implausible_payloads_are_dropped_with_a_note(tmp_path, small_session):
     res = _ingest(_write(tmp_path, small_session, streams, name="flipped.mcap"))
     assert any("wrench: dropped" in n and "implausible" in n for n in res.notes)
     assert any("robot: dropped 5" in n and "implausible" in n for n in res.notes)
+    assert not any("desired: dropped" in n for n in res.notes)
     assert res.detected == clean.detected and len(res.cases) == len(clean.cases)
     for a, b in zip(clean.cases, res.cases):
         assert abs(a.onset_ns.iloc[0] - b.onset_ns.iloc[0]) < 1e6 and a.f.max() < 1e3 and b.f.max() < 1e3
@@ -510,10 +519,3 @@ def test_retare_soon_after_a_collision_ends_it():
     assert len(ev) == 2 and ev[0].i_end <= 1025 and abs(ev[1].onset_ns - 2400e6) < 1.5e6
     np.testing.assert_allclose(ev[1].baseline, [0.0, 5.0, 0.0], atol=0.1)
 
-
-def test_desired_pose_without_orientation_is_fine(tmp_path, small_session):
-    """Controllers may publish x_d with a zero quaternion; ingest never uses it, so keeps the samples."""
-    streams = copy.deepcopy(small_session.streams)
-    next(s for s in streams if "desired" in s.topic).values[:, 3:] = 0.0
-    res = _ingest(_write(tmp_path, small_session, streams, name="noquat.mcap"))
-    assert len(res.cases) >= 3 and not any("desired: dropped" in n for n in res.notes)
