@@ -1,4 +1,4 @@
-"""Reading robot trajectories (JointState MCAP or CSV t,q1..q6) and hand tracks (pose MCAP or CSV t,x,y,z).
+"""Reading robot trajectories (JointState MCAP, or CSV with t and joint names or q1..qn) and hand tracks (pose MCAP or CSV t,x,y,z).
 
 Why so strict with joint data: the verifier interpolates the recording with a spline and then
 proves things about the interpolated motion. Across a gap in the data (missing or non-finite
@@ -65,6 +65,18 @@ def _check_gaps(t: np.ndarray, path, what: str, dropped: int) -> None:
                          "a motion across a gap cannot be verified")
 
 
+def _csv_frame(path: Path, df, columns: list[str], what: str, expected: str) -> np.ndarray:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(f"{path}: {what} CSV lacks column(s) {', '.join(missing)} (expected {expected})")
+    if df.empty:
+        raise InputError(f"{path}: {what} CSV has a header but no rows")
+    try:
+        return df[columns].to_numpy(dtype=float)
+    except ValueError:
+        raise InputError(f"{path}: {what} CSV has non-numeric values") from None
+
+
 def _sorted_unique(t, x, path, what):
     keep = np.all(np.isfinite(x), axis=1) & np.isfinite(t)
     t, x = t[keep], x[keep]
@@ -77,15 +89,43 @@ def _sorted_unique(t, x, path, what):
     return t, x
 
 
-def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None,
-                    sc: McapScan | None = None) -> Trajectory:
+def parse_joint_map(text: str | None, setting: str = "joint map") -> dict[str, str]:
+    """``old=new,...`` (recorded joint name = robot joint name) as a dict."""
+    out: dict[str, str] = {}
+    if not text:
+        return out
+    for item in text.split(","):
+        old, sep, new = (x.strip() for x in item.partition("="))
+        if not sep or not old or not new:
+            raise InputError(f"{setting}: expected OLD=NEW pairs separated by commas, got {item!r}")
+        if old in out:
+            raise InputError(f"{setting}: {old!r} is mapped twice")
+        out[old] = new
+    if len(set(out.values())) != len(out):
+        raise InputError(f"{setting}: two recorded joints map to the same robot joint")
+    return out
+
+
+def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None, sc: McapScan | None = None,
+                    joint_map: dict[str, str] | None = None) -> Trajectory:
+    """Joint positions of ``arm`` (default: the LWA 4P) over time. JointState messages are matched
+    to the robot's joints by name (``joint_map`` renames recorded names first); messages that hold
+    none of them (another publisher) are skipped; if no message holds all of them, the error names
+    the missing ones. A CSV has columns t and either the joint names or q1..qn."""
     arm = arm or LWA4P()
-    names_wanted = list(arm.joint_names)
+    want = list(arm.joint_names)
+    n = len(want)
+    jm = joint_map or {}
     if path.suffix.lower() == ".csv":
-        arr = _csv(path, ["t", "q1", "q2", "q3", "q4", "q5", "q6"], "trajectory")
-        n_rows = arr.shape[0]
+        df = read_table(path, "CSV", ["t"], "a trajectory CSV")
+        renamed = [jm.get(c, c) for c in df.columns]
+        cols = want if all(w in renamed for w in want) else [f"q{i + 1}" for i in range(n)]
+        if cols is want:
+            df = df.set_axis(renamed, axis=1)
+        arr = _csv_frame(path, df, ["t"] + cols, "trajectory",
+                         f"t and either the joints {', '.join(want)} or q1..q{n}")
         t, q = _sorted_unique(arr[:, 0], arr[:, 1:], path, "the trajectory")
-        dropped = n_rows - t.size
+        dropped = arr.shape[0] - t.size
     else:
         sc = sc or scan(path)
         chans = [c for c in sc.channels.values() if c.topic == joint_topic]
@@ -98,38 +138,43 @@ def read_trajectory(path: Path, joint_topic: str = TOPIC_JOINTS, arm=None,
                              "expected sensor_msgs/msg/JointState")
         dec = generic_decoder(ch)
         ts, qs = [], []
-        n_msgs, first_names = 0, None
+        best_missing, n_msgs = None, 0
         for _, log_ns, data in sc.iter_messages([joint_topic]):
             n_msgs += 1
             try:
                 m = dec(data)
             except Exception:
                 continue
-            names = list(m.name)
+            names = [jm.get(x, x) for x in m.name]
             pos = list(m.position)
-            if first_names is None:
-                first_names = names
-            if not all(n in names for n in names_wanted):
+            index = {x: i for i, x in enumerate(names) if i < len(pos)}
+            missing = [w for w in want if w not in index]
+            if missing:
+                if best_missing is None or len(missing) < len(best_missing[0]):
+                    best_missing = (missing, list(m.name))
                 continue                      # not this arm's state (or incomplete): a gap if it matters
-            # by name, never by position in the message
-            row = [pos[names.index(n)] if names.index(n) < len(pos) else np.nan for n in names_wanted]
             stamp = int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)
             ts.append((stamp if stamp > 0 else log_ns) * 1e-9)
-            qs.append(row)
+            qs.append([pos[index[w]] for w in want])
         if not ts:
-            missing = [n for n in names_wanted if n not in (first_names or [])]
+            if best_missing is None:
+                raise InputError(f"{path}: no readable JointState message on {joint_topic!r}")
+            missing, seen = best_missing
             raise InputError(f"{path}: no JointState message on {joint_topic!r} names all joints of the "
-                             f"{arm.name}: missing {', '.join(missing)}"
-                             + (f" (the messages name {', '.join(first_names)})" if first_names else
-                                " (the messages carry no joint names)"))
+                             f"{arm.name}: missing {', '.join(missing)} (the messages name "
+                             f"{', '.join(seen) or 'no joints'}; rename them with the joint map OLD=NEW)")
         t, q = _sorted_unique(np.asarray(ts), np.asarray(qs, dtype=float), path, "the trajectory")
         dropped = n_msgs - t.size
     _check_gaps(t, path, "the trajectory", dropped)
-    over = (q > np.asarray(arm.q_max) + 1e-6) | (q < np.asarray(arm.q_min) - 1e-6)
+    lo, hi = np.asarray(arm.q_min, dtype=float), np.asarray(arm.q_max, dtype=float)
+    over = (q < lo - 1e-6) | (q > hi + 1e-6)
     if np.any(over):
         i, j = np.argwhere(over)[0]
-        raise InputError(f"{path}: joint {j + 1} at {np.degrees(q[i, j]):.1f}° exceeds its limits "
-                         f"[{np.degrees(arm.q_min[j]):.0f}°, {np.degrees(arm.q_max[j]):.0f}°] at t = {t[i] - t[0]:.3f} s")
+        types = getattr(arm, "joint_types", ("revolute",) * n)
+        def show(v):
+            return f"{v:.4f} m" if types[j] == "prismatic" else f"{np.degrees(v):.1f}°"
+        raise InputError(f"{path}: joint {j + 1} ({want[j]}) at {show(q[i, j])} exceeds its limits "
+                         f"[{show(lo[j])}, {show(hi[j])}] at t = {t[i] - t[0]:.3f} s")
     return Trajectory(t, q, path.name)
 
 
