@@ -50,7 +50,7 @@ def identify(
         raise InputError(f"--coverage: must be 0 (plain fit) or lie in (0, 1), got {coverage:g}")
     if require_coverage is not None and not (0.0 < require_coverage < 1.0):
         raise InputError(f"--require-coverage: must lie in (0, 1), got {require_coverage:g}")
-    coverage = coverage or None
+    calibrate: float | None = coverage or None       # 0: the plain fit
     check_writable(out, "--out", inputs=cases)
     if plot is not None:
         check_plot_dir(plot, "--plot", inputs=cases)
@@ -61,7 +61,7 @@ def identify(
                          f"{sorted(robots)}; identify them separately with --kind")
     fitted = {}
     for k, cs in sets.items():
-        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=coverage)
+        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=calibrate)
         what = f"identifying {k} ({cs.m} cases)"
         with current().progress(what, unit="evaluations") as update:
             try:
@@ -94,7 +94,7 @@ def identify(
                                    "and measurements (black)")
                 update(n + 1)
     _summary(fitted, out)
-    target = require_coverage if require_coverage is not None else (coverage if coverage is not None else DEFAULT_TARGET)
+    target = require_coverage if require_coverage is not None else (calibrate if calibrate is not None else DEFAULT_TARGET)
     short = _report_generalisation(fitted, target)
     current().result({"command": "identify", "out": out, "plots": plot, "target_share": target, "below_target": short,
                       "models": {k: _record(est, cs) for k, (est, cs) in fitted.items()}})
@@ -154,7 +154,7 @@ def _report_generalisation(fitted, target: float) -> list[str]:
     """One summary line per kind (CV share and guarantee), one warning line per kind below target.
     Returns the kinds below the target."""
     short = []
-    for k, (est, cs) in fitted.items():
+    for k, (est, _cs) in fitted.items():
         cv = ("CV not run (--folds 0)" if est.cv_conformant_share_ is None else
               f"{est.folds}-fold CV{' of the plain fit' if est.calibration_ else ''}: "
               f"{100 * est.cv_conformant_share_:.0f} % of held-out cases inside (worst miss {est.cv_worst_violation_N_:.1f} N)")

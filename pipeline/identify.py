@@ -70,6 +70,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import scipy.optimize
@@ -326,10 +327,10 @@ class ConformantIdentification:
             # optimum (Nelder–Mead only), so calibrating costs about one global search more, not two
             self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
             self._stage = "plain fit on all cases"
-            x, params, inner, model = self._search(cases, x0=self.calibration_.x_fit_)
+            x, _, _, model = self._search(cases, x0=self.calibration_.x_fit_)
         else:
             self._stage = "global search"
-            x, params, inner, model = self._search(cases)
+            x, _, _, model = self._search(cases)
         self.plain_model_ = model
         self.plain_cost_ = InnerLP(cases).solve(model).cost
         self.n_cases_, self.n_samples_ = cases.m, int(cases.f.size)
@@ -436,7 +437,7 @@ class SplitConformal:
     shape_folds: int = 4
     min_shape: float = 0.1
 
-    ASSUMPTIONS = [
+    ASSUMPTIONS: ClassVar[list[str]] = [
         "the calibration cases and the new case are exchangeable (e.g. independent draws from one experiment "
         "distribution: same robot and controller, subjects, speeds, inputs, sensor chain and ingest settings)",
         "the guarantee is marginal: over the draw of the calibration cases and the new case together, not for "
@@ -464,7 +465,7 @@ class SplitConformal:
     def rank(self, n_cal: int) -> int:
         return min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
 
-    def fit(self, ident: "ConformantIdentification", cases: CaseSet) -> "SplitConformal":
+    def fit(self, ident: ConformantIdentification, cases: CaseSet) -> SplitConformal:
         n = cases.m
         n_cal = self.n_calibration(n)
         if n - n_cal < 3 or n_cal < 1:
@@ -473,7 +474,7 @@ class SplitConformal:
         cal, fit = np.sort(order[:n_cal]), np.sort(order[n_cal:])
         F, C = cases.subset(fit), cases.subset(cal)
         # the fit part alone: eq. 12, then its own folds for the shape of the inflation
-        x_f, params, _, model_f = ident._search(F)
+        x_f, _, _, model_f = ident._search(F)
         up, dn = [], []
         folds = min(self.shape_folds, F.m)
         for j, fold in enumerate(np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds)):
@@ -482,7 +483,8 @@ class SplitConformal:
             _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f,
                                          maxfev=max(20, ident.local_maxfev // 4))
             a, b = side_scores(m_k, F.subset(fold))
-            up.append(a), dn.append(b)
+            up.append(a)
+            dn.append(b)
         up_max, dn_max = float(np.max(np.concatenate(up))), float(np.max(np.concatenate(dn)))
         if not (np.isfinite(up_max) and np.isfinite(dn_max)) or up_max + dn_max <= 0.0:
             a_up = a_dn = 1.0

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 import scipy.optimize
 
+from nmrf.errors import InputError
 from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
 from nmrf.pipeline import conformance
 from nmrf.pipeline.cases import CaseSet, read_cases
@@ -248,7 +249,7 @@ def test_split_conformal_sizes():
     assert sc.n_calibration(30) == 19 and sc.rank(19) == 19           # 19/20 = 0.95 needs 19 cases
     assert sc.n_calibration(10) == 6 and sc.rank(6) == 6              # too few: 6/7 < 0.95, said so
     assert SplitConformal(0.8).rank(9) == 8                           # ceil(10 * 0.8)
-    with pytest.raises(Exception):
+    with pytest.raises(InputError):
         SplitConformal(1.0)
 
 

@@ -50,7 +50,7 @@ def _session_cases(kind: str, n: int, seed: int, folder: Path) -> CaseSet:
 
 def _concat(sets: list[CaseSet]) -> CaseSet:
     a = sets[0]
-    return CaseSet(a.kind, sum((c.case_ids for c in sets), []), sum((c.sources for c in sets), []), a.t,
+    return CaseSet(a.kind, [i for c in sets for i in c.case_ids], [s for c in sets for s in c.sources], a.t,
                    np.vstack([c.f for c in sets]), np.vstack([c.u for c in sets]),
                    np.concatenate([c.v_r0 for c in sets]), np.concatenate([c.v_h0 for c in sets]), a.robot)
 
