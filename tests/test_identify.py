@@ -351,7 +351,6 @@ def simulated_cases(kind: str, m: int, seed: int) -> CaseSet:
                    np.asarray(vr), np.asarray(vh, dtype=float), SIM_ROBOT)
 
 
-
 def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
     """The benchmark in small: fresh simulated training and unseen collisions (other seed)."""
     train, unseen = simulated_cases("unconstrained", 10, seed=41), simulated_cases("unconstrained", 30, seed=42)
