@@ -172,7 +172,10 @@ def _sqlite_scan(where: Path, reader, meta: dict) -> BagScan:
     except Exception as exc:
         reader.close()
         raise InputError(f"{where}: cannot read sqlite3 bag storage ({_short(exc)})") from None
-    channels, counts, by_id, key = {}, {}, {}, {}
+    channels: dict = {}
+    counts: dict = {}
+    by_id: dict = {}
+    key: dict = {}
     for c in conns:                  # connections of one topic and type (other QoS) become one channel
         i = key.setdefault((c.topic, c.msgtype), len(key) + 1)
         if i not in channels:

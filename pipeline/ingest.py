@@ -86,6 +86,7 @@ covered); wrench gaps over 5 ms.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -118,8 +119,21 @@ POSITION_PLAUSIBLE_M = 100.0
 QUAT_NORM_TOL = 0.05
 STAMP_LOG_TOL_S = 1.0
 DEFAULT_TOPICS = {"wrench": TOPIC_WRENCH, "hand": TOPIC_HAND, "robot": TOPIC_ROBOT, "desired": TOPIC_DESIRED}
-__all__ = ["COLUMNS", "IngestSettings", "FileResult", "Event", "Step", "detect_events", "refine_onset",
-           "split_segments", "grouping_time", "ingest_scan", "assemble", "ONSET_THRESHOLD_N", "QUIET_S"]
+__all__ = [
+    "COLUMNS",
+    "ONSET_THRESHOLD_N",
+    "QUIET_S",
+    "Event",
+    "FileResult",
+    "IngestSettings",
+    "Step",
+    "assemble",
+    "detect_events",
+    "grouping_time",
+    "ingest_scan",
+    "refine_onset",
+    "split_segments",
+]
 
 
 @dataclass
@@ -182,12 +196,13 @@ def split_segments(t_ns: np.ndarray, gap_periods: float = GAP_PERIODS) -> list[t
     period = float(np.median(d))
     cut = np.flatnonzero(d > gap_periods * max(period, 1.0)) + 1
     edges = np.concatenate([[0], cut, [n]])
-    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+    return [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 
 def fit_tool_weight(t_ns: np.ndarray, F: np.ndarray, g_s: np.ndarray, segments) -> dict:
     """Tool mass from force changes within segments: ΔF ≈ m Δg_s (see module doc)."""
-    dF, dg = [], []
+    dF_parts: list[np.ndarray] = []
+    dg_parts: list[np.ndarray] = []
     for a, b in segments:
         if b - a < 3:
             continue
@@ -195,17 +210,17 @@ def fit_tool_weight(t_ns: np.ndarray, F: np.ndarray, g_s: np.ndarray, segments) 
         lag = max(1, int(round(0.05e9 / max(period, 1.0))))
         i = np.arange(a, b - lag, lag)
         if i.size:
-            dF.append(F[i + lag] - F[i])
-            dg.append(g_s[i + lag] - g_s[i])
+            dF_parts.append(F[i + lag] - F[i])
+            dg_parts.append(g_s[i + lag] - g_s[i])
     angle = 0.0
     for a, b in segments:
         if b > a:
             u = g_s[a:b] / np.linalg.norm(g_s[a:b], axis=1, keepdims=True)
             angle = max(angle, float(np.degrees(np.arccos(np.clip(np.min(u @ u[0]), -1.0, 1.0)))))
     out = {"tool_mass_kg": None, "max_turn_deg": angle, "se_kg": math.inf}
-    if not dF:
+    if not dF_parts:
         return out
-    dF, dg = np.concatenate(dF), np.concatenate(dg)
+    dF, dg = np.concatenate(dF_parts), np.concatenate(dg_parts)
     keep = np.ones(dF.shape[0], dtype=bool)
     m = 0.0
     for _ in range(6):
@@ -549,7 +564,7 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
 
 def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes) -> str | None:
     end_ns = onset + horizon * 1e9
-    a, b = seg
+    _, b = seg
     prev = events[n_ev - 1] if n_ev > 0 and seg_of[n_ev - 1] == seg_of[n_ev] else None
     if prev is not None and tw[prev.i_end - 1] > onset - BASELINE_S[0] * 1e9:
         return "overlaps the previous collision (no contact-free window before the onset)"

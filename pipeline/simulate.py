@@ -713,7 +713,7 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     else:
         windows = []
         prev_end = 0
-        for i, (c, t_case, t_end) in enumerate(zip(cases_truth, starts_ms, ends_ms)):
+        for c, t_case, t_end in zip(cases_truth, starts_ms, ends_ms):
             on = c.get("onset_ns", stamp_epoch + t_case * 1_000_000)
             lead = 0.1 if srng.random() < 0.3 else float(srng.uniform(0.1, 1.2))
             start = max(int(on - round(lead * 1e9)), prev_end + 50_000_000)
@@ -736,7 +736,7 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     for c, r in zip(cases_truth, resting):
         if r:
             c["resting_hand"] = True
-    truth = {"format": "nmrf-truth/1", "kind": kind, "seed": seed, "n_cases": n_cases,
+    truth: dict = {"format": "nmrf-truth/1", "kind": kind, "seed": seed, "n_cases": n_cases,
              "robot": {"m_r": ROBOT.m_r, "d_r": ROBOT.d_r, "k_r": ROBOT.k_r},
              "horizon_s": HORIZON_S[kind], "sensor": sensor, "cases": cases_truth}
     if recording != "continuous" or retare or clock != "synced":

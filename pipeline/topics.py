@@ -86,7 +86,7 @@ def decode(scan: McapScan, ch: Channel, with_log_times: bool = False):
     stamps = np.empty(count, dtype=np.int64)
     values = np.full((count, n_fields), np.nan)
     done = np.zeros(count, dtype=bool)
-    for n, parts in groups.items():
+    for _n, parts in groups.items():
         idx = np.concatenate([p[0] for p in parts])
         raw = parts[0][1] if len(parts) == 1 else np.concatenate([p[1] for p in parts])
         lay = layout_of(datatype, raw[0].tobytes())
