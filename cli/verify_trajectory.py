@@ -6,7 +6,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, Optional, cast
+from typing import TYPE_CHECKING, Any, Optional, cast
 
 import typer
 
@@ -16,6 +16,9 @@ from nmrf.conventions import (CYCLE_S_DEFAULT, QDD_MAX_DEFAULT, TOPIC_HAND, TOPI
                               TRACKING_ERROR_DEFAULT,
                               V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
+
+if TYPE_CHECKING:       # pandas is imported when the command runs (fast --help)
+    import pandas as pd
 
 OUR_FILES = {"verification.csv", "summary.json", "verification.png"}
 COLUMNS = ["t", "mode", "path_s", "speed_mps", "f_tra_pred", "f_qs_pred", "t_c", "hand_distance_m", "verified",

@@ -348,7 +348,7 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES) -> 
     # than the 2 m/s of ISO 13855) and to the simulated windows: each contact is over 0.1 s before its
     # window ends, and the hand never passes through the impactor between strikes (no contact there)
     th = np.arange(int(round((t_end + 40.0) * HAND_RATE_HZ)) + 1) / HAND_RATE_HZ
-    for attempt in range(PLAN_ATTEMPTS):
+    for attempt in range(PLAN_ATTEMPTS):  # noqa: B007 - the number of draws is reported after the loop
         plans = _plan_strikes(rng, strikes, [(pieces[4][0], pieces[4][1]), (pieces[5][0], pieces[5][1])],
                               impactor, nominal, after_s=starts[4])
         sims = [_simulate_strike(rng, p, nominal, impactor) for p in plans]
