@@ -446,7 +446,7 @@ class Verifier:
         i_c = 0
         if self.monitor is not None:
             i_m, fault = self.monitor.at(t_abs0)
-        if self.monitor is not None and fault is None:
+        if self.monitor is not None and self.hand is not None and fault is None:   # monitor exists iff hand
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
             d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
