@@ -107,7 +107,7 @@ def verify_trajectory(
     from nmrf.models.iso import body_region as region_of
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
-    from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, run
+    from nmrf.pipeline.verify import JOINT_TOL, PathKinematics, Verifier, VerifySettings, run
     from nmrf.pipeline.verify_domain import domain_line, domain_report
 
     if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
@@ -170,6 +170,10 @@ def verify_trajectory(
         "failsafe_activations": result.failsafe_activations,
         "hand_fault_cycles": int(df.hand_fault.sum()),
         "hand_faults": {k: int(v) for k, v in sorted(result.hand_faults.items())},
+        "joint_limit_cycles": result.joint_limit_cycles,
+        "joint_limit_note": ("cycles not verified because their maneuver (the cycle and its fail-safe, or in "
+                             "check mode the recorded motion) needs more than joint_limit_tol x the joint speed "
+                             "or acceleration limits somewhere"),
         "stopped_early": result.stuck,
         "time_cap_s": result.time_cap_s if limit_speed else None,
         "verified_share": float(df.verified.mean()) if len(df) else 0.0,
@@ -188,7 +192,13 @@ def verify_trajectory(
                                       "tracking error",
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,
-                        "hand_faults": "cycles with a hand fault are verified as without tracking"},
+                        "hand_faults": "cycles with a hand fault are verified as without tracking",
+                        "joint_limits": ("every verified maneuver stays within joint_limit_tol x qd_max and qdd_max "
+                                         "over its whole duration (interval bound over 2 ms path cells); the "
+                                         "tolerance covers the bound's cell-wise overestimate and brake rates set "
+                                         "at the limit"),
+                        "joint_limit_tol": JOINT_TOL,
+                        "qd_max": [float(x) for x in arm.qd_max]},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},

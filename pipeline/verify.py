@@ -53,6 +53,13 @@ GRID_S = 0.002          # path grid (in recorded time) for precomputed kinematic
 BETA_MAX = 50.0         # cap on the path deceleration [1/s] where the path barely moves the joints
 MAX_PATH_S = 1800.0     # longest recording verified in one run [s] (memory: ~0.6 kB per grid point)
 END_ACC_TOL = 1.02      # a stop at a path end may need at most this × the joint acceleration limit
+#: a maneuver may need at most this × the joint speed / acceleration limits anywhere (``joint_ratio``).
+#: Why 2 % and not 0: the ratio is an interval bound over 2 ms cells of σ, which overestimates the
+#: exact need by up to h·|d³q/dσ³|·σ'² per cell, while the brake rate is set exactly at the limit at
+#: grid points; a 2 % excess of qdd_max held for a whole second shifts a joint by 0.01·qdd_max·s²
+#: (0.044 rad on the LWA 4P) -- in practice it lasts a few ms, far inside the tracking error bound
+#: the verdicts assume. It is stated in summary.json.
+JOINT_TOL = 1.02
 
 
 @dataclass
@@ -184,6 +191,16 @@ class PathKinematics:
         q2_sup = np.maximum(np.abs(self.ddq[:-1]), np.abs(self.ddq[1:]))    # (n-1, 6)
         np.maximum.at(q2_sup, cell_of_knot, d2_knots)
         q1_sup = np.maximum(np.abs(self.dq[:-1]), np.abs(self.dq[1:])) + 0.5 * h * q2_sup
+        # signed per-cell intervals of q'(σ) and q''(σ) (every σ of a cell is within h/2 of an end),
+        # for the joint-limit check of whole maneuvers (``joint_ratio``)
+        d2k = spline(knots, 2)
+        self.q2_lo = np.minimum(self.ddq[:-1], self.ddq[1:])
+        self.q2_hi = np.maximum(self.ddq[:-1], self.ddq[1:])
+        np.minimum.at(self.q2_lo, cell_of_knot, d2k)
+        np.maximum.at(self.q2_hi, cell_of_knot, d2k)
+        self.q1_lo = np.minimum(self.dq[:-1], self.dq[1:]) - 0.5 * h * q2_sup
+        self.q1_hi = np.maximum(self.dq[:-1], self.dq[1:]) + 0.5 * h * q2_sup
+        self.qd_max = np.asarray(arm.qd_max, dtype=float)
         R = arm.lever_arms()
         s1, s2 = q1_sup.sum(axis=1), q2_sup.sum(axis=1)
         self.acc_sup = R.max() * (s1 * s1 + s2)                              # (n-1,) |d²p/dσ²|
@@ -224,12 +241,13 @@ class PathKinematics:
         w = w.reshape(w.shape + (1,) * (arr.ndim - 1))
         return arr[i] * (1 - w) + arr[i + 1] * w
 
-    def accel_range(self, sig: float, sdot: float, ahead: bool) -> tuple[float, float]:
+    def accel_range(self, sig: float, sdot: float, ahead: bool, span: float = 0.0) -> tuple[float, float]:
         """Feasible path accelerations σ'' [1/s] with every joint within its acceleration limit,
         q'' = q'(σ) σ'' + q''(σ) σ'^2, for every path speed in [0, sdot] and, with ``ahead``, at
-        every point of the next 0.5 s of path (braking runs that far)."""
+        every point of the next 0.5 s of path (braking runs that far), else of the next ``span`` [s]
+        of σ (a ramp over one cycle covers at most cycle × max σ')."""
         i = min(int(sig / self.h), self.sg.size - 1)
-        j = min(self.sg.size, i + (self.window if ahead else 2))
+        j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
         d1, d2 = self.dq[i:j], self.ddq[i:j] * sdot * sdot
         a = self.qdd_max
         lo, hi = -np.inf, np.inf
@@ -247,28 +265,66 @@ class PathKinematics:
 
     def brake_rate(self, sig: float, sdot: float) -> float:
         """Constant path deceleration β > 0 [1/s] within the joint acceleration limits along the
-        braking distance (checked at the speeds the braking itself leaves: σ'^2 = sdot^2 - 2βΔσ)."""
+        braking distance, for the speeds the braking itself leaves (σ'^2 = sdot^2 - 2βΔσ), on the
+        same per-cell intervals of q', q'' as ``joint_ratio`` (so a brake found here passes it).
+        Where no deceleration fits (the recorded motion itself needs the limits), 1e-3: the
+        maneuver then coasts, and ``joint_ratio`` decides whether that coasting is feasible."""
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
-        for _ in range(3):
+        a = self.qdd_max
+        for _ in range(4):
             if beta <= 1e-3:
                 return 1e-3
-            i = min(int(sig / self.h), self.sg.size - 1)
-            j = min(self.sg.size, i + int(math.ceil(sdot * sdot / (2 * beta) / self.h)) + 2)
-            ds = self.sg[i:j] - self.sg[i]
-            sd2 = np.maximum(sdot * sdot - 2 * beta * ds, 0.0)[:, None]
-            d1, d2 = self.dq[i:j], self.ddq[i:j] * sd2
-            a = self.qdd_max
-            # braking σ'' = -β: -a <= -β d1 + d2 <= a, i.e. β <= (a + sign(d1) d2) / |d1|; at σ' -> 0: β <= a / |d1|
-            mv = np.abs(d1) > 1e-9
-            ad1 = np.where(mv, np.abs(d1), 1.0)    # rows at rest are masked; no overflow from tiny d1
+            end = min(sig + sdot * sdot / (2 * beta), self.T)
+            i0, i1 = int(self.cells(sig)), int(self.cells(end))
+            e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
+            e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(self.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
+            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
+            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
+            up = np.maximum(d2hi * e1, d2hi * e2)           # largest q''σ'^2 on the cell
+            dn = np.minimum(d2lo * e1, d2lo * e2)           # smallest
+            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0)
             with np.errstate(divide="ignore", invalid="ignore"):
-                need = np.where(mv, np.minimum((a + np.sign(d1) * d2) / ad1, a / ad1), np.inf)
-            b_new = max(float(np.min(need)), 0.0)
+                n1 = np.where(d1lo < -1e-12, (a - up) / np.where(d1lo < -1e-12, -d1lo, 1.0), np.inf)
+                n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
+            b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
                 break
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX))
+
+    def joint_ratio(self, man: "Maneuver") -> float:
+        """Largest need of the maneuver over every instant and joint, as a multiple of the joint
+        limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max). On each phase (ramp, brake,
+        coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
+        by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
+        running past the recording's end is infinitely infeasible (the path is not defined there)."""
+        parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
+        if man._t_stop > 0:
+            sig_end = float(man.state(man.duration)[0])
+            parts.append((man._sig_c, sig_end, man.sd1 ** 2, man.sd1 ** 2 if man._coast else 0.0,
+                          0.0 if man._coast else -man.beta))
+        worst = 0.0
+        for a, b, s2a, s2b, x in parts:
+            if b > self.T + 1e-9:
+                return math.inf
+            if b <= a:
+                continue
+            i0, i1 = int(self.cells(a)), int(self.cells(b))
+            lo_s = np.maximum(self.sg[i0:i1 + 1], a)
+            hi_s = np.minimum(self.sg[i0 + 1:i1 + 2], b)
+            k = (s2b - s2a) / (b - a)
+            e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
+            e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
+            s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
+            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
+            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
+            lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
+            hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
+            acc = np.maximum(np.abs(lo), np.abs(hi)) / self.qdd_max
+            vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / self.qd_max
+            worst = max(worst, float(acc.max()), float(vel.max()))
+        return worst
 
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""
@@ -361,6 +417,7 @@ class CycleResult:
     hand_fault: str | None = None
     v_r: float = math.nan   # m/s, robot collision speed bound used (incl. e_vel)
     u_bar: float = math.nan  # m/s², input bound used
+    joint_limit: bool = False  # refused: the maneuver needs more than JOINT_TOL × the joint limits
 
 
 def _horizon_steps(section, kind: str, source: str) -> int:
@@ -446,6 +503,8 @@ class Verifier:
         i_c = 0
         if self.monitor is not None:
             i_m, fault = self.monitor.at(t_abs0)
+        if not path.joint_ratio(man) <= JOINT_TOL:     # a maneuver the joints cannot follow: never verified
+            return CycleResult(False, math.nan, math.nan, math.nan, math.nan, fault, joint_limit=True)
         if self.monitor is not None and fault is None:
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
@@ -490,6 +549,7 @@ class Run:
     stuck: str | None = None                              # why the run stopped early, if it did
     executed: list = field(default_factory=list)          # (t, Maneuver, CycleResult) of every verified candidate taken
     time_cap_s: float = math.nan
+    joint_limit_cycles: int = 0                           # cycles whose reported maneuver the joints cannot follow
 
 
 def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float, dt: float) -> Maneuver:
@@ -529,7 +589,7 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             sig, t = sig + dt, t + dt
             continue
         # candidates of the intended motion, fastest first: speed up, keep, slow down
-        lo, hi = path.accel_range(sig, max(sd, 1e-3), ahead=False)
+        lo, hi = path.accel_range(sig, max(sd, 1e-3), ahead=False, span=dt)   # the whole σ the ramp can reach
         up = min(1.0, sd + max(hi, 0.0) * dt)
         down = max(0.0, sd + min(lo, 0.0) * 0.5 * dt)
         chosen, res = None, None
@@ -586,6 +646,7 @@ def _why_stuck(verifier: Verifier, s: VerifySettings, res: CycleResult, t: float
 
 
 def _count(out: Run, res: CycleResult) -> None:
+    out.joint_limit_cycles += int(res.joint_limit)
     if res.hand_fault is not None:
         out.hand_faults[res.hand_fault] = out.hand_faults.get(res.hand_fault, 0) + 1
 
