@@ -264,17 +264,21 @@ class PathKinematics:
         return max(lo, -BETA_MAX), min(hi, BETA_MAX)
 
     def brake_rate(self, sig: float, sdot: float) -> float:
+        return self.brake_plan(sig, sdot)[0]
+
+    def brake_plan(self, sig: float, sdot: float) -> tuple[float, bool]:
         """Constant path deceleration β > 0 [1/s] within the joint acceleration limits along the
         braking distance, for the speeds the braking itself leaves (σ'^2 = sdot^2 - 2βΔσ), on the
         same per-cell intervals of q', q'' as ``joint_ratio`` (so a brake found here passes it).
         Where no deceleration fits (the recorded motion itself needs the limits), 1e-3: the
-        maneuver then coasts, and ``joint_ratio`` decides whether that coasting is feasible."""
+        maneuver then coasts, and ``joint_ratio`` decides whether that coasting is feasible.
+        Returns (β, whether this braking is proven within the limits on those intervals)."""
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
         a = self.qdd_max
-        for _ in range(4):
+        for _ in range(6):
             if beta <= 1e-3:
-                return 1e-3
+                return 1e-3, False
             end = min(sig + sdot * sdot / (2 * beta), self.T)
             i0, i1 = int(self.cells(sig)), int(self.cells(end))
             e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
@@ -289,25 +293,25 @@ class PathKinematics:
                 n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
             b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
-                break
+                return float(beta), beta <= BETA_MAX and sig + sdot * sdot / (2 * beta) <= self.T
             beta = b_new
-        return float(min(max(beta, 1e-3), BETA_MAX))
+        return float(min(max(beta, 1e-3), BETA_MAX)), False
 
     def joint_ratio(self, man: "Maneuver") -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
         limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
-        running past the recording's end is infinitely infeasible (the path is not defined there)."""
+        running past the recording's end holds still there (the clamped spline ends at rest, and
+        the recorded end's deceleration is checked by ``_check_ends``)."""
         parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
-        if man._t_stop > 0:
+        if man._t_stop > 0 and not (man.brake_proven and not man._coast):   # a proven brake needs no second look
             sig_end = float(man.state(man.duration)[0])
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, man.sd1 ** 2 if man._coast else 0.0,
                           0.0 if man._coast else -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
-            if b > self.T + 1e-9:
-                return math.inf
+            a, b = min(a, self.T), min(b, self.T)
             if b <= a:
                 continue
             i0, i1 = int(self.cells(a)), int(self.cells(b))
@@ -346,6 +350,7 @@ class Maneuver:
     cycle: float
     beta: float
     sig_rest: float = math.inf
+    brake_proven: bool = False     # the brake (β from sig_c at sd1) is proven within the joint limits (``brake_plan``)
 
     def __post_init__(self):
         c = self.cycle
@@ -504,7 +509,8 @@ class Verifier:
         if self.monitor is not None:
             i_m, fault = self.monitor.at(t_abs0)
         if not path.joint_ratio(man) <= JOINT_TOL:     # a maneuver the joints cannot follow: never verified
-            return CycleResult(False, math.nan, math.nan, math.nan, math.nan, fault, joint_limit=True)
+            # t_c = t_k: NaN would read as "no interaction"
+            return CycleResult(False, math.nan, math.nan, man.t_k, math.nan, fault, joint_limit=True)
         if self.monitor is not None and fault is None:
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
@@ -554,7 +560,15 @@ class Run:
 
 def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float, dt: float) -> Maneuver:
     sig1 = sig + 0.5 * (sd + sd1) * dt
-    return Maneuver(t, sig, sd, sd1, dt, path.brake_rate(sig1, sd1), path.rest_sigma(sig1))
+    beta, proven = path.brake_plan(sig1, sd1)
+    man = Maneuver(t, sig, sd, sd1, dt, beta, path.rest_sigma(sig1), proven)
+    if not proven and not man._coast and path.joint_ratio(man) > JOINT_TOL:
+        # no brake within the limits was found: coast along the path to its next rest instead,
+        # if the recorded motion itself is feasible there (the verification checks that)
+        coast = Maneuver(t, sig, sd, sd1, dt, 1e-3, path.rest_sigma(sig1))
+        if coast._coast:
+            return coast
+    return man
 
 
 def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time_cap_factor: float = 20.0) -> Run:

@@ -271,7 +271,10 @@ def test_cli_check_mode_and_outputs(tmp_path):
 
 
 def test_cli_csv_inputs_and_limit_speed(tmp_path):
-    T, f = trapezoid(Q1, Q2, ARM)
+    # planned at 80 % of the limits: its clamped cubic spline (what the verifier assumes) rings up
+    # to 1.18 × the planned acceleration at the trapezoid's corners, so at 100 % it would exceed them
+    from types import SimpleNamespace
+    T, f = trapezoid(Q1, Q2, SimpleNamespace(qd_max=0.8 * ARM.qd_max, qdd_max=0.8 * ARM.qdd_max))
     t = np.arange(0, T + 0.5, 0.01)
     q, _ = f(t - 0.2)
     traj = tmp_path / "traj.csv"
@@ -286,6 +289,13 @@ def test_cli_csv_inputs_and_limit_speed(tmp_path):
     assert s["completed"] and s["completion_s"] == pytest.approx(s["nominal_s"], abs=0.5)   # nobody near: full speed
     r = nmrf("verify-trajectory", traj, "--out", out, "--human", hand)
     assert r.returncode == 0, r.stderr          # checked as recorded: every cycle verified
+    assert json.loads((out / "summary.json").read_text())["joint_limit_cycles"] == 0
+    # planned at the limits: the spline's overshoot at the corners is refused in check mode
+    T, f = trapezoid(Q1, Q2, ARM)
+    t = np.arange(0, T + 0.5, 0.01)
+    pd.DataFrame(np.column_stack([t, f(t - 0.2)[0]]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"]).to_csv(traj, index=False)
+    r = nmrf("verify-trajectory", traj, "--out", out, "--human", hand)
+    assert r.returncode == 1 and json.loads((out / "summary.json").read_text())["joint_limit_cycles"] > 0
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -486,3 +496,64 @@ def test_nothing_verifiable_stops_early_with_the_numbers(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and s["stopped_early"] == line[0]
     assert len(pd.read_csv(out / "verification.csv")) == 1          # stopped at once, not after the time cap
+
+
+# ---------------------------------------------------------------- joint limits inside the path (F2)
+def _sudden_stop(rate=100.0):
+    """Joint 1 accelerates at 4 rad/s² to 0.95 qd_max, runs 0.6 s and then stops within one sample:
+    the recording starts and ends at rest, but its spline needs ~40× qdd_max at the stop."""
+    v, a = math.radians(72) * 0.95, 4.0
+    t = np.arange(0, 3.0 + 1e-9, 1.0 / rate)
+    x = np.clip(t - 0.5, 0.0, None)
+    ta = v / a
+    q1 = np.where(x <= ta, 0.5 * a * x * x, 0.5 * a * ta * ta + v * np.minimum(x - ta, 0.6))
+    q = np.tile([0.0, 1.2, 0.3, 0.0, 0.3, 0.0], (t.size, 1))
+    q[:, 0] += q1
+    return t, q
+
+
+def _dense_joint_need(path, man, dt=1e-4):
+    """max over joints and τ (every 0.1 ms) of |q̇|/qd_max and |q̈|/qdd_max, q̈ = q'σ'' + q''σ'² exactly."""
+    tau = np.arange(0.0, man.duration + dt, dt)
+    sig, sd, sdd = man.state(tau)
+    sig = np.minimum(sig, path.T)
+    d1, d2 = path.spline(sig, 1), path.spline(sig, 2)
+    qd = np.abs(d1 * sd[:, None]) / path.qd_max
+    qdd = np.abs(d1 * sdd[:, None] + d2 * (sd * sd)[:, None]) / path.qdd_max
+    return float(max(qd.max(), qdd.max()))
+
+
+@pytest.mark.parametrize("which", ["trapezoid", "sudden_stop"])
+def test_every_executed_maneuver_stays_within_the_joint_limits(path, which):
+    """--limit-speed, dense: every maneuver the controller executes (ramp and fail-safe) needs at
+    most JOINT_TOL × qd_max, qdd_max, and the controller still completes the path."""
+    from nmrf.pipeline.verify import JOINT_TOL
+    p = path if which == "trapezoid" else PathKinematics(*_sudden_stop(), ARM)
+    s = VerifySettings(f_tra_lim=220.0, f_qs_lim=140.0, tracking=False, limit_speed=True)
+    r = run(p, Verifier(p, PAPER, s, None), s)
+    assert r.completed and len(r.executed) > 50
+    worst = max(_dense_joint_need(p, man) for _, man, _ in r.executed)
+    assert worst <= JOINT_TOL, worst
+    # the interval bound (with the brake phase looked at, not taken as proven) is never below the dense truth
+    import dataclasses
+    for _, man, _ in r.executed[::7]:
+        assert _dense_joint_need(p, man) <= p.joint_ratio(dataclasses.replace(man, brake_proven=False)) + 1e-9
+
+
+def test_sudden_stop_check_mode_refuses_the_stop_and_limit_speed_slows_for_it(tmp_path):
+    t, q = _sudden_stop()
+    csv = tmp_path / "traj.csv"
+    pd.DataFrame(np.column_stack([t, q]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"]).to_csv(csv, index=False)
+    r = nmrf("verify-trajectory", csv, "--out", tmp_path / "c", "--no-tracking", "--f-tra-lim", "220", "--f-qs-lim", "140")
+    assert r.returncode == 1, r.stderr
+    summ = json.loads((tmp_path / "c" / "summary.json").read_text())
+    df = pd.read_csv(tmp_path / "c" / "verification.csv")
+    assert summ["joint_limit_cycles"] > 0 and summ["assumptions"]["joint_limit_tol"] == pytest.approx(1.02)
+    stop = 0.5 + math.radians(72) * 0.95 / 4.0 + 0.6
+    # the cycles whose fail-safe (≤ 0.5 s ahead) runs into the stop are not verified
+    near = df[(df.t > stop - 0.2) & (df.t < stop)]
+    assert len(near) >= 15 and not near.verified.any() and summ["joint_limit_cycles"] >= len(near) - 2
+    r = nmrf("verify-trajectory", csv, "--out", tmp_path / "l", "--no-tracking", "--limit-speed",
+             "--f-tra-lim", "220", "--f-qs-lim", "140")
+    summ = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert r.returncode == 0 and summ["completed"] and summ["completion_s"] > 3.0    # it must slow for the stop
