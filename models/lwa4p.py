@@ -18,11 +18,17 @@ sources give for its part, with a few mm to spare:
   E + 0.114 ẑ₁ + 0.055 x̂, r 0.080 (contains all three; the box corners are 0.0752 m off axis);
 - ball 2 (elbow) sphere r ≈ 0.0725, stubs to 0.1013 → sphere r 0.105;
 - forearm cylinder r ≈ 0.055 with an elbow lobe reaching 0.1006 m → elbow → wrist, r 0.105
-  (also contains sara-shield's r 0.069 on the line);
+  (also contains a sara-shield-sized r 0.069 on the line);
+- sara-shield's link-4 capsule is tilted, not on that line: at q = 0 (its shoulder at z 0.1553,
+  ours at 0.205) it runs (0, −0.006, 0.606) → (0, 0.062, 0.805), r 0.0685, i.e. 0.062 m off the
+  forearm line at the wrist, sticking 25 mm out of the forearm capsule → added as its own capsule
+  on link 4 (frame 4: (0, −0.2043, 0.006) → (0, −0.0053, −0.062)) instead of inflating the forearm;
 - ball 3 (wrist) sphere r ≈ 0.0575 (sara-shield 0.07) → sphere r 0.075;
 - flange disc Ø 0.083–0.090, face 0.084–0.085 m above the wrist centre (DH: 0.075) → wrist →
   wrist + 0.085 ẑ₆, r 0.050; the tool mounts on that face (``flange_face_m`` = 0.010 m beyond
-  the DH flange frame).
+  the DH flange frame);
+- sara-shield's link-6 capsule, r 0.0725 over the last 0.08 m before the flange face → its own
+  capsule on link 6 (frame 6: z −0.070 … 0.010), which the r 0.050 flange capsule does not hold.
 
 The default tool of ``nmrf verify-trajectory`` (an F/T sensor plus a blunt impactor) is 0.10 m
 long and 0.04 m in radius: the note gives 0.05–0.15 m long and 0.04–0.08 m across for that
@@ -76,6 +82,8 @@ class LWA4P(SerialRobot):
             Capsule("elbow_ball", 2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.105),
             Capsule("forearm", 4, (0.0, -FOREARM_M, 0.0), (0.0, 0.0, 0.0), 0.105),
             Capsule("wrist_ball", 4, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.075),
+            Capsule("forearm_sara", 4, (0.0, -0.2043, 0.006), (0.0, -0.0053, -0.062), 0.0685),
+            Capsule("link6_sara", 6, (0.0, 0.0, self.flange_face_m - 0.08), (0.0, 0.0, self.flange_face_m), 0.0725),
             Capsule("flange", 6, (0.0, 0.0, -WRIST_FLANGE_M), (0.0, 0.0, self.flange_face_m), 0.050),
         )
 

@@ -83,6 +83,29 @@ def note_parts(arm, q, tool):
     return parts
 
 
+def capsule(a, b, r, n=N):
+    """Solid capsule from a to b, radius r: its cylinder and both end balls."""
+    ax = b - a
+    return np.concatenate([cylinder(a, ax, 0.0, float(np.linalg.norm(ax)), r, n) if np.linalg.norm(ax) > 0 else ball(a, r, n),
+                           ball(a, r, n // 2), ball(b, r, n // 2)])
+
+
+def sara_parts(arm, q):
+    """sara-shield's link-4 and link-6 capsules (the note's q = 0 world coordinates, its shoulder at
+    z 0.1553, carried rigidly with our DH frames 4 and 6)."""
+    F0, F = arm.frames(np.zeros(6)), arm.frames(q)
+    dz = arm.frames(np.zeros(6))[1, 2, 3] - 0.1553
+
+    def carry(w, f):
+        return (F[f] @ np.linalg.solve(F0[f], np.append(w, 1.0)))[:3]
+
+    W, z6 = F[4, :3, 3], F[6, :3, 2]
+    face = W + 0.085 * z6
+    return {"sara link-4 capsule r 0.0685 (tilted)": capsule(carry([0, -0.006, 0.606 + dz], 4),
+                                                           carry([0, 0.062, 0.805 + dz], 4), 0.0685),
+            "sara link-6 capsule r 0.0725": capsule(face - 0.08 * z6, face, 0.0725)}
+
+
 def _inside(p, p1, p2, r):
     ab = p2 - p1
     t = np.einsum("nkj,kj->nk", p[:, None, :] - p1[None], ab) / np.maximum(np.einsum("kj,kj->k", ab, ab), 1e-18)
@@ -97,7 +120,7 @@ def test_note_geometry_lies_inside_the_capsules(tool):
     for _ in range(8):
         q = RNG.uniform(arm.q_min, arm.q_max)
         p1, p2, r = arm.capsules(q)
-        for name, pts in note_parts(arm, q, tool).items():
+        for name, pts in {**note_parts(arm, q, tool), **sara_parts(arm, q)}.items():
             excess = _inside(pts, p1, p2, r)
             assert excess.max() <= 1e-9, f"{name} sticks out by {excess.max():.4f} m at q = {q}"
 

@@ -28,9 +28,15 @@
     <collision name="forearm_cap1"><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
     <collision name="forearm_cap2"><origin xyz="0.0 0.0 0.305" rpy="0 0 0"/><geometry><sphere radius="0.105"/></geometry></collision>
     <collision name="wrist_ball"><origin xyz="0.0 0.0 0.305" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <collision name="forearm_sara"><origin xyz="0.0 0.028 0.2002" rpy="-0.329269209708946 0.0 0.0"/><geometry><cylinder radius="0.0685" length="0.210297408448131"/></geometry></collision>
+    <collision name="forearm_sara_cap1"><origin xyz="0.0 -0.006 0.1007" rpy="0 0 0"/><geometry><sphere radius="0.0685"/></geometry></collision>
+    <collision name="forearm_sara_cap2"><origin xyz="0.0 0.062 0.2997" rpy="0 0 0"/><geometry><sphere radius="0.0685"/></geometry></collision>
   </link>
   <link name="arm_5_link"/>
   <link name="arm_6_link">
+    <collision name="link6_sara"><origin xyz="0.0 0.0 0.045" rpy="0.0 0.0 0.0"/><geometry><cylinder radius="0.0725" length="0.08"/></geometry></collision>
+    <collision name="link6_sara_cap1"><origin xyz="0.0 0.0 0.005" rpy="0 0 0"/><geometry><sphere radius="0.0725"/></geometry></collision>
+    <collision name="link6_sara_cap2"><origin xyz="0.0 0.0 0.085" rpy="0 0 0"/><geometry><sphere radius="0.0725"/></geometry></collision>
     <collision name="flange"><origin xyz="0.0 0.0 0.0425" rpy="0.0 0.0 0.0"/><geometry><cylinder radius="0.05" length="0.085"/></geometry></collision>
     <collision name="flange_cap1"><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
     <collision name="flange_cap2"><origin xyz="0.0 0.0 0.085" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
