@@ -74,6 +74,7 @@ def verify_trajectory(
     out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
     model: str = typer.Option("paper", "--model", metavar="MODEL", help="nmrf-model/1 file with both collision models, or 'paper'."),
     human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
+    hand_latency: float = typer.Option(0.0, "--hand-latency", metavar="S", help="Bound on how much older each hand frame is than its time stamp [s] (sensing and transport delay plus any offset between the hand and robot clocks); added to every frame's age, so the hand's reach grows by --v-hand-max × S. Default 0: stamps are true measurement times on the robot's clock."),
     no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
     limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
     cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
@@ -114,6 +115,8 @@ def verify_trajectory(
         raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
+    if not (math.isfinite(hand_latency) and 0.0 <= hand_latency <= 10.0):
+        raise InputError(f"--hand-latency: must lie between 0 and 10 s, got {hand_latency:g}")
     from nmrf.cli.occupancy import parse_tool
     from nmrf.models.urdf import default_tool, resolve_robot
     from nmrf.pipeline.trajectory import parse_joint_map
@@ -148,7 +151,8 @@ def verify_trajectory(
             hand = read_hand(traj, hand_topic, sc=sc, required=False)
     tracking = hand is not None
     settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
-                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed, v_hand_impact=v_impact)
+                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed, v_hand_impact=v_impact,
+                              hand_latency_s=hand_latency)
     path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj))
     verifier = Verifier(path, mf, settings, hand, model_name=str(model))
     with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
@@ -193,6 +197,10 @@ def verify_trajectory(
                         "hand_dropout_s": settings.hand_dropout_s, "hand_range_m": settings.hand_range_m,
                         "hand_recover_s": settings.hand_recover_s,
                         "hand_faults": "cycles with a hand fault are verified as without tracking",
+                        "hand_latency_s": hand_latency,
+                        "hand_clock": ("hand time stamps are on the robot's clock and each frame was measured at "
+                                       "most hand_latency_s before its stamp (sensing, transport, clock offset); "
+                                       "the reach ball grows by v_hand_max x that latency"),
                         "joint_limits": ("every verified maneuver stays within joint_limit_tol x qd_max and qdd_max "
                                          "over its whole duration (interval bound over 2 ms path cells); the "
                                          "tolerance covers the bound's cell-wise overestimate and brake rates set "

@@ -81,6 +81,9 @@ class VerifySettings:
     hand_range_m: float = 5.0
     #: after a fault, the track is trusted again once it has been consistent for this long [s]
     hand_recover_s: float = 0.1
+    #: bound on how much older a hand frame is than its stamp (sensing + transport, clock offset to the
+    #: robot's clock) [s]; added to every frame's age, so the reach ball grows by v_hand_max × this
+    hand_latency_s: float = 0.0
 
 
 def _check_ends(spline, sig, arm, source: str) -> None:
@@ -461,6 +464,9 @@ class Verifier:
                              "and a constrained section")
         if not (math.isfinite(settings.v_hand_max) and settings.v_hand_max > 0):
             raise InputError(f"v_hand_max must be a positive speed in m/s, got {settings.v_hand_max:g}")
+        lat = settings.hand_latency_s
+        if not (math.isfinite(lat) and 0.0 <= lat <= 10.0):
+            raise InputError(f"hand latency must lie between 0 and 10 s, got {lat:g}")
         vi = settings.v_hand_impact
         if vi is not None and not (math.isfinite(vi) and vi >= 0):
             raise InputError(f"v_hand_impact must be a non-negative speed in m/s, got {vi:g}")
@@ -521,7 +527,7 @@ class Verifier:
             gap = np.minimum.reduceat(cell_gap, loc[:-1])                         # cells c_i .. c_i+1
             gap = np.minimum(gap, cell_gap[loc[1:]])
             reach = (s.hand_radius + s.hand_meas_error + s.e_pos
-                     + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m, 0.0))
+                     + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
             touch = np.flatnonzero(gap <= reach)
             if touch.size == 0:
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)

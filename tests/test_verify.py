@@ -557,3 +557,33 @@ def test_sudden_stop_check_mode_refuses_the_stop_and_limit_speed_slows_for_it(tm
              "--f-tra-lim", "220", "--f-qs-lim", "140")
     summ = json.loads((tmp_path / "l" / "summary.json").read_text())
     assert r.returncode == 0 and summ["completed"] and summ["completion_s"] > 3.0    # it must slow for the stop
+
+
+# ---------------------------------------------------------------- hand latency (F3)
+def test_hand_latency_is_added_to_the_age_of_every_frame(path):
+    """A frame stamped t_m was measured up to L earlier: the reach ball grows by v_hand_max × L."""
+    tip = ARM.tool_point(path.spline(0.6))
+    hand = _still(tip + [0.0, 0.0, 0.9], path.t0 - 1.0, path.t0 + 10.0)
+    man = Maneuver(0.5, 0.5, 1.0, 1.0, 0.01, path.brake_rate(0.51, 1.0), path.rest_sigma(0.51))
+    v0, _ = _verifier(path, hand, v_hand_max=0.5)
+    r0 = v0.check(man)
+    assert r0.verified and math.isnan(r0.t_c) and r0.hand_distance > 0.2      # far enough: no interaction
+    late = r0.hand_distance / 0.5 + 0.02                 # the hand could have covered the gap meanwhile
+    v1, _ = _verifier(path, hand, v_hand_max=0.5, hand_latency_s=late)
+    r1 = v1.check(man)
+    assert math.isfinite(r1.t_c) and r1.t_c == pytest.approx(0.5)       # contact possible at once
+    v2, _ = _verifier(path, hand, v_hand_max=0.5, hand_latency_s=0.5 * late)            # half of it: contact later, if at all
+    r2 = v2.check(man)
+    assert math.isnan(r2.t_c) or r2.t_c > r1.t_c
+    with pytest.raises(InputError, match="latency"):
+        _verifier(path, hand, v_hand_max=0.5, hand_latency_s=-0.1)
+
+
+def test_cli_hand_latency_in_summary_and_bad_value(tmp_path):
+    traj, _ = _traj_csv(tmp_path)
+    hand = _hand_csv(tmp_path, np.arange(0.0, 5.0, 0.01), [1.5, 1.5, 1.0])
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "v", "--human", hand, "--hand-latency", "0.05")
+    s = json.loads((tmp_path / "v" / "summary.json").read_text())
+    assert s["assumptions"]["hand_latency_s"] == 0.05 and "clock" in s["assumptions"]["hand_clock"]
+    r = nmrf("verify-trajectory", traj, "--out", tmp_path / "w", "--human", hand, "--hand-latency=-1")
+    assert r.returncode == 2 and "--hand-latency" in r.stderr and not (tmp_path / "w" / "summary.json").exists()
