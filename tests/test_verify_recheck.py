@@ -61,7 +61,7 @@ def recheck(step: int = 1, tracking: bool = True, dt: float = 1e-4, per_part: in
         if not res.verified:
             continue
         stats["checked"] += 1
-        tau = np.arange(0.0, man.duration + 0.5 * dt, dt)
+        tau = np.minimum(np.arange(0.0, man.duration + 0.5 * dt, dt), man.duration)   # not past t_b
         sig, _, _ = man.state(tau)
         F = arm.frames(path.spline(np.clip(sig, 0.0, path.T)))
         p = np.einsum("nmij,mj->nmi", F[:, fr, :3, :3], loc) + F[:, :, :3, 3][:, fr]
