@@ -514,9 +514,9 @@ class Verifier:
         i_c = 0
         if self.monitor is not None:
             i_m, fault = self.monitor.at(t_abs0)
-        if not path.joint_ratio(man) <= JOINT_TOL:     # a maneuver the joints cannot follow: never verified
-            # t_c = t_k: NaN would read as "no interaction"
-            return CycleResult(False, math.nan, math.nan, man.t_k, math.nan, fault, joint_limit=True)
+        # a maneuver the joints cannot follow is never verified; its force bounds are still computed
+        # below, so that a measured collision in such a cycle can be compared with them
+        infeasible = not path.joint_ratio(man) <= JOINT_TOL
         if self.monitor is not None and self.hand is not None and fault is None:   # monitor exists iff hand
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
@@ -530,6 +530,8 @@ class Verifier:
                      + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
             touch = np.flatnonzero(gap <= reach)
             if touch.size == 0:
+                if infeasible:         # t_c = t_k: NaN would read as "no interaction"
+                    return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
             i_c = int(touch[0])
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
@@ -545,9 +547,10 @@ class Verifier:
         u_bar = acc + r.d_r / r.m_r * spd + r.k_r / r.m_r * (left + s.e_pos)
         f_tra, f_qs = self.forces(v_r, u_bar)
         ok = f_tra <= s.f_tra_lim and f_qs <= s.f_qs_lim
-        if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
+        if not (math.isfinite(f_tra) and math.isfinite(f_qs)) or infeasible:
             ok = False
-        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault, v_r, u_bar)
+        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault, v_r, u_bar,
+                           joint_limit=infeasible)
 
 
 @dataclass

@@ -159,7 +159,8 @@ def _body_points(arm, n_per=6, seed=0):
 def dense_truth(path, man, arm, dt=1e-4):
     """The maneuver evaluated every dt, independent of the verifier's bounds: τ, body points (N, M, 3),
     their velocities and accelerations (finite differences), and the capsules (N, k, 3) ×2."""
-    tau = np.arange(0.0, man.duration + 0.5 * dt, dt)
+    # [t_k, t_b] exactly: the promise covers the maneuver; after t_b the robot rests (next cycles)
+    tau = np.append(np.arange(0.0, man.duration, dt), man.duration)
     sig, _, _ = man.state(tau)
     q = path.spline(np.clip(sig, 0.0, path.T))
     F = arm.frames(q)
