@@ -300,7 +300,7 @@ class PathKinematics:
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
 
-    def joint_ratio(self, man: "Maneuver") -> float:
+    def joint_ratio(self, man: Maneuver) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
         limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
