@@ -615,7 +615,8 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
         lo, hi = path.accel_range(sig, max(sd, 1e-3), ahead=False, span=dt)   # the whole σ the ramp can reach
         up = min(1.0, sd + max(hi, 0.0) * dt)
         down = max(0.0, sd + min(lo, 0.0) * 0.5 * dt)
-        chosen, res = None, None
+        chosen: Maneuver | None = None
+        first: CycleResult | None = None
         for sd1 in dict.fromkeys((up, sd, down)):
             if sd1 <= 0.0 and sd <= 0.0:
                 continue
@@ -623,10 +624,12 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             t0 = time.perf_counter()
             r = verifier.check(cand)
             out.cycle_seconds.append(time.perf_counter() - t0)
-            res = res or r
+            first = first or r
             if r.verified:
-                chosen, res = cand, r
+                chosen, first = cand, r
                 break
+        # at rest with no path acceleration inside the joint limits no candidate exists: not verified
+        res = first if first is not None else CycleResult(False, math.nan, math.nan, t, math.nan, joint_limit=True)
         if chosen is not None:
             if mode in ("fail-safe", "standstill", "recovery") and chosen.sd1 < 1.0 - 1e-9:
                 new_mode = "recovery"
