@@ -296,7 +296,14 @@ class PathKinematics:
                 n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
             b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
-                return float(beta), beta <= BETA_MAX and sig + sdot * sdot / (2 * beta) <= self.T
+                # the upper bounds on β hold; check the whole need too (where the recorded motion
+                # itself needs more than the limits, braking cannot fix it: not proven)
+                lo = np.minimum(-beta * d1lo, -beta * d1hi) + dn
+                hi = np.maximum(-beta * d1lo, -beta * d1hi) + up
+                need = max(float((np.maximum(np.abs(lo), np.abs(hi)) / a).max()),
+                           float((np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(np.maximum(e1, e2)) / self.qd_max).max()))
+                return float(beta), (need <= JOINT_TOL and beta <= BETA_MAX
+                                     and sig + sdot * sdot / (2 * beta) <= self.T)
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
 
@@ -314,13 +321,15 @@ class PathKinematics:
                           0.0 if man._coast else -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
-            a, b = min(a, self.T), min(b, self.T)
             if b <= a:
                 continue
+            k = (s2b - s2a) / (b - a)                   # σ'² = s2a + k (σ - a) on the phase
+            if a >= self.T:
+                continue
+            b = min(b, self.T)
             i0, i1 = int(self.cells(a)), int(self.cells(b))
             lo_s = np.maximum(self.sg[i0:i1 + 1], a)
             hi_s = np.minimum(self.sg[i0 + 1:i1 + 2], b)
-            k = (s2b - s2a) / (b - a)
             e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
             e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
             s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]

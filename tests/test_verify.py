@@ -159,7 +159,8 @@ def _body_points(arm, n_per=6, seed=0):
 def dense_truth(path, man, arm, dt=1e-4):
     """The maneuver evaluated every dt, independent of the verifier's bounds: τ, body points (N, M, 3),
     their velocities and accelerations (finite differences), and the capsules (N, k, 3) ×2."""
-    tau = np.arange(0.0, man.duration + 0.5 * dt, dt)
+    tau = np.minimum(np.arange(0.0, man.duration + 0.5 * dt, dt), man.duration)   # the verdict covers [0, duration]
+    tau = np.unique(tau)
     sig, _, _ = man.state(tau)
     q = path.spline(np.clip(sig, 0.0, path.T))
     F = arm.frames(q)
@@ -587,3 +588,24 @@ def test_cli_hand_latency_in_summary_and_bad_value(tmp_path):
     assert s["assumptions"]["hand_latency_s"] == 0.05 and "clock" in s["assumptions"]["hand_clock"]
     r = nmrf("verify-trajectory", traj, "--out", tmp_path / "w", "--human", hand, "--hand-latency=-1")
     assert r.returncode == 2 and "--hand-latency" in r.stderr and not (tmp_path / "w" / "summary.json").exists()
+
+
+def test_a_brake_proven_by_brake_plan_is_within_the_joint_limits_densely(sample_path):
+    """The sample recording's spline needs up to 1.18 × qdd_max: a brake proven there must still be
+    within JOINT_TOL × the limits at every 0.1 ms, and joint_ratio must bound the dense need."""
+    import dataclasses
+
+    from nmrf.pipeline.verify import JOINT_TOL
+    path, _ = sample_path
+    rng = np.random.default_rng(11)
+    proven = 0
+    for _ in range(150):
+        sig1, sd1 = float(rng.uniform(0.3, path.T - 0.3)), float(rng.uniform(0.05, 1.0))
+        beta, ok = path.brake_plan(sig1, sd1)
+        man = Maneuver(0.0, sig1 - sd1 * 0.01, sd1, sd1, 0.01, beta, math.inf, ok)
+        need = _dense_joint_need(path, man)
+        assert need <= path.joint_ratio(dataclasses.replace(man, brake_proven=False)) + 1e-9
+        if ok:
+            proven += 1
+            assert need <= JOINT_TOL, (sig1, sd1, beta, need)
+    assert proven >= 50
