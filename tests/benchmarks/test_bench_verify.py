@@ -9,7 +9,7 @@ import numpy as np
 from nmrf.models import modelfile
 from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
 from nmrf.pipeline.trajectory import read_hand, read_trajectory
-from nmrf.pipeline.verify import Maneuver, PathKinematics, Verifier, VerifySettings, run
+from nmrf.pipeline.verify import PathKinematics, Verifier, VerifySettings, _candidate, run
 
 RUNS = Path(__file__).resolve().parents[2] / "datasets" / "sample" / "lwa4p_runs.mcap"
 
@@ -27,7 +27,7 @@ def test_one_cycle_with_tracking(benchmark):
     mans = []
     for _ in range(200):
         sig = float(rng.uniform(0.5, path.T - 0.5))
-        mans.append(Maneuver(sig, sig, 1.0, 1.0, 0.01, path.brake_rate(sig + 0.01, 1.0), path.rest_sigma(sig + 0.01)))
+        mans.append(_candidate(path, sig, sig, 1.0, 1.0, 0.01))     # as run() builds it (brake proven or not)
     it = iter(range(10**9))
     benchmark(lambda: v.check(mans[next(it) % len(mans)]))
 
@@ -58,6 +58,6 @@ def test_one_cycle_without_tracking(benchmark):
     for _ in range(200):
         sig = float(rng.uniform(0.5, path.T - 0.5))
         sd = float(rng.uniform(0.0, 1.0))
-        mans.append(Maneuver(sig, sig, sd, sd, 0.01, path.brake_rate(sig + 0.01, sd), path.rest_sigma(sig + 0.01)))
+        mans.append(_candidate(path, sig, sig, sd, sd, 0.01))
     it = iter(range(10**9))
     benchmark(lambda: v.check(mans[next(it) % len(mans)]))
