@@ -526,7 +526,7 @@ class Verifier:
         if not path.joint_ratio(man) <= JOINT_TOL:     # a maneuver the joints cannot follow: never verified
             # t_c = t_k: NaN would read as "no interaction"
             return CycleResult(False, math.nan, math.nan, man.t_k, math.nan, fault, joint_limit=True)
-        if self.monitor is not None and fault is None:
+        if self.monitor is not None and self.hand is not None and fault is None:   # monitor exists iff hand
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
             d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
