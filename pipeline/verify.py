@@ -296,11 +296,18 @@ class PathKinematics:
                 n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
             b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
-                return float(beta), beta <= BETA_MAX and sig + sdot * sdot / (2 * beta) <= self.T
+                # the upper bounds on β hold; check the whole need too (where the recorded motion
+                # itself needs more than the limits, braking cannot fix it: not proven)
+                lo = np.minimum(-beta * d1lo, -beta * d1hi) + dn
+                hi = np.maximum(-beta * d1lo, -beta * d1hi) + up
+                need = max(float((np.maximum(np.abs(lo), np.abs(hi)) / a).max()),
+                           float((np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(np.maximum(e1, e2)) / self.qd_max).max()))
+                return float(beta), (need <= JOINT_TOL and beta <= BETA_MAX
+                                     and sig + sdot * sdot / (2 * beta) <= self.T)
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
 
-    def joint_ratio(self, man: "Maneuver") -> float:
+    def joint_ratio(self, man: Maneuver) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
         limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
@@ -314,13 +321,15 @@ class PathKinematics:
                           0.0 if man._coast else -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
-            a, b = min(a, self.T), min(b, self.T)
             if b <= a:
                 continue
+            k = (s2b - s2a) / (b - a)                   # σ'² = s2a + k (σ - a) on the phase
+            if a >= self.T:
+                continue
+            b = min(b, self.T)
             i0, i1 = int(self.cells(a)), int(self.cells(b))
             lo_s = np.maximum(self.sg[i0:i1 + 1], a)
             hi_s = np.minimum(self.sg[i0 + 1:i1 + 2], b)
-            k = (s2b - s2a) / (b - a)
             e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
             e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
             s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
@@ -514,9 +523,9 @@ class Verifier:
         i_c = 0
         if self.monitor is not None:
             i_m, fault = self.monitor.at(t_abs0)
-        if not path.joint_ratio(man) <= JOINT_TOL:     # a maneuver the joints cannot follow: never verified
-            # t_c = t_k: NaN would read as "no interaction"
-            return CycleResult(False, math.nan, math.nan, man.t_k, math.nan, fault, joint_limit=True)
+        # a maneuver the joints cannot follow is never verified; its force bounds are still computed
+        # below, so that a measured collision in such a cycle can be compared with them
+        infeasible = not path.joint_ratio(man) <= JOINT_TOL
         if self.monitor is not None and self.hand is not None and fault is None:   # monitor exists iff hand
             t_m, p_m = self.hand.t[i_m], self.hand.p[i_m]
             g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
@@ -530,6 +539,8 @@ class Verifier:
                      + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
             touch = np.flatnonzero(gap <= reach)
             if touch.size == 0:
+                if infeasible:         # t_c = t_k: NaN would read as "no interaction"
+                    return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
             i_c = int(touch[0])
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
@@ -545,9 +556,10 @@ class Verifier:
         u_bar = acc + r.d_r / r.m_r * spd + r.k_r / r.m_r * (left + s.e_pos)
         f_tra, f_qs = self.forces(v_r, u_bar)
         ok = f_tra <= s.f_tra_lim and f_qs <= s.f_qs_lim
-        if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
+        if not (math.isfinite(f_tra) and math.isfinite(f_qs)) or infeasible:
             ok = False
-        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault, v_r, u_bar)
+        return CycleResult(bool(ok), f_tra, f_qs, float(man.t_k + tau[i_c]), hand_dist, fault, v_r, u_bar,
+                           joint_limit=infeasible)
 
 
 @dataclass
@@ -612,7 +624,8 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
         lo, hi = path.accel_range(sig, max(sd, 1e-3), ahead=False, span=dt)   # the whole σ the ramp can reach
         up = min(1.0, sd + max(hi, 0.0) * dt)
         down = max(0.0, sd + min(lo, 0.0) * 0.5 * dt)
-        chosen, res = None, None
+        chosen: Maneuver | None = None
+        first: CycleResult | None = None
         for sd1 in dict.fromkeys((up, sd, down)):
             if sd1 <= 0.0 and sd <= 0.0:
                 continue
@@ -620,10 +633,12 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
             t0 = time.perf_counter()
             r = verifier.check(cand)
             out.cycle_seconds.append(time.perf_counter() - t0)
-            res = res or r
+            first = first or r
             if r.verified:
-                chosen, res = cand, r
+                chosen, first = cand, r
                 break
+        # at rest with no path acceleration inside the joint limits no candidate exists: not verified
+        res = first if first is not None else CycleResult(False, math.nan, math.nan, t, math.nan, joint_limit=True)
         if chosen is not None:
             if mode in ("fail-safe", "standstill", "recovery") and chosen.sd1 < 1.0 - 1e-9:
                 new_mode = "recovery"
