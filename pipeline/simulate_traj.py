@@ -361,6 +361,10 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES) -> 
         raise InputError(f"trajectory simulation: seed {seed}: no strike plan in {PLAN_ATTEMPTS} draws keeps the hand "
                          f"below {V_HAND_LIMIT_MPS:g} m/s, off the tool by the end of each strike window and clear of it between strikes")
 
+    # the log runs on until the arm has returned to the path after the last strike: a recording that
+    # ends with the arm still moving is refused by verify-trajectory (it cannot be stopped soundly)
+    if sims:
+        t_end = max(t_end, max(float(x["t"][-1]) for x in sims) + SETTLE_S)
     # ---- joints: the plan plus the arm's deflection by the strikes
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
     q, qd = nominal(tj)
