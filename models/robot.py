@@ -144,22 +144,32 @@ class SerialRobot:
         return J * moved
 
     # ------------------------------------------------------------------ rate bounds
+    def _prismatic(self) -> np.ndarray:
+        """Which joints slide rather than turn: none in a chain of revolute joints (subclasses with
+        prismatic joints, e.g. from URDF, say which)."""
+        return np.zeros(self.n_joints, dtype=bool)
+
     def surface_speed(self, q, dq) -> np.ndarray:
         """For each capsule, an upper bound on the speed of every point of it [m/s per unit of the
         rate dq]: max(|v(p1)|, |v(p2)|) + |ω| r (v(p) = v(p1) + ω × (p − p1) for a rigid link).
-        q, dq: (..., n); returns (..., k)."""
+        A prismatic joint sliding along d adds d·q̇ to the velocity of every point it moves and
+        nothing to ω, so the same bound holds with it. q, dq: (..., n); returns (..., k)."""
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         F = self.frames(q)
         p1, p2, r = self.capsules_from_frames(F)
         o, z = self.joint_axes(F)                      # (..., n, 3)
         a = self._arrays()
-        moves = a["frame"][:, None] >= np.asarray(self.first_moved)[None, :]      # (k, n)
-        w = z * dq[..., :, None]                       # (..., n, 3) angular velocity contributions
-        omega = np.einsum("kn,...nj->...kj", moves.astype(float), w)
+        moves = (a["frame"][:, None] >= np.asarray(self.first_moved)[None, :]).astype(float)   # (k, n)
+        pri = self._prismatic()
+        rate = z * dq[..., :, None]                    # (..., n, 3)
+        w = np.where(pri[:, None], 0.0, rate)          # angular velocity contributions
+        slide = np.einsum("kn,...nj->...kj", moves, np.where(pri[:, None], rate, 0.0))   # sliding
+        omega = np.einsum("kn,...nj->...kj", moves, w)
+
         def vel(p):                                     # (..., k, 3)
             c = np.cross(w[..., None, :, :], p[..., :, None, :] - o[..., None, :, :])   # (..., k, n, 3)
-            return np.einsum("kn,...knj->...kj", moves.astype(float), c)
+            return np.einsum("kn,...knj->...kj", moves, c) + slide
         v1 = np.linalg.norm(vel(p1), axis=-1)
         v2 = np.linalg.norm(vel(p2), axis=-1)
         return np.maximum(v1, v2) + np.linalg.norm(omega, axis=-1) * r

@@ -126,34 +126,6 @@ class UrdfArm(SerialRobot):
     def _prismatic(self) -> np.ndarray:
         return np.array([t == "prismatic" for t in self.joint_types], dtype=bool)
 
-    def surface_speed(self, q, dq) -> np.ndarray:
-        """As ``SerialRobot.surface_speed``, with prismatic joints: a joint sliding along d adds
-        d·q̇ to the velocity of every point it moves and nothing to the angular velocity, so
-        v(p) = v(p1) + Ω × (p − p1) still holds on each capsule and max(|v(p1)|, |v(p2)|) + |Ω| r
-        bounds its every point."""
-        pri = self._prismatic()
-        if not pri.any():
-            return super().surface_speed(q, dq)
-        q = np.asarray(q, dtype=float)
-        dq = np.asarray(dq, dtype=float)
-        F = self.frames(q)
-        p1, p2, r = self.capsules_from_frames(F)
-        o, z = self.joint_axes(F)                                # (..., n, 3)
-        a = self._arrays()
-        moves = (a["frame"][:, None] >= np.asarray(self.first_moved)[None, :]).astype(float)   # (k, n)
-        rate = z * dq[..., :, None]                              # (..., n, 3)
-        w = np.where(pri[:, None], 0.0, rate)                    # angular velocity contributions
-        lin = np.where(pri[:, None], rate, 0.0)                  # sliding contributions
-        omega = np.einsum("kn,...nj->...kj", moves, w)
-        slide = np.einsum("kn,...nj->...kj", moves, lin)
-
-        def vel(p):
-            c = np.cross(w[..., None, :, :], p[..., :, None, :] - o[..., None, :, :])   # (..., k, n, 3)
-            return np.einsum("kn,...knj->...kj", moves, c) + slide
-        v1 = np.linalg.norm(vel(p1), axis=-1)
-        v2 = np.linalg.norm(vel(p2), axis=-1)
-        return np.maximum(v1, v2) + np.linalg.norm(omega, axis=-1) * r
-
     def lever_arms(self) -> np.ndarray:
         """As ``SerialRobot.lever_arms``, valid with prismatic joints in the chain: a prismatic
         step between frames is at most its offset plus the larger of |lower|, |upper| long (within
