@@ -216,23 +216,24 @@ def _parse_xml(path: Path):
     return root
 
 
+def _named(path: Path, root, tag: str):
+    """The <tag> elements of the robot with their names, each present and unique: (name, element)."""
+    seen: set[str] = set()
+    for el in root.findall(tag):
+        name = el.get("name")
+        if not name:
+            raise InputError(f"{_where(path, el)}: <{tag}> without a name")
+        if name in seen:
+            raise InputError(f"{_where(path, el)}: {_describe(el)} is defined twice")
+        seen.add(name)
+        yield name, el
+
+
 def _check_structure(path: Path, root) -> dict:
     """The checks yourdfpy leaves to its callers, each naming the element (file:line)."""
     joints = {}
-    links = {}
-    for el in root.findall("link"):
-        name = el.get("name")
-        if not name:
-            raise InputError(f"{_where(path, el)}: <link> without a name")
-        if name in links:
-            raise InputError(f"{_where(path, el)}: {_describe(el)} is defined twice")
-        links[name] = el
-    for el in root.findall("joint"):
-        name = el.get("name")
-        if not name:
-            raise InputError(f"{_where(path, el)}: <joint> without a name")
-        if name in joints:
-            raise InputError(f"{_where(path, el)}: {_describe(el)} is defined twice")
+    links = dict(_named(path, root, "link"))
+    for name, el in _named(path, root, "joint"):
         for tag in ("parent", "child"):
             sub = el.find(tag)
             if sub is None or not sub.get("link"):
