@@ -60,7 +60,7 @@ def reach(
             check_writable(path, opt, inputs=[model])
 
     problem = ReachProblem(m.system(), m.initial_set(vr, vh if collision == "unconstrained" else None),
-                           u, m.W, m.V, horizon, dt)
+                           u, m.W, m.V_over(vr, vh if collision == "unconstrained" else None), horizon, dt)
     try:
         bounds = solve(problem)
     except VerificationError as exc:

@@ -32,10 +32,27 @@ Constrained collision (eq. 3, the hand backed by a rigid table, x_h = 0)::
 
 Positive f is compression of the tissue: the robot moving in +x pushes into the hand.
 The models add w in W (box on dz/dt) and v in V (interval on f) as in eqs. 7–11.
+
+Extension (not in the paper): a force uncertainty that grows with the closing speed at contact,
+``V_speed`` (``SpeedTerm``). Why: at the onset (t = 0, positions equal) the linear model's force
+jumps to d_h·(v_r0 − v_h0), while the measured force rises from zero (the tissue's damping
+force grows with the indentation, Hunt & Crossley, and the sensor chain low-passes the rise);
+W acts through the dynamics and does nothing at t = 0, so a constant V must cover the largest
+jump among the training speeds and a faster new collision leaves it. With the term, the
+measurement is modelled as
+
+    f(t) ∈ C z(t) + [V.lo − g_lo·s, V.hi + g_hi·s],   s = |v_r0 − v_h0| (constrained: |v_r0|) [m/s],
+
+g_lo, g_hi ≥ 0 in N·s/m (units of a damping: an uncertain share of d_h's jump). The set is still
+a box added to the output, so every reachable set stays exact and linear in the sets;
+g = 0 is the paper's model class. Where the closing speed is only known to lie in a range
+(verification, ``nmrf reach``), its largest magnitude is used, which encloses the union
+over the range.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,7 +60,7 @@ import numpy as np
 from nmrf.models.statespace import StateSpace
 from nmrf.conventions import STEP_S
 from nmrf.errors import InputError
-from nmrf.limits import check_horizon, check_parameter
+from nmrf.limits import MAX_V_SPEED_NS_PER_M, check_horizon, check_parameter
 from nmrf.sets import Box, Interval
 
 KINDS = ("unconstrained", "constrained")
@@ -80,6 +97,43 @@ class RobotImpedance:
 
 
 @dataclass(frozen=True)
+class SpeedTerm:
+    """Slopes [N·s/m] of the force uncertainty in the closing speed at contact (module doc):
+    V widens by ``lo``·s below and ``hi``·s above for a closing speed s [m/s]."""
+
+    lo: float = 0.0     # N·s/m
+    hi: float = 0.0     # N·s/m
+
+    def __post_init__(self):
+        for end in ("lo", "hi"):
+            value = getattr(self, end)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise InputError(f"V_speed.{end} must be a number, got {value!r}") from None
+            if not (math.isfinite(value) and 0.0 <= value <= MAX_V_SPEED_NS_PER_M):
+                raise InputError(f"V_speed.{end} = {value:g} N·s/m must lie in [0, {MAX_V_SPEED_NS_PER_M:g}]")
+            object.__setattr__(self, end, value)
+
+    @property
+    def is_zero(self) -> bool:
+        return self.lo == 0.0 and self.hi == 0.0
+
+    def widen(self, V: Interval, s_max_mps: float) -> Interval:
+        """V for every closing speed of magnitude at most ``s_max_mps`` (the union over them)."""
+        s = abs(float(s_max_mps))
+        return Interval(V.lo - self.lo * s, V.hi + self.hi * s)
+
+
+def _speed_term(value) -> SpeedTerm:
+    if isinstance(value, SpeedTerm):
+        return value
+    if isinstance(value, (tuple, list)) and len(value) == 2:
+        return SpeedTerm(*value)
+    raise InputError(f"V_speed must be a SpeedTerm or a (lo, hi) pair, got {value!r}")
+
+
+@dataclass(frozen=True)
 class UnconstrainedCollision:
     """Free hand hit by the end effector. State [x_r, x_r', x_h, x_h'] in m and m/s."""
 
@@ -90,9 +144,11 @@ class UnconstrainedCollision:
     W: Box = field(default_factory=lambda: Box.zeros(4))          # on dz/dt: m/s, m/s², m/s, m/s²
     V: Interval = field(default_factory=lambda: Interval(0.0, 0.0))  # N
     horizon_s: float = 0.06
+    V_speed: SpeedTerm = field(default_factory=SpeedTerm)         # N·s/m, extension (module doc)
     kind: str = field(default="unconstrained", init=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "V_speed", _speed_term(self.V_speed))
         object.__setattr__(self, "m_h", _param("m_h", self.m_h))
         object.__setattr__(self, "d_h", _param("d_h", self.d_h))
         object.__setattr__(self, "k_h", _param("k_h", self.k_h))
@@ -115,6 +171,17 @@ class UnconstrainedCollision:
         hs = hand_speed if hand_speed is not None else Interval(0.0, 0.0)
         return Box([0.0, robot_speed.lo, 0.0, hs.lo], [0.0, robot_speed.hi, 0.0, hs.hi])
 
+    @staticmethod
+    def closing_speed(v_r0, v_h0):
+        """|v_r0 − v_h0| [m/s] at the onset (arrays welcome)."""
+        return np.abs(np.asarray(v_r0, dtype=float) - np.asarray(v_h0, dtype=float))
+
+    def V_over(self, robot_speed: Interval, hand_speed: Interval | None = None) -> Interval:
+        """V enclosing every closing speed of these velocity ranges [m/s]."""
+        hs = hand_speed if hand_speed is not None else Interval(0.0, 0.0)
+        s_max = max(abs(robot_speed.hi - hs.lo), abs(robot_speed.lo - hs.hi))
+        return self.V_speed.widen(self.V, s_max)
+
 
 @dataclass(frozen=True)
 class ConstrainedCollision:
@@ -126,9 +193,11 @@ class ConstrainedCollision:
     W: Box = field(default_factory=lambda: Box.zeros(2))          # on dz/dt: m/s, m/s²
     V: Interval = field(default_factory=lambda: Interval(0.0, 0.0))  # N
     horizon_s: float = 0.5
+    V_speed: SpeedTerm = field(default_factory=SpeedTerm)         # N·s/m, extension (module doc)
     kind: str = field(default="constrained", init=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "V_speed", _speed_term(self.V_speed))
         object.__setattr__(self, "d_h", _param("d_h", self.d_h))
         object.__setattr__(self, "k_h", _param("k_h", self.k_h))
         object.__setattr__(self, "horizon_s", check_horizon(self.horizon_s, min_s=STEP_S))
@@ -145,6 +214,15 @@ class ConstrainedCollision:
         if hand_speed is not None and (hand_speed.lo != 0.0 or hand_speed.hi != 0.0):
             raise InputError("the constrained model has no hand velocity (the hand rests on a table)")
         return Box([0.0, robot_speed.lo], [0.0, robot_speed.hi])
+
+    @staticmethod
+    def closing_speed(v_r0, v_h0=None):
+        """|v_r0| [m/s] at the onset: the hand rests (arrays welcome)."""
+        return np.abs(np.asarray(v_r0, dtype=float))
+
+    def V_over(self, robot_speed: Interval, hand_speed: Interval | None = None) -> Interval:
+        """V enclosing every closing speed of this robot velocity range [m/s]."""
+        return self.V_speed.widen(self.V, max(abs(robot_speed.lo), abs(robot_speed.hi)))
 
 
 CollisionModel = UnconstrainedCollision | ConstrainedCollision

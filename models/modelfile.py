@@ -10,6 +10,11 @@ Layout (SI units; either model section may be absent; unknown keys survive a rou
      "constrained":   {"d_h": ..., "k_h": ..., "W": {"lo": [2], "hi": [2]}, "V": {...}, "horizon_s": s},
      "fit": {...}}
 
+Each section may carry ``"V_speed": {"lo": N·s/m, "hi": N·s/m}``: the slopes of nmrf's
+speed-dependent widening of V (``models/collision.py``: V grows by lo·s below and hi·s above for
+a closing speed s at contact). Missing means 0, the paper's model class; ``nmrf identify``
+fits it unless told not to.
+
 Each section may carry ``"validity"``: the domain of the training cases an identified model
 was fitted on, ``{"n_cases": N, "v_r0_mps": [lo, hi], "v_h0_mps": [lo, hi], "u_mps2": [lo, hi]}``
 (robot speed and hand speed at the onset, input over the horizon; ``v_h0_mps`` only for the
@@ -36,7 +41,7 @@ from typing import Any
 from nmrf import limits
 from nmrf.conventions import HORIZON_DEFAULT_S, STEP_S
 from nmrf.errors import InputError
-from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
+from nmrf.models.collision import ConstrainedCollision, RobotImpedance, SpeedTerm, UnconstrainedCollision
 from nmrf.reach import check_substep_budget
 from nmrf.sets import Box, Interval
 
@@ -107,6 +112,10 @@ class ModelFile:
                         "W": {**(sec.get("W") or {}), "lo": model.W.lo.tolist(), "hi": model.W.hi.tolist()},
                         "V": {**(sec.get("V") or {}), "lo": model.V.lo, "hi": model.V.hi},
                         "horizon_s": model.horizon_s})
+            if model.V_speed.is_zero:
+                sec.pop("V_speed", None)
+            else:
+                sec["V_speed"] = {**(sec.get("V_speed") or {}), "lo": model.V_speed.lo, "hi": model.V_speed.hi}
             if kind in self.validity:
                 sec["validity"] = self.validity[kind].to_dict()
             else:
@@ -159,6 +168,18 @@ def _sets(sec: dict, n: int, where: str) -> tuple[Box, Interval]:
     for end, x in (("lo", v_lo), ("hi", v_hi)):
         limits.check_magnitude(f"V.{end}", x, limits.MAX_FORCE_N, "N", where)
     return Box(w_lo, w_hi, what=f"{where}.W"), Interval(v_lo, v_hi, what=f"{where}.V")
+
+
+def _speed(sec: dict, where: str) -> SpeedTerm:
+    g = sec.get("V_speed")
+    if g is None:
+        return SpeedTerm()
+    where = f"{where}.V_speed"
+    lo, hi = _num(g, "lo", where), _num(g, "hi", where)
+    for end, x in (("lo", lo), ("hi", hi)):
+        if not 0.0 <= x <= limits.MAX_V_SPEED_NS_PER_M:
+            raise InputError(f"{where}: {end!r} = {x:g} N·s/m must lie in [0, {limits.MAX_V_SPEED_NS_PER_M:g}]")
+    return SpeedTerm(lo, hi)
 
 
 def _param(sec: dict, key: str, where: str) -> float:
@@ -219,7 +240,8 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
             s = doc["unconstrained"]
             W, V = _sets(s, 4, where)
             unc = UnconstrainedCollision(robot, _param(s, "m_h", where), _param(s, "d_h", where),
-                                         _param(s, "k_h", where), W, V, _horizon(s, "unconstrained", where))
+                                         _param(s, "k_h", where), W, V, _horizon(s, "unconstrained", where),
+                                         _speed(s, where))
             _fits(unc, where)
             if (val := _validity(s, "unconstrained", where)) is not None:
                 validity["unconstrained"] = val
@@ -228,7 +250,7 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
             s = doc["constrained"]
             W, V = _sets(s, 2, where)
             con = ConstrainedCollision(robot, _param(s, "d_h", where), _param(s, "k_h", where), W, V,
-                                       _horizon(s, "constrained", where))
+                                       _horizon(s, "constrained", where), _speed(s, where))
             _fits(con, where)
             if (val := _validity(s, "constrained", where)) is not None:
                 validity["constrained"] = val

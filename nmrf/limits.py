@@ -38,6 +38,8 @@ MAX_W = 1e5
 #: largest magnitude of a force [N]: of V's end points and of a measured force (ten times the
 #: range of the largest six-axis force/torque sensors)
 MAX_FORCE_N = 1e5
+#: largest slope of the speed-dependent part of V [N·s/m] (``V_speed``; like a damping, as d_h)
+MAX_V_SPEED_NS_PER_M = 1e6
 #: largest magnitude of a robot or hand velocity [m/s]
 MAX_SPEED_MPS = 100.0
 #: largest magnitude of the input u of eq. 9 [m/s²]

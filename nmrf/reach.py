@@ -494,9 +494,15 @@ class SymmetricForceBound:
     horizon. Same numbers as the general path; a query is one small matrix-vector product.
     """
 
-    def __init__(self, kernel: SupportKernel, V: Interval, uncertain: tuple[int, ...]):
+    def __init__(self, kernel: SupportKernel, V: Interval, uncertain: tuple[int, ...],
+                 V_speed: tuple[float, float] = (0.0, 0.0)):
+        """``uncertain``: the velocity states with radii a_i; ``V_speed`` (g_lo, g_hi) [N·s/m]: V
+        widens by g·s for a closing speed s, and s <= sum a_i, so g joins every a_i's coefficient."""
         k = kernel
         idx = list(uncertain)
+        g_lo, g_hi = (float(x) for x in V_speed)
+        if not (g_lo >= 0.0 and g_hi >= 0.0):
+            raise ValueError("V_speed slopes must be >= 0")
         M = k.n_steps * k.substeps
         # columns: [1, a_1..a_p, u_bar] with p = len(uncertain)
         base_hi = k.w_mid + k.w_rad + V.hi
@@ -504,8 +510,8 @@ class SymmetricForceBound:
         pad0 = _FP_PAD * (k.w_scale + abs(V.lo) + abs(V.hi)) + 1e-12
         a_coef = k.absG[:, idx]                                   # (M+1, p)
         u_coef = k.cum_Iabs_phi                                   # (M+1,)
-        hi = np.column_stack([base_hi + pad0, a_coef * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
-        lo_neg = np.column_stack([-(base_lo - pad0), a_coef * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
+        hi = np.column_stack([base_hi + pad0, (a_coef + g_hi) * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
+        lo_neg = np.column_stack([-(base_lo - pad0), (a_coef + g_lo) * (1 + _FP_PAD), u_coef * (1 + _FP_PAD)])
         corr = (k.ell * k.ell / 8.0) * np.column_stack([k.m2_w, k.S2g[:, idx], k.S1phi])   # (M, p+2)
         rows = np.concatenate([hi[:-1] + corr, hi[1:] + corr, lo_neg[:-1] + corr, lo_neg[1:] + corr])
         last = np.zeros(M, dtype=bool)

@@ -164,7 +164,10 @@ def model_html(mf, kinds) -> str:
         rows = params + [
             ("W lo (on dz/dt)", ", ".join(f"{v:.4g}" for v in m.W.lo)),
             ("W hi (on dz/dt)", ", ".join(f"{v:.4g}" for v in m.W.hi)),
-            ("V [N]", f"[{m.V.lo:.3f}, {m.V.hi:.3f}]"), ("horizon [s]", m.horizon_s),
+            ("V [N]", f"[{m.V.lo:.3f}, {m.V.hi:.3f}]"),
+            ("V grows with closing speed s [N·s/m]", None if m.V_speed.is_zero else
+             f"lo −{m.V_speed.lo:.2f}·s, hi +{m.V_speed.hi:.2f}·s"),
+            ("horizon [s]", m.horizon_s),
             ("sets in force", fit.get("sets_in_force", "—" if fit else "not an identified model")),
             ("plain fit (eq. 12) V [N]", None if not isinstance(fit.get("in_sample"), dict) else
              "[{lo:.3f}, {hi:.3f}]".format(**fit["in_sample"]["V"])),

@@ -3,7 +3,8 @@
 Semantics shared by identify and conform-check: each measured sample f(t_k) must lie in
 the time-point reachable set at its own instant t_k (exact for this model class), computed
 from the case's initial state (positions 0, velocities v_r0, v_h0) and its recorded input,
-taken as the linear interpolation between the samples (``PointKernel.many``).
+taken as the linear interpolation between the samples (``PointKernel.many``). A model with a
+speed term (``V_speed``, models/collision.py) widens V per case by its own closing speed.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nmrf.pipeline.cases import CaseSet
-from nmrf.reach import PointKernel
+from nmrf.reach import _FP_PAD, PointKernel
 
 
 @dataclass
@@ -31,6 +32,11 @@ class Conformance:
 def check(model, cases: CaseSet, kernel: PointKernel | None = None) -> Conformance:
     kernel = kernel or PointKernel.build(model.system(), cases.dt, cases.n_steps)
     lo, hi = kernel.many_bounds(cases.initial_states(), cases.u, model.W, model.V)
+    g = model.V_speed
+    if not g.is_zero:
+        s = model.closing_speed(cases.v_r0, cases.v_h0)[:, None]             # (m, 1) m/s
+        lo = lo - g.lo * s * (1.0 + _FP_PAD)
+        hi = hi + g.hi * s * (1.0 + _FP_PAD)
     f = cases.f
     viol = np.maximum(np.maximum(f - hi, lo - f), 0.0)
     bad = ~np.isfinite(lo) | ~np.isfinite(hi)

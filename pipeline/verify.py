@@ -454,7 +454,7 @@ def _force_bound(section, n_steps: int, uncertain: tuple) -> SymmetricForceBound
     fb = _FB_CACHE.get(key)
     if fb is None:
         kernel = ExactBoxSupport().kernel(section.system(), section.W, STEP_S, n_steps)
-        fb = SymmetricForceBound(kernel, section.V, uncertain)
+        fb = SymmetricForceBound(kernel, section.V, uncertain, (section.V_speed.lo, section.V_speed.hi))
         if len(_FB_CACHE) >= 8:
             _FB_CACHE.pop(next(iter(_FB_CACHE)))
         _FB_CACHE[key] = fb

@@ -127,3 +127,22 @@ def test_smoke_closed_stdout_is_no_traceback():
     err = proc.stderr.read().decode()
     proc.wait(timeout=120)
     assert "Traceback" not in err, err
+
+
+def test_speed_term_widens_reach_by_the_largest_closing_speed(tmp_path):
+    """A model with V_speed: the bounds of ``nmrf reach`` for robot 0..0.3 m/s and hand -0.2..0.1 m/s
+    widen by g·0.5 m/s, the largest |v_r - v_h| of the ranges, on each side."""
+    doc = json.loads(modelfile.load("paper").dumps())
+    plain, fast = tmp_path / "plain.json", tmp_path / "speed.json"
+    plain.write_text(json.dumps(doc))
+    doc["unconstrained"]["V_speed"] = {"lo": 30.0, "hi": 8.0}
+    fast.write_text(json.dumps(doc))
+    out = {}
+    for name, p in (("plain", plain), ("speed", fast)):
+        csv = tmp_path / f"{name}.csv"
+        r = nmrf("reach", str(p), "--collision", "unconstrained", "--robot-speed", "0:0.3", "--hand-speed=-0.2:0.1",
+                 "--input=-1:1", "--out", str(csv))
+        assert r.returncode == 0, r.stderr
+        out[name] = pd.read_csv(csv)
+    np.testing.assert_allclose(out["plain"].f_lo - out["speed"].f_lo, 30.0 * 0.5, rtol=1e-6)
+    np.testing.assert_allclose(out["speed"].f_hi - out["plain"].f_hi, 8.0 * 0.5, rtol=1e-6)

@@ -48,6 +48,23 @@ def test_round_trip_keeps_unknown_keys(tmp_path):
     assert back == doc
 
 
+def test_speed_term_round_trips_and_defaults_to_the_papers_class(tmp_path):
+    doc = json.loads(modelfile.load("paper").dumps())
+    assert "V_speed" not in doc["unconstrained"]                 # the paper's model has none
+    assert modelfile.load("paper").unconstrained.V_speed.is_zero
+    doc["unconstrained"]["V_speed"] = {"lo": 42.5, "hi": 3.25, "units": "N*s/m"}
+    src = tmp_path / "m.json"
+    src.write_text(json.dumps(doc))
+    m = modelfile.load(src)
+    assert (m.unconstrained.V_speed.lo, m.unconstrained.V_speed.hi) == (42.5, 3.25)
+    # V for closing speeds up to 0.4 m/s (robot 0..0.3 m/s, hand -0.1..0.1 m/s)
+    V = m.unconstrained.V_over(Interval(0.0, 0.3), Interval(-0.1, 0.1))
+    assert (V.lo, V.hi) == pytest.approx((m.unconstrained.V.lo - 42.5 * 0.4, m.unconstrained.V.hi + 3.25 * 0.4))
+    dst = tmp_path / "out.json"
+    m.save(dst)
+    assert json.loads(dst.read_text()) == doc
+
+
 def test_missing_section_is_allowed(tmp_path):
     doc = json.loads(modelfile.load("paper").dumps())
     del doc["constrained"]
@@ -75,6 +92,8 @@ def _broken(tmp_path, mutate):
     (lambda d: d["unconstrained"]["V"].update(lo=100.0), "exceeds upper bound"),
     (lambda d: d["constrained"]["V"].update(hi="a lot"), "must be a number"),
     (lambda d: d.update(format="nmrf-model/0"), "'format' must be"),
+    (lambda d: d["unconstrained"].update(V_speed={"lo": -1.0, "hi": 0.0}), r"V_speed: 'lo' = -1 N·s/m must lie in"),
+    (lambda d: d["constrained"].update(V_speed={"lo": 3.0}), r"V_speed: missing key 'hi'"),
 ])
 def test_bad_model_files_name_file_and_problem(tmp_path, mutate, match):
     p = _broken(tmp_path, mutate)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 from pathlib import Path
@@ -14,6 +16,7 @@ from hypothesis import strategies as st
 
 from nmrf.errors import InputError
 from nmrf.models import iso, modelfile
+from nmrf.models.collision import SpeedTerm
 from nmrf.models.lwa4p import LWA4P
 from nmrf.pipeline.simulate_traj import Q1, Q2, trapezoid
 from nmrf.pipeline.trajectory import HandTrack
@@ -61,16 +64,21 @@ def test_iso_body_model_data():
 
 
 @settings(max_examples=25, deadline=None)
-@given(vr=st.floats(0, 2), vh=st.floats(0, 2), u=st.floats(0, 30))
-def test_symmetric_force_bound_equals_general_engine(vr, vh, u):
+@given(vr=st.floats(0, 2), vh=st.floats(0, 2), u=st.floats(0, 30), g_lo=st.sampled_from([0.0, 35.0]),
+       g_hi=st.sampled_from([0.0, 12.0]))
+def test_symmetric_force_bound_equals_general_engine(vr, vh, u, g_lo, g_hi):
+    """The affine fast path against the general engine, with and without a speed term: V then
+    widens by g·s for every closing speed s <= vr + vh of the box (``V_over``)."""
     alg = ExactBoxSupport()
-    m = PAPER.unconstrained
+    m = dataclasses.replace(PAPER.unconstrained, V_speed=SpeedTerm(g_lo, g_hi))
     k = alg.kernel(m.system(), m.W, 1e-3, 60)
-    fb = SymmetricForceBound(k, m.V, (1, 3))
-    ref = solve(ReachProblem(m.system(), Box([0, -vr, 0, -vh], [0, vr, 0, vh]), Interval(-u, u), m.W, m.V, 0.06, 1e-3), alg)
+    fb = SymmetricForceBound(k, m.V, (1, 3), (g_lo, g_hi))
+    V = m.V_over(Interval(-vr, vr), Interval(-vh, vh))
+    ref = solve(ReachProblem(m.system(), Box([0, -vr, 0, -vh], [0, vr, 0, vh]), Interval(-u, u), m.W, V, 0.06, 1e-3), alg)
     f_tra, f_qs = fb((vr, vh), u)
-    assert f_tra == pytest.approx(ref.f_tra, rel=1e-12)
-    assert f_qs == pytest.approx(ref.f_qs, rel=1e-12)
+    # equal up to the floating-point pads, which both paths add (1e-9 of the magnitudes involved)
+    assert f_tra == pytest.approx(ref.f_tra, rel=1e-12, abs=2e-9 * (1 + abs(V.lo) + abs(V.hi)))
+    assert f_qs == pytest.approx(ref.f_qs, rel=1e-12, abs=2e-9 * (1 + abs(V.lo) + abs(V.hi)))
 
 
 # ---------------------------------------------------------------- the path and its maneuvers
