@@ -17,6 +17,9 @@ from nmrf.limits import SEED_MAX
 
 #: default --coverage: the issue's goal (95 % of new collisions inside); 19 calibration cases reach it
 DEFAULT_COVERAGE = 0.95
+#: default --speed-term: fit V's growth with the closing speed (models/collision.py); measured narrower
+#: sets and fewer misses on unseen collisions of both kinds (README, "Models that hold ...")
+DEFAULT_SPEED_TERM = True
 #: the share below which identify warns when neither --coverage nor --require-coverage is given
 DEFAULT_TARGET = 0.95
 
@@ -30,6 +33,7 @@ def identify(
     seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
     beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
     coverage: float = typer.Option(DEFAULT_COVERAGE, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee)."),
+    speed_term: bool = typer.Option(DEFAULT_SPEED_TERM, "--speed-term/--no-speed-term", help="Also fit V_speed [N·s/m]: V widens with the closing speed at contact (absorbs the model's onset jump d_h·(v_r0 - v_h0); an extension of the paper's model class). --no-speed-term --coverage 0: exactly the paper's eq. 12."),
     require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
@@ -61,7 +65,8 @@ def identify(
                          f"{sorted(robots)}; identify them separately with --kind")
     fitted = {}
     for k, cs in sets.items():
-        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=calibrate)
+        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=calibrate,
+                                       speed_term=speed_term)
         what = f"identifying {k} ({cs.m} cases)"
         with current().progress(what, unit="evaluations") as update:
             try:
@@ -105,7 +110,8 @@ def identify(
 def _record(est, cs) -> dict:
     """The summary table's facts with units in the key names (for --json)."""
     return {"m_h_kg": est.params_.get("m_h"), "d_h_Nspm": est.params_["d_h"], "k_h_Npm": est.params_["k_h"],
-            "W_lo": est.W_.lo, "W_hi": est.W_.hi, "V_lo_N": est.V_.lo, "V_hi_N": est.V_.hi, "cost_Ns": est.cost_,
+            "W_lo": est.W_.lo, "W_hi": est.W_.hi, "V_lo_N": est.V_.lo, "V_hi_N": est.V_.hi,
+            "V_speed_lo_Nspm": est.model_.V_speed.lo, "V_speed_hi_Nspm": est.model_.V_speed.hi, "cost_Ns": est.cost_,
             "cases": cs.m, "samples": int(cs.f.size), "outer_evaluations": est.n_evaluations_,
             "inner_solves": est.n_inner_solves_, "seconds": est.seconds_,
             "cv_inside_share": est.cv_conformant_share_, "cv_worst_miss_N": est.cv_worst_violation_N_,
@@ -133,6 +139,8 @@ def _summary(fitted, out: Path) -> None:
     row("k_h [N/m]", lambda e, c: f"{e.params_['k_h']:.4g}")
     row("W (on dz/dt)", w_txt)
     row("V [N]", lambda e, c: f"[{e.V_.lo:.2f}, {e.V_.hi:.2f}]")
+    if any(not e.model_.V_speed.is_zero for e, _ in fitted.values()):
+        row("V grows with closing speed [N·s/m]", lambda e, c: f"-{e.model_.V_speed.lo:.1f} / +{e.model_.V_speed.hi:.1f}")
     row("sets in force", lambda e, c: "plain fit" if e.calibration_ is None else f"calibrated ({100 * e.coverage:g} %)")
     if any(e.calibration_ is not None for e, _ in fitted.values()):
         row("plain fit V [N]", lambda e, c: f"[{e.plain_model_.V.lo:.2f}, {e.plain_model_.V.hi:.2f}]")

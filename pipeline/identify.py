@@ -18,6 +18,17 @@ non-negative parts for a tie-break, see InnerLP) and at most 2(N+1) rows, whatev
 number of cases. HiGHS (through scipy.optimize.linprog) solves it by cutting planes: a small
 working set of rows that carries over from one outer evaluation to the next.
 
+Speed term (``speed_term=True``, nmrf's extension, models/collision.py): V may also grow with
+each case's closing speed s_i = |v_r0 − v_h0|, V_i = [v_lo − g_lo s_i, v_hi + g_hi s_i], g ≥ 0 in
+N·s/m. Why: at the onset the linear model's force jumps by d_h·s while the measured force rises
+from zero, so a constant V has to cover the largest jump of the training speeds, over the whole
+horizon and for every case, and a faster new collision still leaves it. The term keeps the inner
+problem an LP (two more variables, each case's rows carry its own s_i so the rows of one instant
+no longer collapse: cutting planes pick the binding cases) and adds T·Σ s_i·(g_lo + g_hi) to the
+width; g = 0 is feasible, so it never fits wider. Measured on unseen simulated sessions (README):
+narrower sets with fewer and smaller misses, for both kinds. ``nmrf identify`` fits it by default;
+this estimator keeps the paper's class unless asked.
+
 Outer problem — the human parameters — is searched in log space within physical bounds:
 differential evolution (global, seeded, deterministic), then Nelder–Mead from its best
 point. A failed inner solve costs +inf (1e30), so the search simply avoids it.
@@ -32,8 +43,8 @@ The outer search also looks at the data, so for the whole procedure the figure i
 
 Calibrated sets (``coverage``): eq. 12 makes the *training* cases conform and nothing more; a
 new collision often leaves the set, mostly at the onset, where the model's force jumps by
-d_h·(v_r0 − v_h0) and only V can absorb the jump (W acts through the dynamics and has no effect
-at t = 0), so V covers the training speeds only. ``SplitConformal`` targets a coverage 1 − α on
+d_h·(v_r0 − v_h0) and only V (and the speed term) can absorb the jump (W acts through the
+dynamics and has no effect at t = 0), so V covers the training speeds only. ``SplitConformal`` targets a coverage 1 − α on
 new cases instead, by split conformal prediction (Vovk, Gammerman & Shafer 2005; Lei et al. 2018),
 chosen because it is the one conformal method whose result is a single model of the paper's
 class, which the model file and the verification need:
@@ -58,7 +69,8 @@ means every sample of the case, as ingested, lies in its time-point reachable fo
 about one in twenty calibrated models may cover a bit less), nothing about collisions outside the
 experiment distribution (other speeds, subjects, robots), and it needs no assumption on the model
 being right. The calibration cases need not conform: with k = n_c all do. W is not inflated: its
-effect is zero at the onset, where new cases leave the set. The parameters in force are F's,
+effect is zero at the onset, where new cases leave the set. The speed term, if fitted, is the fit
+part's and stays as it is; the widening δ is added to V's constant part, for every speed. The parameters in force are F's,
 fitted on about half of the cases; the plain fit on all cases is kept in the model file for
 comparison. ``nmrf identify`` calibrates to 95 % by default (measured against the plain fit on
 unseen simulated sessions in ``tests/benchmarks/test_bench_identify_unseen.py``, see README);
@@ -78,7 +90,7 @@ import scipy.stats
 
 from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT, STATE_DIM
 from nmrf.errors import InputError, VerificationError
-from nmrf.models.collision import ConstrainedCollision, UnconstrainedCollision
+from nmrf.models.collision import ConstrainedCollision, SpeedTerm, UnconstrainedCollision
 from nmrf.models.modelfile import Validity
 from nmrf.pipeline import conformance
 from nmrf.pipeline.cases import CaseSet
@@ -90,10 +102,12 @@ PARAMS = {"unconstrained": ("m_h", "d_h", "k_h"), "constrained": ("d_h", "k_h")}
 BOUNDS = {"m_h": (0.05, 5.0), "d_h": (0.5, 2e4), "k_h": (50.0, 1e6)}    # kg, N·s/m, N/m
 
 
-def make_model(kind: str, robot, params: dict, W: Box, V: Interval, horizon: float):
+def make_model(kind: str, robot, params: dict, W: Box, V: Interval, horizon: float,
+               V_speed: SpeedTerm | None = None):
+    g = V_speed if V_speed is not None else SpeedTerm()
     if kind == "unconstrained":
-        return UnconstrainedCollision(robot, params["m_h"], params["d_h"], params["k_h"], W, V, horizon)
-    return ConstrainedCollision(robot, params["d_h"], params["k_h"], W, V, horizon)
+        return UnconstrainedCollision(robot, params["m_h"], params["d_h"], params["k_h"], W, V, horizon, g)
+    return ConstrainedCollision(robot, params["d_h"], params["k_h"], W, V, horizon, g)
 
 
 @dataclass
@@ -103,24 +117,33 @@ class InnerResult:
     V: Interval
     ok: bool
     message: str = ""
+    V_speed: SpeedTerm = field(default_factory=SpeedTerm)
 
 
 class InnerLP:
-    """W and V of least summed width for given human parameters (see module doc).
+    """W and V (and the speed term, if asked) of least summed width for given human parameters.
 
-    Variables x = [c+ (n), c- (n), r (n), v_lo, v_hi], c = c+ - c-. The width of eq. 12a does
-    not depend on W's centre c, and combinations of centre components whose effects on the force
-    cancel would otherwise let it take any value; a tie-break cost of ``CENTRE_TIE`` times the
-    largest force that each component can cause over the horizon picks the smallest centre that
-    is (nearly) optimal. The rows are handled by cutting planes: the LP is solved on a working
-    set, every row is checked, the most violated ones join, until none is violated; the result
-    is the optimum of the full LP, found with small LPs. The working set carries over to the
-    next outer evaluation, whose solution is usually close.
+    Variables x = [c+ (n), c- (n), r (n), v_lo, v_hi, g_lo, g_hi], c = c+ - c-; g_lo = g_hi = 0
+    (bounds) without the speed term. The width of eq. 12a does not depend on W's centre c, and
+    combinations of centre components whose effects on the force cancel would otherwise let it
+    take any value; a tie-break cost of ``CENTRE_TIE`` times the largest force that each
+    component can cause over the horizon picks the smallest centre that is (nearly) optimal.
+
+    Rows: one per case i, instant k and side. Without the speed term the rows of all cases at
+    one instant differ only in their right-hand side, so the binding one is the case with the
+    largest E_ik (the module doc's collapse); with it, a case's row also carries its closing
+    speed s_i, and any case may bind. Both are handled alike by cutting planes: the LP is solved
+    on a working set of (case, instant) rows, every row is checked, at each violated instant the
+    most violated case joins, until none is violated; the result is the optimum of the full LP,
+    found with small LPs. The working set carries over to the next outer evaluation, whose
+    solution is usually close.
     """
 
     CENTRE_TIE = 1e-3
+    MAX_ROUNDS = 60
+    ADD_PER_ROUND = 24
 
-    def __init__(self, cases: CaseSet):
+    def __init__(self, cases: CaseSet, speed_term: bool = False):
         self.cases = cases
         N = cases.n_steps
         self.n = STATE_DIM[cases.kind]
@@ -128,48 +151,67 @@ class InnerLP:
         w[0] = w[-1] = 0.5 * cases.dt
         self.w = w
         self.Z = cases.initial_states()
+        self.speed_term = bool(speed_term)
+        model_cls = UnconstrainedCollision if cases.kind == "unconstrained" else ConstrainedCollision
+        self.s = model_cls.closing_speed(cases.v_r0, cases.v_h0) if self.speed_term else np.zeros(cases.m)
         n = self.n
-        self.bounds = [(0.0, None)] * (3 * n) + [(None, None)] * 2
+        g_bound: tuple[float | None, float | None] = (0.0, None) if self.speed_term else (0.0, 0.0)
+        self.bounds: list[tuple[float | None, float | None]] = [(0.0, None)] * (3 * n) + [(None, None)] * 2 + [g_bound] * 2
         self.solves = 0
-        self._active_hi = set(np.linspace(0, N, min(N + 1, 24)).round().astype(int).tolist())
-        self._active_lo = set(self._active_hi)
+        self._active_k = np.unique(np.linspace(0, N, min(N + 1, 24)).round().astype(int))
+        self._carry_hi: set[int] = set()
+        self._carry_lo: set[int] = set()
 
-    def _rows(self, G, L, e_hi, e_lo, hi_idx, lo_idx):
-        n = self.n
-        A = np.zeros((len(hi_idx) + len(lo_idx), 3 * n + 2))
+    def _rows(self, G, L, E_hi, E_lo, hi_idx, lo_idx):
+        """A_ub, b_ub of the working set; indices are flat (case, instant) pairs i*(N+1)+k."""
+        n, N1 = self.n, self.cases.n_steps + 1
+        hi_i, hi_k = np.divmod(np.asarray(hi_idx, dtype=int), N1)
+        lo_i, lo_k = np.divmod(np.asarray(lo_idx, dtype=int), N1)
+        nh, nl = hi_i.size, lo_i.size
+        A = np.zeros((nh + nl + 1, 3 * n + 4))
         b = np.empty(A.shape[0])
-        k = len(hi_idx)
-        A[:k, :n], A[:k, n:2 * n], A[:k, 2 * n:3 * n], A[:k, 3 * n + 1] = -G[hi_idx], G[hi_idx], -L[hi_idx], -1.0
-        b[:k] = -e_hi[hi_idx]
-        A[k:, :n], A[k:, n:2 * n], A[k:, 2 * n:3 * n], A[k:, 3 * n] = G[lo_idx], -G[lo_idx], -L[lo_idx], 1.0
-        b[k:] = e_lo[lo_idx]
+        A[:nh, :n], A[:nh, n:2 * n], A[:nh, 2 * n:3 * n] = -G[hi_k], G[hi_k], -L[hi_k]
+        A[:nh, 3 * n + 1], A[:nh, 3 * n + 3] = -1.0, -self.s[hi_i]
+        b[:nh] = -E_hi[hi_i, hi_k]
+        A[nh:nh + nl, :n], A[nh:nh + nl, n:2 * n], A[nh:nh + nl, 2 * n:3 * n] = G[lo_k], -G[lo_k], -L[lo_k]
+        A[nh:nh + nl, 3 * n], A[nh:nh + nl, 3 * n + 2] = 1.0, -self.s[lo_i]
+        b[nh:nh + nl] = E_lo[lo_i, lo_k]
+        A[-1, 3 * n], A[-1, 3 * n + 1], b[-1] = 1.0, -1.0, 0.0          # v_lo <= v_hi
         return A, b
 
     def solve(self, model) -> InnerResult:
         cases, n, N = self.cases, self.n, self.cases.n_steps
+        N1 = N + 1
         fail = lambda msg: InnerResult(BIG, Box.zeros(n), Interval(0, 0), False, msg)  # noqa: E731
         try:
             kern = PointKernel.build(model.system(), cases.dt, N)
         except (VerificationError, np.linalg.LinAlgError, ValueError) as exc:
             return fail(str(exc))
         mid, rad = kern.many(self.Z, cases.u)
-        e_hi = (cases.f - mid - rad).max(axis=0)
-        e_lo = (cases.f - mid + rad).min(axis=0)
+        E_hi = cases.f - mid - rad                       # (m, N+1): rows need G c + L r + v_hi + s g_hi >= E_hi
+        E_lo = cases.f - mid + rad                       #            and  G c - L r + v_lo - s g_lo <= E_lo
         G, L = kern.Gamma, kern.Lambda
-        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(L)) and np.all(np.isfinite(e_hi))
-                and np.all(np.isfinite(e_lo))):
+        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(L)) and np.all(np.isfinite(E_hi))
+                and np.all(np.isfinite(E_lo))):
             return fail("non-finite LP data")
-        m, T = cases.m, self.w.sum()
+        m, T, s = cases.m, self.w.sum(), self.s
         tie = self.CENTRE_TIE * m * T * np.abs(G).max(axis=0)
-        c = np.concatenate([tie, tie, 2.0 * m * (self.w @ L), [-m * T, m * T]])
-        scale = 1.0 + float(np.max(np.abs(e_hi)) + np.max(np.abs(e_lo)))
-        hi_set, lo_set = set(self._active_hi), set(self._active_lo)
-        hi_set.update((int(np.argmax(e_hi)), 0, N))
-        lo_set.update((int(np.argmin(e_lo)), 0, N))
-        for _ in range(30):
+        c = np.concatenate([tie, tie, 2.0 * m * (self.w @ L), [-m * T, m * T], [T * s.sum()] * 2])
+        scale = 1.0 + float(np.max(np.abs(E_hi)) + np.max(np.abs(E_lo)))
+        ks = np.unique(np.concatenate([self._active_k, [0, N, int(np.argmax(E_hi.max(axis=0))),
+                                                         int(np.argmin(E_lo.min(axis=0)))]]))
+        hi_set = set(self._carry_hi) | {int(i) * N1 + int(k) for k, i in zip(ks, E_hi[:, ks].argmax(axis=0))}
+        lo_set = set(self._carry_lo) | {int(i) * N1 + int(k) for k, i in zip(ks, E_lo[:, ks].argmin(axis=0))}
+        if self.speed_term:      # the fastest and slowest cases bind at the extremes of s
+            for i in (int(np.argmax(s)), int(np.argmin(s))):
+                hi_set.update(int(i) * N1 + int(k) for k in ks)
+                lo_set.update(int(i) * N1 + int(k) for k in ks)
+        tol = 1e-9 * scale
+        for _ in range(self.MAX_ROUNDS):
             hi_idx, lo_idx = sorted(hi_set), sorted(lo_set)
-            A, b = self._rows(G, L, e_hi, e_lo, hi_idx, lo_idx)
+            A, b = self._rows(G, L, E_hi, E_lo, hi_idx, lo_idx)
             self.solves += 1
+            self.rows_ = A.shape[0]
             res = scipy.optimize.linprog(c, A_ub=A, b_ub=b, bounds=self.bounds, method="highs")
             if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x)):
                 return fail(str(res.message))
@@ -177,31 +219,38 @@ class InnerLP:
             cw = x[:n] - x[n:2 * n]
             rw = np.maximum(x[2 * n:3 * n], 0.0)
             v_lo, v_hi = float(x[3 * n]), float(x[3 * n + 1])
-            up = e_hi - (G @ cw + L @ rw + v_hi)          # > 0: violated
-            dn = (G @ cw - L @ rw + v_lo) - e_lo
-            tol = 1e-9 * scale
-            new_hi = [int(i) for i in np.argsort(up)[::-1][:16] if up[i] > tol and int(i) not in hi_set]
-            new_lo = [int(i) for i in np.argsort(dn)[::-1][:16] if dn[i] > tol and int(i) not in lo_set]
-            if not new_hi and not new_lo:
+            g_lo, g_hi = max(float(x[3 * n + 2]), 0.0), max(float(x[3 * n + 3]), 0.0)
+            up = E_hi - (G @ cw + L @ rw + v_hi)[None, :] - s[:, None] * g_hi      # > 0: violated
+            dn = (G @ cw - L @ rw + v_lo)[None, :] - s[:, None] * g_lo - E_lo
+            new = []
+            for viol, pool in ((up, hi_set), (dn, lo_set)):
+                i_worst = viol.argmax(axis=0)                       # most violated case per instant
+                v_worst = viol[i_worst, np.arange(N1)]
+                ks_bad = [int(k) for k in np.argsort(v_worst)[::-1][:self.ADD_PER_ROUND] if v_worst[k] > tol]
+                add = {int(i_worst[k]) * N1 + k for k in ks_bad} - pool
+                pool.update(add)
+                new.append(add)
+            if not new[0] and not new[1]:
                 break
-            hi_set.update(new_hi)
-            lo_set.update(new_lo)
         else:
             return fail("cutting planes did not converge")
-        # keep the rows that bind for the next evaluation
-        self._active_hi = {int(i) for i in hi_idx if abs(up[i]) <= 1e-6 * scale} | {0, N}
-        self._active_lo = {int(i) for i in lo_idx if abs(dn[i]) <= 1e-6 * scale} | {0, N}
+        # keep the rows that bind, and their instants, for the next evaluation
+        bind_hi = [j for j in hi_idx if abs(up.flat[j]) <= 1e-6 * scale]
+        bind_lo = [j for j in lo_idx if abs(dn.flat[j]) <= 1e-6 * scale]
+        self._carry_hi, self._carry_lo = set(bind_hi), set(bind_lo)
+        self._active_k = np.unique(np.concatenate([np.mod(bind_hi + bind_lo, N1).astype(int), [0, N]]))
         W = Box(cw - rw, cw + rw)
         V = Interval(min(v_lo, v_hi), max(v_lo, v_hi))
-        width = m * float(self.w @ (2.0 * (L @ rw) + (v_hi - v_lo)))
+        width = m * float(self.w @ (2.0 * (L @ rw) + (v_hi - v_lo))) + T * float(s.sum()) * (g_lo + g_hi)
         cost = width + 2.0 * float((rad @ self.w).sum())
-        return InnerResult(cost, W, V, True)
+        return InnerResult(cost, W, V, True, V_speed=SpeedTerm(g_lo, g_hi))
 
 
-def inner_problem_cvxpy(cases: CaseSet, model):
+def inner_problem_cvxpy(cases: CaseSet, model, speed_term: bool = False):
     """The inner problem of eq. 12 written out in cvxpy, case by case and sample by sample: the
     readable statement that ``InnerLP`` solves fast. Returns (problem, variables, constant) with
     ``problem.value + constant`` equal to ``InnerLP.solve(model).cost`` plus the centre tie-break.
+    ``speed_term``: also the slopes g_lo, g_hi of V in the closing speed (models/collision.py).
 
     Needs cvxpy (the ``test`` extra): the test suite solves it with cvxpy's own solvers to check
     ``InnerLP``; identification never calls it (HiGHS through scipy is 4-15x faster, see README).
@@ -214,15 +263,20 @@ def inner_problem_cvxpy(cases: CaseSet, model):
     G, L = kern.Gamma, kern.Lambda                             # effect of W's centre and radius, (N+1, n)
     w = np.full(N + 1, cases.dt)
     w[0] = w[-1] = 0.5 * cases.dt                              # trapezoidal weights of ∫ dt [s]
+    speed = model.closing_speed(cases.v_r0, cases.v_h0)        # |v_r0 - v_h0| per case [m/s]
     c, r = cp.Variable(n), cp.Variable(n, nonneg=True)         # W = [c - r, c + r]
-    v_lo, v_hi = cp.Variable(), cp.Variable()                  # V = [v_lo, v_hi]
-    hi = [mid[i] + rad[i] + G @ c + L @ r + v_hi for i in range(m)]   # F^(i)(t_k) = [lo_ik, hi_ik]
-    lo = [mid[i] - rad[i] + G @ c - L @ r + v_lo for i in range(m)]
+    v_lo, v_hi = cp.Variable(), cp.Variable()                  # V = [v_lo, v_hi] at closing speed 0
+    g_lo, g_hi = cp.Variable(nonneg=True), cp.Variable(nonneg=True)   # N·s/m: V(s) = [v_lo - g_lo s, v_hi + g_hi s]
+    hi = [mid[i] + rad[i] + G @ c + L @ r + v_hi + speed[i] * g_hi for i in range(m)]   # F^(i)(t_k) = [lo_ik, hi_ik]
+    lo = [mid[i] - rad[i] + G @ c - L @ r + v_lo - speed[i] * g_lo for i in range(m)]
     contain = [cons for i in range(m) for cons in (lo[i] <= cases.f[i], cases.f[i] <= hi[i])]   # (12b)
+    contain.append(v_lo <= v_hi)
+    if not speed_term:
+        contain += [g_lo == 0, g_hi == 0]
     width = sum(w @ (hi[i] - lo[i]) for i in range(m))                                          # (12a)
     tie = InnerLP.CENTRE_TIE * m * w.sum() * np.abs(G).max(axis=0)
     problem = cp.Problem(cp.Minimize(width + tie @ cp.abs(c)), contain)
-    return problem, {"c": c, "r": r, "v_lo": v_lo, "v_hi": v_hi}, 0.0
+    return problem, {"c": c, "r": r, "v_lo": v_lo, "v_hi": v_hi, "g_lo": g_lo, "g_hi": g_hi}, 0.0
 
 
 def scenario_epsilon(n_cases: int, d: int, beta: float) -> float:
@@ -249,6 +303,7 @@ class ConformantIdentification:
     beta: float = SCENARIO_BETA_DEFAULT
     bounds: dict = field(default_factory=lambda: dict(BOUNDS))
     coverage: float | None = None      # None: the plain fit of eq. 12; else SplitConformal(coverage)
+    speed_term: bool = False           # also fit V_speed (models/collision.py); False: the paper's class
 
     def _x_to_params(self, x) -> dict:
         return {name: float(10.0 ** v) for name, v in zip(PARAMS[self.kind], x)}
@@ -267,7 +322,7 @@ class ConformantIdentification:
         return J
 
     def _search(self, cases: CaseSet, x0=None, maxfev: int | None = None):
-        lp = InnerLP(cases)
+        lp = InnerLP(cases, self.speed_term)
         J = self._objective(lp, cases)
         lb = [math.log10(self.bounds[p][0]) for p in PARAMS[self.kind]]
         ub = [math.log10(self.bounds[p][1]) for p in PARAMS[self.kind]]
@@ -287,7 +342,7 @@ class ConformantIdentification:
         self.n_inner_solves_ += lp.solves
         if not inner.ok:
             raise VerificationError(f"{self.kind}: the inner LP failed at the optimum ({inner.message})")
-        final = make_model(self.kind, cases.robot, params, inner.W, inner.V, cases.t[-1])
+        final = make_model(self.kind, cases.robot, params, inner.W, inner.V, cases.t[-1], inner.V_speed)
         final = self._make_conformant(final, cases)
         return x, params, inner, final
 
@@ -304,7 +359,7 @@ class ConformantIdentification:
                                         f"{max(over, under):.3g} N (solver failure)")
             eps = 1e-9 * scale
             V = Interval(model.V.lo - max(under, 0.0) - eps, model.V.hi + max(over, 0.0) + eps)
-            model = make_model(cases.kind, cases.robot, _params_of(model), model.W, V, model.horizon_s)
+            model = make_model(cases.kind, cases.robot, _params_of(model), model.W, V, model.horizon_s, model.V_speed)
             if not np.all(conformance.check(model, cases).conformant):
                 raise VerificationError(f"{cases.kind}: could not make the model conformant")
         return model
@@ -332,7 +387,7 @@ class ConformantIdentification:
             self._stage = "global search"
             x, _, _, model = self._search(cases)
         self.plain_model_ = model
-        self.plain_cost_ = InnerLP(cases).solve(model).cost
+        self.plain_cost_ = InnerLP(cases, self.speed_term).solve(model).cost
         self.n_cases_, self.n_samples_ = cases.m, int(cases.f.size)
         self.validity_ = validity_of(cases)
         if self.calibration_ is not None:
@@ -353,7 +408,7 @@ class ConformantIdentification:
             worst = np.maximum(self.cv_scores_up_N_, self.cv_scores_down_N_)
             self.cv_conformant_share_ = float(np.mean(worst == 0.0))
             self.cv_worst_violation_N_ = float(worst.max())
-        d = 2 * STATE_DIM[self.kind] + 2
+        d = 2 * STATE_DIM[self.kind] + 2 + (2 if self.speed_term else 0)
         self.scenario_d_ = d
         self.scenario_epsilon_ = scenario_epsilon(cases.m, d, self.beta)
         self.seconds_ = time.perf_counter() - t0
@@ -375,6 +430,7 @@ class ConformantIdentification:
         plain = {"description": "paper eq. 12 on all training cases: every training case conforms",
                  "params": _params_of(self.plain_model_), "W": _box_dict(self.plain_model_.W),
                  "V": {"lo": self.plain_model_.V.lo, "hi": self.plain_model_.V.hi},
+                 "V_speed": _speed_dict(self.plain_model_),
                  "cost": self.plain_cost_, "mean_width_N": self.plain_cost_ / (cases.m * T)}
         rec = {"sets_in_force": "in_sample" if self.calibration_ is None else "calibrated",
                "in_sample": plain,
@@ -385,7 +441,8 @@ class ConformantIdentification:
                              "none: the plain fit contains its training cases only; see cv_conformant_share "
                              "and scenario_epsilon for estimates of its behaviour on new cases"),
                "assumptions": (SplitConformal.ASSUMPTIONS if self.calibration_ is not None else []),
-               "mean_width_N": self.cost_ / (cases.m * T)}
+               "mean_width_N": self.cost_ / (cases.m * T),
+               "speed_term": self.speed_term}
         return {**rec, "cost": self.cost_, "cost_units": "N*s", "n_cases": self.n_cases_, "n_samples": self.n_samples_,
                 "dt": cases.dt, "solver": "HiGHS LP (scipy.optimize.linprog) inside differential evolution + Nelder-Mead",
                 "seconds": round(self.seconds_, 3), "outer_evaluations": self.n_evaluations_,
@@ -516,7 +573,7 @@ class SplitConformal:
         delta = float(np.sort(scores)[k - 1])
         delta += 1e-9 * (1.0 + float(np.max(np.abs(C.f))))      # a score equal to δ still conforms after rounding
         V = Interval(model.V.lo - a_dn * delta, model.V.hi + a_up * delta)
-        return make_model(C.kind, C.robot, _params_of(model), model.W, V, model.horizon_s), delta, k, scores
+        return make_model(C.kind, C.robot, _params_of(model), model.W, V, model.horizon_s, model.V_speed), delta, k, scores
 
     def guarantee_text(self) -> str:
         return (f"P(a new case conforms) >= {self.guaranteed_coverage_:.4f} = {self.rank_}/({self.n_calibration_}+1) "
@@ -535,11 +592,17 @@ class SplitConformal:
                 "calibration_scores_N": sorted(float(v) for v in self.scores_N_),
                 "fit_part": {"params": _params_of(self.fit_model_), "W": _box_dict(self.fit_model_.W),
                              "V": {"lo": self.fit_model_.V.lo, "hi": self.fit_model_.V.hi},
+                             "V_speed": _speed_dict(self.fit_model_),
                              "cost_on_all_cases": fit_cost, "mean_width_N": fit_cost / (cases.m * T)},
                 "params": _params_of(self.model_), "W": _box_dict(self.model_.W),
                 "V": {"lo": self.model_.V.lo, "hi": self.model_.V.hi},
+                "V_speed": _speed_dict(self.model_),
                 "cost": cost, "mean_width_N": cost / (cases.m * T),
                 "fit_case_ids": self.fit_ids_, "calibration_case_ids": self.calibration_ids_}
+
+
+def _speed_dict(model) -> dict:
+    return {"lo": model.V_speed.lo, "hi": model.V_speed.hi, "units": "N*s/m"}
 
 
 def _params_of(model) -> dict:

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 import scipy.optimize
 
+from nmrf.conventions import STATE_DIM
 from nmrf.errors import InputError
 from nmrf.models.collision import ConstrainedCollision, RobotImpedance, UnconstrainedCollision
 from nmrf.pipeline import conformance
@@ -105,7 +106,12 @@ def test_lp_size_does_not_grow_with_cases():
     a, b = InnerLP(small), InnerLP(large)
     a.solve(model), b.solve(model)
     assert a.bounds == b.bounds                       # same variables
-    assert max(len(a._active_hi), len(b._active_hi)) <= small.t.size
+    # without the speed term the rows of one instant collapse: at most one per instant and side
+    assert max(a.rows_, b.rows_) <= 2 * small.t.size + 1
+    # with it any case may bind, but the working set stays a small part of the full LP
+    c = InnerLP(large, speed_term=True)
+    assert c.solve(model).ok
+    assert c.rows_ < 0.1 * 2 * large.m * large.t.size
 
 
 def test_recovers_parameters_of_data_from_the_model():
@@ -205,9 +211,10 @@ def test_too_few_cases_and_no_cases(tmp_path):
 
 
 # ---------------------------------------------------------------- eq. 12 in cvxpy
-def test_inner_lp_equals_the_cvxpy_statement_of_eq12():
+@pytest.mark.parametrize("speed_term", [False, True], ids=["eq12", "speed-term"])
+def test_inner_lp_equals_the_cvxpy_statement_of_eq12(speed_term):
     """The fast cutting-plane LP (HiGHS) and the case-by-case cvxpy statement, solved by another
-    solver (Clarabel, interior point), reach the same optimum."""
+    solver (Clarabel, interior point), reach the same optimum, with and without the speed term."""
     import cvxpy as cp
 
     from nmrf.pipeline.identify import inner_problem_cvxpy, make_model
@@ -216,9 +223,9 @@ def test_inner_lp_equals_the_cvxpy_statement_of_eq12():
                             W=Box.point([0.0, 3.0, 0.0, -1.5]))
     wrong = dict(params, k_h=12000.0, d_h=70.0)
     model = make_model("unconstrained", ROBOT, wrong, Box.zeros(4), Interval(0, 0), cases.t[-1])
-    ours = InnerLP(cases).solve(model)
+    ours = InnerLP(cases, speed_term).solve(model)
     assert ours.ok
-    problem, var, const = inner_problem_cvxpy(cases, model)
+    problem, var, const = inner_problem_cvxpy(cases, model, speed_term)
     problem.solve(solver=cp.CLARABEL)
     assert problem.status == cp.OPTIMAL
     kern = PointKernel.build(model.system(), cases.dt, cases.n_steps)
@@ -227,9 +234,56 @@ def test_inner_lp_equals_the_cvxpy_statement_of_eq12():
     tie = InnerLP.CENTRE_TIE * cases.m * w.sum() * np.abs(kern.Gamma).max(axis=0)
     assert problem.value + const == pytest.approx(ours.cost + tie @ np.abs(ours.W.center), rel=1e-5)
     # the widths alone agree too (the tie-break is a thousandth of the cost)
-    fitted = make_model("unconstrained", ROBOT, wrong, ours.W, ours.V, cases.t[-1])
+    fitted = make_model("unconstrained", ROBOT, wrong, ours.W, ours.V, cases.t[-1], ours.V_speed)
     from nmrf.pipeline.identify import width_cost
     assert width_cost(fitted, cases) == pytest.approx(ours.cost, rel=1e-6)
+    assert conformance.check(fitted, cases).max_violation_N.max() < 1e-6
+
+
+# ---------------------------------------------------------------- the speed term (models/collision.py)
+def _onset_jump_cases(kind, m, seed, jump_ns_per_m):
+    """Cases from the linear model whose measured force misses the model's onset jump: the first
+    8 ms lie below it by jump·s·(1 − t/8 ms), s the closing speed — the shape of real onsets."""
+    params = {"m_h": 0.4, "d_h": 60.0, "k_h": 9000.0} if kind == "unconstrained" else {"d_h": 300.0, "k_h": 20000.0}
+    cases = synthetic_cases(kind, m, 0.04, seed=seed, params=params, noise=0.5)
+    s = np.abs(cases.v_r0 - (cases.v_h0 if kind == "unconstrained" else 0.0))
+    ramp = np.clip(1.0 - cases.t / 8e-3, 0.0, None)
+    f = cases.f - jump_ns_per_m * s[:, None] * ramp[None, :]
+    return CaseSet(kind, cases.case_ids, cases.sources, cases.t, f, cases.u, cases.v_r0, cases.v_h0, cases.robot), params
+
+
+@pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
+def test_speed_term_is_a_relaxation_that_finds_the_onset_jump(kind):
+    """g = 0 is feasible for the extended LP, so its optimum is never wider; on cases whose onset
+    lies below the model by an amount proportional to the closing speed it finds g_lo > 0, and the
+    sets carry over better to faster collisions than a constant V does."""
+    from nmrf.pipeline.identify import make_model
+    pool, params = _onset_jump_cases(kind, 30, 21, 40.0)
+    order = np.argsort(np.abs(pool.v_r0 - np.nan_to_num(pool.v_h0)))
+    train, test = pool.subset(np.sort(order[:15])), pool.subset(np.sort(order[-10:]))   # test: faster than any training case
+    model = make_model(kind, ROBOT, params, Box.zeros(STATE_DIM[kind]), Interval(0, 0), train.t[-1])
+    plain, ext = InnerLP(train).solve(model), InnerLP(train, speed_term=True).solve(model)
+    assert plain.ok and ext.ok
+    assert ext.cost <= plain.cost * (1 + 1e-9)
+    assert ext.V_speed.lo > 5.0 and ext.V_speed.lo > 10 * ext.V_speed.hi
+    assert plain.V_speed.is_zero
+    # the faster collisions: a constant V covers the training jumps only, the speed term grows with s
+    f_plain = make_model(kind, ROBOT, params, plain.W, plain.V, train.t[-1])
+    f_ext = make_model(kind, ROBOT, params, ext.W, ext.V, train.t[-1], ext.V_speed)
+    miss_plain = conformance.check(f_plain, test).max_violation_N
+    miss_ext = conformance.check(f_ext, test).max_violation_N
+    assert miss_plain.max() > 1.0 and miss_ext.max() < 0.25 * miss_plain.max()
+
+
+def test_speed_term_widens_conformance_bounds_by_each_cases_own_speed():
+    from nmrf.models.collision import SpeedTerm
+    from nmrf.pipeline.identify import make_model
+    cases, params = _onset_jump_cases("unconstrained", 5, 3, 0.0)
+    base = make_model("unconstrained", ROBOT, params, Box.zeros(4), Interval(-2.0, 3.0), cases.t[-1])
+    ext = make_model("unconstrained", ROBOT, params, Box.zeros(4), Interval(-2.0, 3.0), cases.t[-1], SpeedTerm(7.0, 11.0))
+    a, b = conformance.check(base, cases), conformance.check(ext, cases)
+    s = np.abs(cases.v_r0 - cases.v_h0)[:, None]
+    assert np.allclose(a.lo - b.lo, 7.0 * s, rtol=1e-8) and np.allclose(b.hi - a.hi, 11.0 * s, rtol=1e-8)
 
 
 # ---------------------------------------------------------------- calibration
@@ -352,11 +406,13 @@ def simulated_cases(kind: str, m: int, seed: int) -> CaseSet:
                    np.asarray(vr), np.asarray(vh, dtype=float), SIM_ROBOT)
 
 
-def test_calibrated_fit_holds_better_on_unseen_simulated_collisions():
-    """The benchmark in small: fresh simulated training and unseen collisions (other seed)."""
+@pytest.mark.parametrize("speed_term", [False, True], ids=["eq12", "speed-term"])
+def test_calibrated_fit_holds_better_on_unseen_simulated_collisions(speed_term):
+    """The benchmark in small: fresh simulated training and unseen collisions (other seed), for
+    both model classes."""
     train, unseen = simulated_cases("unconstrained", 10, seed=41), simulated_cases("unconstrained", 30, seed=42)
     est = ConformantIdentification("unconstrained", folds=0, coverage=0.8, popsize=4, maxiter=4,
-                                   local_maxfev=30).fit(train)
+                                   local_maxfev=30, speed_term=speed_term).fit(train)
     cal = est.calibration_
     assert (cal.n_calibration_, cal.rank_) == (5, 5) and est.guaranteed_coverage_ == pytest.approx(5 / 6)
     share = {name: conformance.check(m, unseen).conformant.mean()
@@ -385,3 +441,4 @@ def test_plain_fit_summary_line_and_warning(capsys):
     assert err.splitlines() == [f"warning: constrained: CV share {100 * share:.0f} % is below the target 99 %; "
                                 "calibrate with --coverage"]
     assert _report_generalisation({"constrained": (est, cases)}, share) == []
+

@@ -22,13 +22,16 @@ def _cases(tmp_path):
     return read_cases([p])
 
 
-@pytest.mark.parametrize("coverage", [None, 0.95], ids=["plain", "calibrated"])
-def test_identify_samples_with_cv(benchmark, tmp_path, coverage):
-    """Both kinds, 5-fold CV: the plain fit (--coverage 0) and the CLI's default, calibrated to 95 %."""
+@pytest.mark.parametrize("coverage,speed_term", [(None, False), (0.95, False), (None, True), (0.95, True)],
+                         ids=["plain-eq12", "calibrated-eq12", "plain-speed-term", "calibrated-speed-term"])
+def test_identify_samples_with_cv(benchmark, tmp_path, coverage, speed_term):
+    """Both kinds, 5-fold CV: the paper's plain fit (--coverage 0 --no-speed-term) up to the CLI's
+    default (calibrated to 95 %, with the speed term)."""
     sets = _cases(tmp_path)
 
     def run():
-        return {k: ConformantIdentification(k, folds=5, coverage=coverage).fit(cs) for k, cs in sets.items()}
+        return {k: ConformantIdentification(k, folds=5, coverage=coverage, speed_term=speed_term).fit(cs)
+                for k, cs in sets.items()}
     fitted = benchmark.pedantic(run, rounds=1, iterations=1)
     for k, est in fitted.items():
         benchmark.extra_info[f"{k}_inner_solves"] = est.n_inner_solves_
