@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.signal
+from scipy.spatial.transform import Rotation, Slerp
 
 from nmrf.conventions import HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND, TOPIC_ROBOT, TOPIC_WRENCH
 from nmrf.models.collision import RobotImpedance
@@ -74,20 +75,12 @@ def _tilt(axis, max_angle, rng):
     return _unit(math.cos(ang) * axis + math.sin(ang) * perp)
 
 
-def quat_from_matrix(R):
-    """(x, y, z, w) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1])
-    return np.array([x, y, z, w])
+def quat_from_matrix(R) -> np.ndarray:
+    """(x, y, z, w) of a rotation matrix, scalar last as ROS messages and scipy order it.
 
-
-def matrix_from_quat(q):
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    Of the two quaternions of a rotation, always the one with w >= 0 (scipy's canonical choice),
+    so the same frame is logged with the same numbers whatever computed it."""
+    return Rotation.from_matrix(R).as_quat(canonical=True)
 
 
 def tool_rotation(approach, rng, prev=None):
@@ -106,24 +99,15 @@ def tool_rotation(approach, rng, prev=None):
 
 
 def rotation_angle(q0, q1) -> float:
-    """Angle [rad] of the rotation between two unit quaternions."""
-    d = min(1.0, abs(float(np.dot(q0, q1))) / float(np.linalg.norm(q0) * np.linalg.norm(q1)))
-    return 2.0 * math.acos(d)
+    """Angle [rad] of the rotation between two orientations given as (x, y, z, w) quaternions."""
+    return float((Rotation.from_quat(q0).inv() * Rotation.from_quat(q1)).magnitude())
 
 
-def slerp(q0, q1, s):
-    """Quaternion interpolation for s in [0, 1] (array)."""
-    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
-    d = float(q0 @ q1)
-    if d < 0:
-        q1, d = -q1, -d
-    s = np.asarray(s, dtype=float)[:, None]
-    if d > 0.9995:
-        q = q0 + s * (q1 - q0)
-    else:
-        th = math.acos(d)
-        q = (np.sin((1 - s) * th) * q0 + np.sin(s * th) * q1) / math.sin(th)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+def slerp(q0, q1, s) -> np.ndarray:
+    """Orientations (x, y, z, w) on the shorter great arc from q0 (s = 0) to q1 (s = 1), s an array.
+
+    Starts from q0 as given and moves continuously, so consecutive outputs never flip sign."""
+    return Slerp([0.0, 1.0], Rotation.from_quat([q0, q1]))(np.asarray(s, dtype=float)).as_quat()
 
 
 # ---------------------------------------------------------------- desired trajectory
@@ -531,10 +515,12 @@ class _RestSegment:
         return (1 - np.cos(np.pi * x)) / 2
 
     def wrench(self, t):
-        q = slerp(*self.qs, self._s(t))
-        f = np.stack([TOOL_MASS * G @ matrix_from_quat(qq) for qq in q])
-        r = 0.04 * np.stack([matrix_from_quat(qq)[:, 2] for qq in q])
-        tq = np.stack([np.cross(rr, TOOL_MASS * G) @ matrix_from_quat(qq) for rr, qq in zip(r, q)])
+        # the tool's weight in the sensor frame (R^T m g) and its torque about the sensor origin,
+        # 40 mm behind the impactor centre on the tool axis
+        rot = Rotation.from_quat(slerp(*self.qs, self._s(t)))
+        r = 0.04 * rot.as_matrix()[:, :, 2]
+        f = rot.apply(TOOL_MASS * G, inverse=True)
+        tq = rot.apply(np.cross(r, TOOL_MASS * G), inverse=True)
         return np.column_stack([f, tq])
 
     def robot(self, t):
@@ -781,14 +767,10 @@ def _quantize(v, pos_lsb, quat_lsb):
 
 
 def _jitter_quat(q, rng, sigma_rad):
+    """Each orientation q (rows x, y, z, w) turned by a small random rotation in its own frame
+    (about sigma_rad per axis): q ⊗ dq with dq = (n/2, 1), n ~ N(0, sigma_rad^2) per axis."""
     dq = np.column_stack([rng.normal(0, sigma_rad / 2, (q.shape[0], 3)), np.ones(q.shape[0])])
-    x1, y1, z1, w1 = q.T
-    x2, y2, z2, w2 = dq.T
-    out = np.column_stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                           w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                           w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-                           w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return (Rotation.from_quat(q) * Rotation.from_quat(dq)).as_quat()
 
 
 def _gaps(stamps):

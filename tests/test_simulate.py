@@ -201,3 +201,78 @@ def test_bad_style_options(tmp_path, args, needle):
     r = nmrf("simulate", "--kind", "constrained", "--cases", "1", *args, "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+# ---------------------------------------------------------------- orientations (scipy Rotation)
+def _hamilton(a, b):
+    """a ⊗ b for rows (x, y, z, w), written out."""
+    x1, y1, z1, w1 = a.T
+    x2, y2, z2, w2 = b.T
+    return np.column_stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+def _matrix(q):
+    """The rotation matrix of a unit quaternion (x, y, z, w), written out."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _random_quats(rng, n):
+    q = rng.standard_normal((n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_orientation_helpers_agree_with_the_formulas_and_keep_one_sign():
+    """The simulator logs orientations as ROS does, (x, y, z, w) with the scalar last; scipy's
+    Rotation orders them the same way. Checked against the formulas written out, to ~1e-12."""
+    from nmrf.pipeline.simulate import _jitter_quat, quat_from_matrix, rotation_angle, slerp
+    rng = np.random.default_rng(3)
+    qs = _random_quats(rng, 200)
+    for q in qs:
+        got = quat_from_matrix(_matrix(q))
+        assert got[3] >= 0.0                                    # the w >= 0 one of q and -q, always
+        np.testing.assert_allclose(got, q if q[3] >= 0 else -q, atol=1e-12)
+    assert np.array_equal(quat_from_matrix(np.eye(3)), [0.0, 0.0, 0.0, 1.0])
+    # w = 0 (a half turn): scipy's rule, the first non-zero component positive, not a rounding accident
+    assert np.allclose(quat_from_matrix(np.diag([-1.0, -1.0, 1.0])), [0.0, 0.0, 1.0, 0.0], atol=1e-15)
+    assert np.allclose(quat_from_matrix(np.diag([-1.0, 1.0, -1.0])), [0.0, 1.0, 0.0, 0.0], atol=1e-15)
+
+    a, b = qs[:100], qs[100:]
+    for q0, q1 in zip(a, b):
+        d = abs(float(q0 @ q1))
+        assert rotation_angle(q0, q1) == pytest.approx(2 * np.arccos(min(d, 1.0)), abs=1e-12)
+        assert rotation_angle(q0, -q1) == pytest.approx(rotation_angle(q0, q1), abs=1e-12)
+        # slerp: unit quaternions on the shorter arc, starting at q0 as given, ending at +-q1
+        s = np.linspace(0.0, 1.0, 11)
+        path = slerp(q0, q1, s)
+        q1n = q1 if q0 @ q1 >= 0 else -q1
+        th = np.arccos(min(d, 1.0))
+        ref = (np.sin((1 - s) * th)[:, None] * q0 + np.sin(s * th)[:, None] * q1n) / np.sin(th)
+        np.testing.assert_allclose(path, ref, atol=1e-12)
+        assert np.all(np.einsum("ij,ij->i", path[1:], path[:-1]) > 0)        # no sign flip along the way
+
+    # the Vicon jitter: q ⊗ dq with dq = (n/2, 1) normalised, drawing exactly 3 normals per row
+    sig = np.radians(0.1)
+    got = _jitter_quat(qs, np.random.default_rng(9), sig)
+    dq = np.column_stack([np.random.default_rng(9).normal(0, sig / 2, (qs.shape[0], 3)), np.ones(qs.shape[0])])
+    ref = _hamilton(qs, dq)
+    np.testing.assert_allclose(got, ref / np.linalg.norm(ref, axis=1, keepdims=True), atol=1e-12)
+
+
+def test_tool_weight_in_the_sensor_frame_between_collisions():
+    """Between collisions the sensor reads the tool's weight R^T m g and its torque about the
+    sensor origin; the vectorised form against the per-sample matrix products."""
+    from nmrf.pipeline.simulate import G, TOOL_MASS, _RestSegment
+    rng = np.random.default_rng(4)
+    q0, q1 = _random_quats(rng, 2)
+    seg = _RestSegment(0, 2000, np.zeros(3), np.ones(3), q0, q1, np.zeros(3), np.zeros(3))
+    t = np.linspace(0.0, 2.0, 41)
+    w = seg.wrench(t)
+    quats = seg.robot(t)[:, 3:]
+    for row, q in zip(w, quats):
+        R = _matrix(q)
+        np.testing.assert_allclose(row[:3], TOOL_MASS * G @ R, atol=1e-12)
+        np.testing.assert_allclose(row[3:], np.cross(0.04 * R[:, 2], TOOL_MASS * G) @ R, atol=1e-12)
