@@ -8,11 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import contextlib
-
-import mcap.writer
 import numpy as np
-import zstandard
 from mcap.writer import CompressionType, Writer
 
 from nmrf.conventions import EXPERIMENT_METADATA
@@ -22,31 +18,14 @@ from nmrf.pipeline.ros2msg import SCHEMAS, FixedLayout
 LIBRARY = f"nmrf {__version__}"
 
 
-class _Zstd19:
-    """Stand-in for the zstandard module inside mcap.writer, which always compresses at level 3.
-
-    Level 19 makes the sample logs about 10 % smaller at no cost to readers."""
-
-    @staticmethod
-    def compress(data: bytes) -> bytes:
-        return zstandard.ZstdCompressor(level=19).compress(data)
-
-
-@contextlib.contextmanager
-def _strong_compression():
-    saved = mcap.writer.zstandard
-    mcap.writer.zstandard = _Zstd19
-    try:
-        yield
-    finally:
-        mcap.writer.zstandard = saved
-
-
 def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: str = EXPERIMENT_METADATA) -> None:
     """Write streams (objects with topic, datatype, frame_id, child_frame_id, stamp_ns, values,
-    log_ns) to ``path``. Deterministic: the same streams give the same bytes."""
+    log_ns) to ``path``. Deterministic: the same streams give the same bytes.
+
+    Chunks are zstd-compressed at mcap's own level (its writer has no setting for it; a stronger
+    level would make the logs about 10 % smaller)."""
     blobs, logs, chans, seqs = [], [], [], []
-    with open(path, "wb") as fh, _strong_compression():
+    with open(path, "wb") as fh:
         w = Writer(fh, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library=LIBRARY)
         schema_ids: dict[str, int] = {}
