@@ -276,3 +276,27 @@ def test_tool_weight_in_the_sensor_frame_between_collisions():
         R = _matrix(q)
         np.testing.assert_allclose(row[:3], TOOL_MASS * G @ R, atol=1e-12)
         np.testing.assert_allclose(row[3:], np.cross(0.04 * R[:, 2], TOOL_MASS * G) @ R, atol=1e-12)
+
+
+def _records(path):
+    """Every message (topic, log time, publish time, sequence, payload) and metadata record of an MCAP
+    file: what a reader gets, independent of how the chunks were compressed."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        msgs = [(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                for _, ch, m in reader.iter_messages(log_time_order=False)]
+        meta = [(md.name, sorted(md.metadata.items())) for md in reader.iter_metadata()]
+    return msgs, meta
+
+
+@pytest.mark.slow
+def test_committed_paused_sample_is_what_its_command_makes(tmp_path):
+    """datasets/README.md gives the command of each sample: the paused one (the smallest that
+    exercises every recording option) comes out the same, message for message, truth byte for byte."""
+    out, truth = tmp_path / "p.mcap", tmp_path / "p.truth.json"
+    r = nmrf("simulate", "--kind", "unconstrained", "--cases", "24", "--seed", "4", "--recording", "paused",
+             "--retare", "--resting-hands", "0.25", "--clock", "boot", "--out", out, "--truth", truth, "--quiet")
+    assert r.returncode == 0, r.stderr
+    sample = ROOT / "datasets" / "sample"
+    assert truth.read_bytes() == (sample / "paused_retared.truth.json").read_bytes()
+    assert _records(out) == _records(sample / "paused_retared.mcap")
