@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List
+from typing import Annotated
 
 import typer
 
@@ -15,10 +15,11 @@ OUR_FILES = {"conformance.csv", "summary.png", "report.html", "plots"}
 
 
 def conform_check(
-    model: str = typer.Argument(..., metavar="MODEL", help="nmrf-model/1 file, or 'paper'."),
-    cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
-    out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for conformance.csv, plots/, summary.png, report.html."),
-    no_plots: bool = typer.Option(False, "--no-plots", help="Only the table (and an HTML page without figures)."),
+    model: Annotated[str, typer.Argument(metavar="MODEL", help="nmrf-model/1 file, or 'paper'.")],
+    cases: Annotated[list[Path], typer.Argument(metavar="CASES.parquet...", help="Test cases written by nmrf ingest.")],
+    *,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Directory for conformance.csv, plots/, summary.png, report.html.")],
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Only the table (and an HTML page without figures).")] = False,
 ) -> None:
     """Check every case against the model: each measured force [N] must lie in the reachable
     force set at its own instant. Exit code 0 when all cases conform, 1 when any does not."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated
 
 import typer
 
@@ -22,15 +22,16 @@ DEFAULT_TARGET = 0.95
 
 
 def identify(
-    cases: List[Path] = typer.Argument(..., metavar="CASES.parquet...", help="Test cases written by nmrf ingest."),
-    out: Path = typer.Option(..., "--out", metavar="MODEL.json", help="nmrf-model/1 file to write."),
-    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present."),
-    folds: int = typer.Option(FOLDS_DEFAULT, "--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms]."),
-    seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed)."),
-    beta: float = typer.Option(SCENARIO_BETA_DEFAULT, "--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails)."),
-    coverage: float = typer.Option(DEFAULT_COVERAGE, "--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee)."),
-    require_coverage: Optional[float] = typer.Option(None, "--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written."),
+    cases: Annotated[list[Path], typer.Argument(metavar="CASES.parquet...", help="Test cases written by nmrf ingest.")],
+    *,
+    out: Annotated[Path, typer.Option("--out", metavar="MODEL.json", help="nmrf-model/1 file to write.")],
+    kind: Annotated[Kind | None, typer.Option("--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present.")] = None,
+    folds: Annotated[int, typer.Option("--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none).")] = FOLDS_DEFAULT,
+    plot: Annotated[Path | None, typer.Option("--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms].")] = None,
+    seed: Annotated[int, typer.Option("--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed).")] = 0,
+    beta: Annotated[float, typer.Option("--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails).")] = SCENARIO_BETA_DEFAULT,
+    coverage: Annotated[float, typer.Option("--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee).")] = DEFAULT_COVERAGE,
+    require_coverage: Annotated[float | None, typer.Option("--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written.")] = None,
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated
 
 import typer
 
@@ -62,18 +62,19 @@ def read_topics_file(path: Path) -> dict:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., metavar="LOG...", help="ROS 2 recordings, in any mix: MCAP files, rosbag2 bag directories (metadata.yaml; mcap or sqlite3 storage, split files) or .db3 files; e.g. trials/*/."),
-    out: Path = typer.Option(..., "--out", metavar="CASES.parquet", help="Test cases to write, one row per sample."),
-    kind: Optional[Kind] = typer.Option(None, "--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata."),
-    impedance: Optional[str] = typer.Option(None, "--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata."),
-    wrench_topic: Optional[str] = typer.Option(None, "--wrench-topic", metavar="T", help=f"WrenchStamped topic [default: {TOPIC_WRENCH}]."),
-    hand_topic: Optional[str] = typer.Option(None, "--hand-topic", metavar="T", help=f"Hand pose topic, TransformStamped or PoseStamped [default: {TOPIC_HAND}]."),
-    robot_topic: Optional[str] = typer.Option(None, "--robot-topic", metavar="T", help=f"Impactor pose topic; its orientation is the sensor frame [default: {TOPIC_ROBOT}]."),
-    desired_topic: Optional[str] = typer.Option(None, "--desired-topic", metavar="T", help=f"Desired pose x_d topic [default: {TOPIC_DESIRED}]."),
-    topics: Optional[Path] = typer.Option(None, "--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help=HORIZON_HELP),
-    rate: float = typer.Option(RATE_HZ_DEFAULT, "--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz]."),
-    onset_threshold: float = typer.Option(3.0, "--onset-threshold", metavar="N", help="Force rise over the trailing baseline that starts a collision [N]; well above sensor noise (about 0.1-0.2 N per axis), below the smallest impact worth verifying."),
+    logs: Annotated[list[Path], typer.Argument(metavar="LOG...", help="ROS 2 recordings, in any mix: MCAP files, rosbag2 bag directories (metadata.yaml; mcap or sqlite3 storage, split files) or .db3 files; e.g. trials/*/.")],
+    *,
+    out: Annotated[Path, typer.Option("--out", metavar="CASES.parquet", help="Test cases to write, one row per sample.")],
+    kind: Annotated[Kind | None, typer.Option("--kind", metavar="KIND", help="unconstrained|constrained; default: the file's nmrf.experiment metadata.")] = None,
+    impedance: Annotated[str | None, typer.Option("--impedance", metavar="M,D,K", help="Target impedance m_r [kg], d_r [N·s/m], k_r [N/m]; default: metadata.")] = None,
+    wrench_topic: Annotated[str | None, typer.Option("--wrench-topic", metavar="T", help=f"WrenchStamped topic [default: {TOPIC_WRENCH}].")] = None,
+    hand_topic: Annotated[str | None, typer.Option("--hand-topic", metavar="T", help=f"Hand pose topic, TransformStamped or PoseStamped [default: {TOPIC_HAND}].")] = None,
+    robot_topic: Annotated[str | None, typer.Option("--robot-topic", metavar="T", help=f"Impactor pose topic; its orientation is the sensor frame [default: {TOPIC_ROBOT}].")] = None,
+    desired_topic: Annotated[str | None, typer.Option("--desired-topic", metavar="T", help=f"Desired pose x_d topic [default: {TOPIC_DESIRED}].")] = None,
+    topics: Annotated[Path | None, typer.Option("--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance; flags override it.")] = None,
+    horizon: Annotated[float | None, typer.Option("--horizon", metavar="S", help=HORIZON_HELP)] = None,
+    rate: Annotated[float, typer.Option("--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz].")] = RATE_HZ_DEFAULT,
+    onset_threshold: Annotated[float, typer.Option("--onset-threshold", metavar="N", help="Force rise over the trailing baseline that starts a collision [N]; well above sensor noise (about 0.1-0.2 N per axis), below the smallest impact worth verifying.")] = 3.0,
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
@@ -88,10 +89,9 @@ def ingest(
     from nmrf.pipeline.ingest import DEFAULT_TOPICS, IngestSettings, assemble, ingest_scan
 
     conf = read_topics_file(topics) if topics is not None else {}
+    if kind is None and conf.get("kind") not in (None, *KINDS):     # --kind itself is a choice click checks
+        raise InputError(f"{topics}: unknown kind {conf['kind']!r} (expected {' or '.join(KINDS)})")
     chosen_kind = kind or conf.get("kind")
-    if chosen_kind is not None and chosen_kind not in KINDS:
-        src = "--kind" if kind else str(topics)
-        raise InputError(f"{src}: unknown kind {chosen_kind!r} (expected unconstrained or constrained)")
     imp = None
     if impedance is not None:
         imp = parse_impedance(impedance, "--impedance")
@@ -143,7 +143,7 @@ def ingest(
     _summary(results, out, df, rejected_csv)
 
 
-def _refuse_repeated(logs: List[Path]) -> None:
+def _refuse_repeated(logs: list[Path]) -> None:
     """The same recording twice would count its collisions twice as independent cases."""
     seen: dict[tuple[int, int], Path] = {}
     for log in logs:

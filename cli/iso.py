@@ -8,7 +8,7 @@ only copy nmrf has.
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Annotated
 
 import typer
 
@@ -16,7 +16,8 @@ from nmrf.cli.output import current
 
 
 def iso(
-    body_region: Optional[str] = typer.Option(None, "--body-region", metavar="R", help="Show only this region (e.g. hands_fingers)."),
+    *,
+    body_region: Annotated[str | None, typer.Option("--body-region", metavar="R", help="Show only this region (e.g. hands_fingers).")] = None,
 ) -> None:
     """ISO/TS 15066 body regions and areas: quasi-static and transient force [N] and pressure
     [N/cm²] limits, effective spring constant k [N/mm] and effective mass m_H [kg] (Annex A),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Optional
+from typing import Annotated
 
 import typer
 
@@ -51,11 +51,12 @@ def occupancy_list(robot, q) -> list[dict]:
 
 
 def occupancy(
-    q: str = typer.Option(..., "--q", metavar="Q1,...,Qn", help="Joint positions [rad, m], one per moving joint in chain order."),
-    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot model: built in (lwa4p) or a URDF file."),
-    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus blunt impactor); 0,0 for none."),
-    as_json: bool = typer.Option(False, "--json", help="Print the JSON list [{link, p1, p2, radius}] [m, base frame]."),
+    *,
+    q: Annotated[str, typer.Option("--q", metavar="Q1,...,Qn", help="Joint positions [rad, m], one per moving joint in chain order.")],
+    robot: Annotated[str, typer.Option("--robot", metavar="NAME|URDF", help="Robot model: built in (lwa4p) or a URDF file.")] = "lwa4p",
+    tip_link: Annotated[str | None, typer.Option("--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link).")] = None,
+    tool: Annotated[str | None, typer.Option("--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus blunt impactor); 0,0 for none.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the JSON list [{link, p1, p2, radius}] [m, base frame].")] = False,
 ) -> None:
     """The capsules [m, base frame] that contain the robot (and its tool) at configuration Q."""
     from nmrf.models.urdf import default_tool, resolve_robot

@@ -7,19 +7,25 @@ import math
 import os
 import stat
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator, overload
-
 from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, overload
 
-from nmrf.conventions import KINDS
+from nmrf.conventions import BAG_STORAGES, KINDS, RECORDING_STYLES, STAMP_CLOCKS
 from nmrf.errors import InputError
 
-#: the collision kinds as a choice for typer (``--help`` lists them; click rejects anything else)
-Kind = StrEnum("Kind", {k: k for k in KINDS})  # type: ignore[misc]  # members from conventions.KINDS
+# Choices as enums for typer: click refuses anything else with one line naming the option. The
+# members come from nmrf.conventions (the functional form takes names such as 'per-trial').
+#: the collision kinds
+Kind = StrEnum("Kind", {k: k for k in KINDS})  # type: ignore[misc]
 #: what ``nmrf simulate`` can record: the two collision kinds and the LWA 4P runs
 SimulationKind = StrEnum("SimulationKind", {k: k for k in (*KINDS, "trajectory")})  # type: ignore[misc]
+#: ``nmrf simulate --recording``, ``--clock`` and ``--storage``
+Recording = StrEnum("Recording", {k: k for k in RECORDING_STYLES})  # type: ignore[misc]
+StampClock = StrEnum("StampClock", {k: k for k in STAMP_CLOCKS})  # type: ignore[misc]
+Storage = StrEnum("Storage", {k: k for k in BAG_STORAGES})  # type: ignore[misc]
 
 if TYPE_CHECKING:   # numpy stays unimported until a command runs: `nmrf --help` starts fast
     from nmrf.sets import Interval

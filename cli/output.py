@@ -24,10 +24,11 @@ import inspect
 import json
 import math
 import sys
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Annotated, Any
 
 import typer
 
@@ -135,12 +136,12 @@ def with_output(fn: Callable) -> Callable:
     The wrapper's signature is the command's plus the two options, so typer lists them in
     ``--help``; while the command runs, :func:`current` returns the chosen settings.
     """
-    sig = inspect.signature(fn)
+    sig = inspect.signature(fn, eval_str=True)      # typer reads the Annotated metadata off it
     extra = [
-        inspect.Parameter("quiet", inspect.Parameter.KEYWORD_ONLY, annotation=bool,
-                          default=typer.Option(False, "--quiet", "-q", help=QUIET_HELP)),
-        inspect.Parameter("json_output", inspect.Parameter.KEYWORD_ONLY, annotation=bool,
-                          default=typer.Option(False, "--json", help=JSON_HELP)),
+        inspect.Parameter("quiet", inspect.Parameter.KEYWORD_ONLY, default=False,
+                          annotation=Annotated[bool, typer.Option("--quiet", "-q", help=QUIET_HELP)]),
+        inspect.Parameter("json_output", inspect.Parameter.KEYWORD_ONLY, default=False,
+                          annotation=Annotated[bool, typer.Option("--json", help=JSON_HELP)]),
     ]
 
     @functools.wraps(fn)
@@ -152,5 +153,6 @@ def with_output(fn: Callable) -> Callable:
             _current.reset(token)
 
     command.__signature__ = sig.replace(parameters=[*sig.parameters.values(), *extra])  # type: ignore[attr-defined]
-    command.__annotations__ = {**getattr(fn, "__annotations__", {}), "quiet": "bool", "json_output": "bool"}
+    command.__annotations__ = {**{p.name: p.annotation for p in sig.parameters.values()},
+                               **{p.name: p.annotation for p in extra}, "return": sig.return_annotation}
     return command

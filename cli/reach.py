@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Annotated
 
 import typer
 
@@ -16,15 +16,16 @@ from nmrf.limits import MAX_INPUT_MPS2, MAX_SPEED_MPS, check_horizon, check_magn
 
 
 def reach(
-    model: str = typer.Argument(..., metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper)."),
-    collision: Kind = typer.Option(..., "--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped)."),
-    robot_speed: str = typer.Option(..., "--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5."),
-    hand_speed: str = typer.Option("0:0", "--hand-speed", metavar="LO:HI", help="Hand velocity at contact [m/s] (unconstrained only)."),
-    input_: str = typer.Option(..., "--input", metavar="LO:HI", help="Input u of eq. 9 [m/s^2], any signal within LO:HI, e.g. --input=-1:1."),
-    horizon: Optional[float] = typer.Option(None, "--horizon", metavar="S", help="Prediction horizon [s]; default: the model's horizon_s."),
-    dt: float = typer.Option(STEP_S, "--dt", metavar="S", help="Time step [s] of the reported intervals."),
-    out: Optional[Path] = typer.Option(None, "--out", metavar="FILE.csv", help="Write t_start,t_end,f_lo,f_hi [s,s,N,N], one row per interval."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Write a plot of the force band over time."),
+    model: Annotated[str, typer.Argument(metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper).")],
+    *,
+    collision: Annotated[Kind, typer.Option("--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped).")],
+    robot_speed: Annotated[str, typer.Option("--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5.")],
+    hand_speed: Annotated[str, typer.Option("--hand-speed", metavar="LO:HI", help="Hand velocity at contact [m/s] (unconstrained only).")] = "0:0",
+    input_: Annotated[str, typer.Option("--input", metavar="LO:HI", help="Input u of eq. 9 [m/s^2], any signal within LO:HI, e.g. --input=-1:1.")],
+    horizon: Annotated[float | None, typer.Option("--horizon", metavar="S", help="Prediction horizon [s]; default: the model's horizon_s.")] = None,
+    dt: Annotated[float, typer.Option("--dt", metavar="S", help="Time step [s] of the reported intervals.")] = STEP_S,
+    out: Annotated[Path | None, typer.Option("--out", metavar="FILE.csv", help="Write t_start,t_end,f_lo,f_hi [s,s,N,N], one row per interval.")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", metavar="FILE.png", help="Write a plot of the force band over time.")] = None,
 ) -> None:
     """Bounds on the contact force [N] over every time interval of the horizon.
 

@@ -4,30 +4,32 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import Annotated
 
 import typer
 
-from nmrf.cli.options import SimulationKind, atomic_directory, atomic_outputs, check_output_dir, check_writable
+from nmrf.cli.options import (Recording, SimulationKind, StampClock, Storage, atomic_directory, atomic_outputs,
+                              check_output_dir, check_writable)
 from nmrf.cli.output import current
 from nmrf.errors import InputError
 from nmrf.limits import SEED_MAX
 
 
 def simulate(
-    kind: SimulationKind = typer.Option(..., "--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track)."),
-    cases: Optional[int] = typer.Option(None, "--cases", metavar="N", min=0, max=10000, help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3)."),
-    seed: int = typer.Option(0, "--seed", metavar="S", min=0, max=SEED_MAX, help="Random seed; the same seed gives the same bytes."),
-    out: Path = typer.Option(..., "--out", metavar="FILE.mcap|DIR", help="ROS 2 MCAP log to write; a rosbag2 bag directory with --storage sqlite3; a directory of per-trial bags with --recording per-trial."),
-    truth: Optional[Path] = typer.Option(None, "--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N] over time since onset [ms], logged force and hand-impactor distance [m] over time [s]."),
-    recording: str = typer.Option("continuous", "--recording", metavar="STYLE", help="continuous (one log), paused (the recorder paused between trials, lead-ins of 0.1-1.2 s) or per-trial (one rosbag2 bag per trial in the directory --out)."),
-    retare: bool = typer.Option(False, "--retare", help="Re-tare the F/T sensor before each trial (its bias jumps by a few N)."),
-    storage: str = typer.Option("mcap", "--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory)."),
-    clock: str = typer.Option("synced", "--clock", metavar="C", help="Header-stamp clock against the recorder's: synced, boot (sensor time since boot) or skewed (2.5 s ahead)."),
-    resting_hands: float = typer.Option(0.0, "--resting-hands", metavar="FRACTION", help="Share of free-hand collisions after which the hand rests on the impactor (0..1)."),
-    robot: Optional[str] = typer.Option(None, "--robot", metavar="NAME|URDF", help="--kind trajectory: the robot that moves (built in lwa4p, or a URDF file); default lwa4p."),
-    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link)."),
+    *,
+    kind: Annotated[SimulationKind, typer.Option("--kind", metavar="KIND", help="'unconstrained' (free hand hit by, or hitting, the impactor), 'constrained' (hand clamped on a table) or 'trajectory' (the LWA 4P runs of the paper's Sec. V-B with a hand track).")],
+    cases: Annotated[int | None, typer.Option("--cases", metavar="N", min=0, max=10000, help="Number of collisions in the recording (>= 1); with --kind trajectory the number of hand strikes on the tool in run 3 (0 to 3, default 3).")] = None,
+    seed: Annotated[int, typer.Option("--seed", metavar="S", min=0, max=SEED_MAX, help="Random seed; the same seed gives the same bytes.")] = 0,
+    out: Annotated[Path, typer.Option("--out", metavar="FILE.mcap|DIR", help="ROS 2 MCAP log to write; a rosbag2 bag directory with --storage sqlite3; a directory of per-trial bags with --recording per-trial.")],
+    truth: Annotated[Path | None, typer.Option("--truth", metavar="FILE.json", help="Also write the per-case ground truth (onset [ns], velocities [m/s], normal, peak force [N], parameters).")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", metavar="FILE.png", help="Also plot the first six collisions: true and logged force [N] over time since onset [ms]; with --kind trajectory the strikes of run 3: true and logged force [N] over time since onset [ms], logged force and hand-impactor distance [m] over time [s].")] = None,
+    recording: Annotated[Recording, typer.Option("--recording", metavar="STYLE", help="continuous (one log), paused (the recorder paused between trials, lead-ins of 0.1-1.2 s) or per-trial (one rosbag2 bag per trial in the directory --out).")] = Recording["continuous"],
+    retare: Annotated[bool, typer.Option("--retare", help="Re-tare the F/T sensor before each trial (its bias jumps by a few N).")] = False,
+    storage: Annotated[Storage, typer.Option("--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory).")] = Storage["mcap"],
+    clock: Annotated[StampClock, typer.Option("--clock", metavar="C", help="Header-stamp clock against the recorder's: synced, boot (sensor time since boot) or skewed (2.5 s ahead).")] = StampClock["synced"],
+    resting_hands: Annotated[float, typer.Option("--resting-hands", metavar="FRACTION", min=0.0, max=1.0, help="Share of free-hand collisions after which the hand rests on the impactor (0..1).")] = 0.0,
+    robot: Annotated[str | None, typer.Option("--robot", metavar="NAME|URDF", help="--kind trajectory: the robot that moves (built in lwa4p, or a URDF file); default lwa4p.")] = None,
+    tip_link: Annotated[str | None, typer.Option("--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link).")] = None,
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
 
@@ -36,7 +38,7 @@ def simulate(
     nmrf.experiment (kind, m_r, d_r, k_r).
     """
     from nmrf.pipeline.mcaplog import write_bag, write_streams
-    from nmrf.pipeline.simulate import CLOCKS, RECORDINGS, simulate_session
+    from nmrf.pipeline.simulate import simulate_session
 
     if kind == "trajectory":
         return _trajectory(seed, out, truth, robot, tip_link, plot, cases)
@@ -46,14 +48,6 @@ def simulate(
         raise InputError("--cases: required for --kind unconstrained or constrained")
     if cases < 1:
         raise InputError(f"--cases: need at least 1 collision, got {cases}")
-    if recording not in RECORDINGS:
-        raise InputError(f"--recording: unknown style {recording!r} (expected {', '.join(RECORDINGS)})")
-    if storage not in ("mcap", "sqlite3"):
-        raise InputError(f"--storage: unknown storage {storage!r} (expected mcap or sqlite3)")
-    if clock not in CLOCKS:
-        raise InputError(f"--clock: unknown clock {clock!r} (expected {', '.join(CLOCKS)})")
-    if not 0.0 <= resting_hands <= 1.0:
-        raise InputError(f"--resting-hands: must be a fraction in [0, 1], got {resting_hands:g}")
     as_dir = recording == "per-trial" or storage == "sqlite3"
     if as_dir:
         check_output_dir(out, {f"trial_{i:03d}" for i in range(cases)} | {"metadata.yaml", f"{out.name}_0.db3",

@@ -6,7 +6,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Optional, cast
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 
@@ -16,6 +16,7 @@ from nmrf.conventions import (CYCLE_S_DEFAULT, QDD_MAX_DEFAULT, TOPIC_HAND, TOPI
                               TRACKING_ERROR_DEFAULT,
                               V_HAND_MAX_MPS_DEFAULT)
 from nmrf.errors import InputError
+from nmrf.limits import CYCLE_S, MAX_FORCE_N, MAX_HAND_LATENCY_S
 
 if TYPE_CHECKING:       # pandas is imported when the command runs (fast --help)
     import pandas as pd
@@ -73,28 +74,29 @@ class _Reporting:
 
 
 def verify_trajectory(
-    traj: Path = typer.Argument(..., metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad]."),
-    out: Path = typer.Option(..., "--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png."),
-    model: str = typer.Option("paper", "--model", metavar="MODEL", help="nmrf-model/1 file with both collision models, or 'paper'."),
-    human: Optional[Path] = typer.Option(None, "--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one."),
-    hand_latency: float = typer.Option(0.0, "--hand-latency", metavar="S", help="Bound on how much older each hand frame is than its time stamp [s] (sensing and transport delay plus any offset between the hand and robot clocks); added to every frame's age, so the hand's reach grows by --v-hand-max × S. Default 0: stamps are true measurement times on the robot's clock."),
-    no_tracking: bool = typer.Option(False, "--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k)."),
-    limit_speed: bool = typer.Option(False, "--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded."),
-    cycle: float = typer.Option(CYCLE_S_DEFAULT, "--cycle", metavar="S", help="Control/verification cycle [s]."),
-    body_region: str = typer.Option("hands_fingers", "--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together."),
-    f_tra_lim: Optional[float] = typer.Option(None, "--f-tra-lim", metavar="N", help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N)."),
-    f_qs_lim: Optional[float] = typer.Option(None, "--f-qs-lim", metavar="N", help="Quasi-static force limit [N]; default: the region's (the paper used 140 N)."),
-    joint_topic: str = typer.Option(TOPIC_JOINTS, "--joint-topic", metavar="T", help="JointState topic in TRAJ."),
-    hand_topic: str = typer.Option(TOPIC_HAND, "--hand-topic", metavar="T", help="Hand pose topic."),
-    v_hand_max: float = typer.Option(V_HAND_MAX_MPS_DEFAULT, "--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0); must be > 0."),
-    hand_impact_speed: Optional[str] = typer.Option(None, "--hand-impact-speed", metavar="LO:HI|V", help="Hand speeds [m/s] at the impact in the unconstrained force model (its initial hand speed v_h0; V means -V:V; the bound is computed over the symmetric interval [-max|LO|,|HI|, max], which contains LO:HI). Default: -v:v with v = --v-hand-max, as in the paper. ISO/TS 15066 Annex A instead takes the body region at rest (0) and the robot's speed as the relative speed. Write negative ranges as --hand-impact-speed=-1:1."),
-    wrench_topic: str = typer.Option(TOPIC_WRENCH, "--wrench-topic", metavar="T", help="WrenchStamped topic of the F/T sensor in TRAJ; in check mode the collisions found on it are compared with the transient bound of the cycle in which each began (none listed if TRAJ has no such topic)."),
-    tool: Optional[str] = typer.Option(None, "--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus a blunt impactor); 0,0 for none."),
-    tracking_error: str = typer.Option(",".join(map(str, TRACKING_ERROR_DEFAULT)), "--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors."),
-    robot: str = typer.Option("lwa4p", "--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it)."),
-    tip_link: Optional[str] = typer.Option(None, "--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link)."),
-    joint_map: Optional[str] = typer.Option(None, "--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names."),
-    acc_limit: float = typer.Option(QDD_MAX_DEFAULT, "--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible)."),
+    traj: Annotated[Path, typer.Argument(metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad].")],
+    *,
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png.")],
+    model: Annotated[str, typer.Option("--model", metavar="MODEL", help="nmrf-model/1 file with both collision models, or 'paper'.")] = "paper",
+    human: Annotated[Path | None, typer.Option("--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one.")] = None,
+    hand_latency: Annotated[float, typer.Option("--hand-latency", metavar="S", min=0.0, max=MAX_HAND_LATENCY_S, help="Bound on how much older each hand frame is than its time stamp [s] (sensing and transport delay plus any offset between the hand and robot clocks); added to every frame's age, so the hand's reach grows by --v-hand-max × S. Default 0: stamps are true measurement times on the robot's clock.")] = 0.0,
+    no_tracking: Annotated[bool, typer.Option("--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k).")] = False,
+    limit_speed: Annotated[bool, typer.Option("--limit-speed", help="Run the impact-force-limiting controller on the recorded path instead of checking it as recorded.")] = False,
+    cycle: Annotated[float, typer.Option("--cycle", metavar="S", min=CYCLE_S[0], max=CYCLE_S[1], help="Control/verification cycle [s].")] = CYCLE_S_DEFAULT,
+    body_region: Annotated[str, typer.Option("--body-region", metavar="R", help="ISO/TS 15066 body region whose force limits apply (see 'nmrf iso'). It changes only the limits (and the ISO speed shown for reference), not the collision model: m_h, k_h, W and V come from --model, identified together.")] = "hands_fingers",
+    f_tra_lim: Annotated[float | None, typer.Option("--f-tra-lim", metavar="N", min=0.0, max=MAX_FORCE_N, help="Transient force limit [N]; default: 2x the region's quasi-static limit (the paper used 220 N).")] = None,
+    f_qs_lim: Annotated[float | None, typer.Option("--f-qs-lim", metavar="N", min=0.0, max=MAX_FORCE_N, help="Quasi-static force limit [N]; default: the region's (the paper used 140 N).")] = None,
+    joint_topic: Annotated[str, typer.Option("--joint-topic", metavar="T", help="JointState topic in TRAJ.")] = TOPIC_JOINTS,
+    hand_topic: Annotated[str, typer.Option("--hand-topic", metavar="T", help="Hand pose topic.")] = TOPIC_HAND,
+    v_hand_max: Annotated[float, typer.Option("--v-hand-max", metavar="M/S", help="Largest hand speed [m/s] for the hand's occupancy: how far the hand can get between two measurements (ISO 13855: 2.0); must be > 0.")] = V_HAND_MAX_MPS_DEFAULT,
+    hand_impact_speed: Annotated[str | None, typer.Option("--hand-impact-speed", metavar="LO:HI|V", help="Hand speeds [m/s] at the impact in the unconstrained force model (its initial hand speed v_h0; V means -V:V; the bound is computed over the symmetric interval [-max|LO|,|HI|, max], which contains LO:HI). Default: -v:v with v = --v-hand-max, as in the paper. ISO/TS 15066 Annex A instead takes the body region at rest (0) and the robot's speed as the relative speed. Write negative ranges as --hand-impact-speed=-1:1.")] = None,
+    wrench_topic: Annotated[str, typer.Option("--wrench-topic", metavar="T", help="WrenchStamped topic of the F/T sensor in TRAJ; in check mode the collisions found on it are compared with the transient bound of the cycle in which each began (none listed if TRAJ has no such topic).")] = TOPIC_WRENCH,
+    tool: Annotated[str | None, typer.Option("--tool", metavar="L,R", help="Tool on the flange axis, length and radius [m]; default: a URDF's tool link, else 0.10,0.04 (an F/T sensor plus a blunt impactor); 0,0 for none.")] = None,
+    tracking_error: Annotated[str, typer.Option("--tracking-error", metavar="M,M/S", help="Bounds on the robot's position [m] and velocity [m/s] tracking errors.")] = ",".join(map(str, TRACKING_ERROR_DEFAULT)),
+    robot: Annotated[str, typer.Option("--robot", metavar="NAME|URDF", help="Robot: built in (lwa4p) or a URDF file (kinematics, limits and collision geometry from it).")] = "lwa4p",
+    tip_link: Annotated[str | None, typer.Option("--tip-link", metavar="LINK", help="URDF: the chain's last link, where the tool mounts (default: the one leaf link).")] = None,
+    joint_map: Annotated[str | None, typer.Option("--joint-map", metavar="OLD=NEW,...", help="Rename recorded JointState names to the robot's joint names.")] = None,
+    acc_limit: Annotated[float, typer.Option("--acc-limit", metavar="RAD/S2", help="URDF: acceleration limit of joints whose URDF gives none (nmrf:acceleration) [rad/s², m/s²]; low is cautious (braking plans stay feasible).")] = QDD_MAX_DEFAULT,
 ) -> None:
     """Decide at every cycle whether a fail-safe maneuver exists whose every possible impact stays
     within the transient and quasi-static force limits [N]. Check mode exits 1 if any cycle is
@@ -114,12 +116,8 @@ def verify_trajectory(
     from nmrf.pipeline.verify import JOINT_TOL, PathKinematics, Verifier, VerifySettings, run
     from nmrf.pipeline.verify_domain import domain_line, domain_report
 
-    if not (math.isfinite(cycle) and 0.001 <= cycle <= 0.5):
-        raise InputError(f"--cycle: must lie between 0.001 and 0.5 s, got {cycle:g}")
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
-    if not (math.isfinite(hand_latency) and 0.0 <= hand_latency <= 10.0):
-        raise InputError(f"--hand-latency: must lie between 0 and 10 s, got {hand_latency:g}")
     from nmrf.cli.occupancy import parse_tool
     from nmrf.models.urdf import default_tool, resolve_robot
     from nmrf.pipeline.trajectory import parse_joint_map
@@ -133,9 +131,6 @@ def verify_trajectory(
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
     lim_qs = region.f_qs_lim if f_qs_lim is None else f_qs_lim
-    for v, opt in ((lim_tra, "--f-tra-lim"), (lim_qs, "--f-qs-lim")):
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"{opt}: must be a non-negative force in N, got {v:g}")
     mf = modelfile.load(model)
     if mf.unconstrained is None or mf.constrained is None:
         raise InputError(f"{model}: verify-trajectory needs both an unconstrained and a constrained model")

@@ -25,6 +25,13 @@ TOPIC_ROBOT = "/vicon/impactor/impactor"
 TOPIC_DESIRED = "/impedance_controller/desired_pose"
 TOPIC_JOINTS = "/joint_states"
 
+#: how ``nmrf simulate`` records a session: one log, one log paused between trials, one bag per trial
+RECORDING_STYLES = ("continuous", "paused", "per-trial")
+#: header-stamp clocks ``nmrf simulate`` can write, against the recorder's (``pipeline.simulate.CLOCKS``)
+STAMP_CLOCKS = ("synced", "boot", "skewed")
+#: rosbag2 storage plugins of the bags ``nmrf simulate`` writes
+BAG_STORAGES = ("mcap", "sqlite3")
+
 #: name of the MCAP metadata record with the experiment's robot impedance and kind
 EXPERIMENT_METADATA = "nmrf.experiment"
 

@@ -51,6 +51,10 @@ MAX_SUBSTEPS = 1_000_000
 #: sample rate of ingest's output grid [Hz]: slower than 50 Hz cannot resolve an impact of
 #: tens of ms, faster than 100 kHz is far beyond any force sensor
 RATE_HZ = (50.0, 1e5)
+#: control/verification cycle of verify-trajectory [s]: 1 kHz (a fast robot controller) to 2 Hz
+CYCLE_S = (1e-3, 0.5)
+#: largest bound on the age of a hand frame beyond its stamp [s] (sensing, transport, clock offset)
+MAX_HAND_LATENCY_S = 10.0
 #: seeds of the random generators (simulate, identify): what every generator accepts
 SEED_MAX = 2**32 - 1
 

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.signal
 from scipy.spatial.transform import Rotation, Slerp
 
-from nmrf.conventions import HORIZON_DEFAULT_S, TOPIC_DESIRED, TOPIC_HAND, TOPIC_ROBOT, TOPIC_WRENCH
+from nmrf.conventions import HORIZON_DEFAULT_S, RECORDING_STYLES, TOPIC_DESIRED, TOPIC_HAND, TOPIC_ROBOT, TOPIC_WRENCH
 from nmrf.models.collision import RobotImpedance
 
 ROBOT = RobotImpedance(5.0, 50.0, 150.0)
@@ -535,8 +535,8 @@ class _RestSegment:
         return self.robot(t)
 
 
-RECORDINGS = ("continuous", "paused", "per-trial")
-#: header-stamp clock relative to the recorder's (log-time) clock: (stamp epoch [ns], log offset [ns])
+#: header-stamp clock relative to the recorder's (log-time) clock: (stamp epoch [ns], log offset [ns]),
+#: one entry per name in conventions.STAMP_CLOCKS
 CLOCKS = {"synced": (EPOCH_NS, 0),                       # both on the PC's clock (PTP or NTP synced)
           "boot": (3_600 * 1_000_000_000, 0),            # sensor stamps count from the sensor's boot
           "skewed": (EPOCH_NS + 2_500_000_000, 0)}       # the stamping PC runs 2.5 s ahead of the recorder
@@ -568,7 +568,7 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     """
     if kind not in HORIZON_S:
         raise ValueError(f"unknown kind {kind!r}")
-    if recording not in RECORDINGS:
+    if recording not in RECORDING_STYLES:
         raise ValueError(f"unknown recording style {recording!r}")
     rng = np.random.default_rng(seed)
     srng = np.random.default_rng([seed, 12])            # style draws: the default session is unchanged

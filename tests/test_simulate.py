@@ -278,6 +278,12 @@ def test_tool_weight_in_the_sensor_frame_between_collisions():
         np.testing.assert_allclose(row[3:], np.cross(0.04 * R[:, 2], TOOL_MASS * G) @ R, atol=1e-12)
 
 
+def test_clock_names_are_the_conventions_ones():
+    from nmrf.conventions import STAMP_CLOCKS
+    from nmrf.pipeline.simulate import CLOCKS
+    assert tuple(CLOCKS) == STAMP_CLOCKS          # --clock offers exactly what the simulator knows
+
+
 def _records(path):
     """Every message (topic, log time, publish time, sequence, payload) and metadata record of an MCAP
     file: what a reader gets, independent of how the chunks were compressed."""
