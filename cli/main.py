@@ -71,6 +71,25 @@ def _fail(message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
+def _usage_message(exc: Exception) -> str:
+    """Click's message for a refused value, saying what was given.
+
+    Typer checks values with pydantic (the validation error is the cause of click's exception):
+    its messages name the rule ("Input should be less than or equal to 1") but not the value, and
+    prefix choice errors with "Value error, "."""
+    fmt = getattr(exc, "format_message", None)
+    message = fmt() if callable(fmt) else str(exc)
+    message = message.replace(": Value error, ", ": ")
+    errors = getattr(exc.__cause__, "errors", None)
+    try:
+        given = errors()[0].get("input") if callable(errors) else None
+    except (IndexError, AttributeError, TypeError):
+        given = None
+    if isinstance(given, str) and repr(given) not in message:
+        message = f"{message.rstrip('.')}, got {given}"
+    return message
+
+
 def _silence_stdout() -> None:
     """After a broken pipe, point stdout at /dev/null so the interpreter's final flush is quiet."""
     try:
@@ -109,8 +128,7 @@ def _main(argv: list[str] | None) -> None:
         if type(exc).__name__ == "NoArgsIsHelpError":   # bare `nmrf`: one usage line
             print(USAGE, file=sys.stderr)
             sys.exit(2)
-        fmt = getattr(exc, "format_message", None)
-        message = fmt() if callable(fmt) else str(exc)
+        message = _usage_message(exc)
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         _fail(" ".join(message.split()) + hint)

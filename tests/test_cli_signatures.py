@@ -76,3 +76,11 @@ def test_choices_are_enums_and_refused_in_one_line(tmp_path):
     r = nmrf("simulate", "--kind", "constrained", "--cases", "1", "--clock", "sundial", "--out", tmp_path / "x.mcap")
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert all(f"'{c}'" in r.stderr for c in choices[("nmrf simulate", "clock")]) and "sundial" in r.stderr
+
+
+def test_range_errors_name_the_option_the_rule_and_the_value(tmp_path):
+    from tests.clirun import nmrf
+    r = nmrf("verify-trajectory", tmp_path / "t.csv", "--out", tmp_path / "v", "--cycle", "0.7")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "'--cycle'" in r.stderr and "0.5" in r.stderr and "got 0.7" in r.stderr
+    assert "Value error" not in nmrf("reach", "paper", "--collision", "sideways").stderr
