@@ -21,9 +21,9 @@ Every problem is an ``InputError`` whose message starts with the path and says w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
