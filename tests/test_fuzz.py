@@ -2,8 +2,9 @@
 
 Whatever the bytes, a run ends in exit 0 with a complete output, or in exit 2 with exactly one
 line on stderr, no traceback, no generic "internal error" and no output file — and it does so
-under a memory cap, so a damaged length field cannot make a run allocate without end. The
-default runs are small (the suite's time budget); the ``slow`` variants run many more examples.
+under a memory cap, so a damaged length field cannot make a run allocate without end. Each
+property runs twice over: a few examples in ``./dev test`` (the suite's time budget) and many in
+the ``slow`` runs that CI adds (``./dev test -m slow``).
 """
 
 from __future__ import annotations
@@ -79,36 +80,30 @@ def damaged(data: bytes):
     )
 
 
-def _ingest_property(small_log, tmp_path_factory, blob):
-    d = tmp_path_factory.mktemp("ing")
-    log, out = d / "bad.mcap", d / "cases.parquet"
-    log.write_bytes(blob)
-    with memory_cap():
-        r = nmrf("ingest", str(log), "--out", str(out))
-    assert_clean(r, [out])
-    if r.returncode == 0:
-        assert len(pd.read_parquet(out)) > 0
-    assert log.read_bytes() == blob             # the input is never touched
-
-
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                       HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-def test_damaged_mcap_to_ingest(small_log, tmp_path_factory):
-    @settings(max_examples=12, **SETTINGS)
-    @given(blob=damaged(small_log))
-    def prop(blob):
-        _ingest_property(small_log, tmp_path_factory, blob)
-    prop()
+def examples(fast: int, many: int):
+    """The property with ``fast`` examples in the default run, ``many`` in the slow one."""
+    return pytest.mark.parametrize("n_examples", [pytest.param(fast, id=f"{fast}-examples"),
+                                                  pytest.param(many, id=f"{many}-examples", marks=pytest.mark.slow)])
 
 
-@pytest.mark.slow
-def test_damaged_mcap_to_ingest_many(small_log, tmp_path_factory):
-    @settings(max_examples=120, **SETTINGS)
+@examples(12, 120)
+def test_damaged_mcap_to_ingest(small_log, tmp_path_factory, n_examples):
+    @settings(max_examples=n_examples, **SETTINGS)
     @given(blob=damaged(small_log))
     def prop(blob):
-        _ingest_property(small_log, tmp_path_factory, blob)
+        d = tmp_path_factory.mktemp("ing")
+        log, out = d / "bad.mcap", d / "cases.parquet"
+        log.write_bytes(blob)
+        with memory_cap():
+            r = nmrf("ingest", str(log), "--out", str(out))
+        assert_clean(r, [out])
+        if r.returncode == 0:
+            assert len(pd.read_parquet(out)) > 0
+        assert log.read_bytes() == blob             # the input is never touched
     prop()
 
 
@@ -153,31 +148,20 @@ def models(draw):
     return doc
 
 
-def _reach_property(tmp_path_factory, doc, kind):
-    d = tmp_path_factory.mktemp("reach")
-    p, out = d / "m.json", d / "r.csv"
-    p.write_text(json.dumps(doc, allow_nan=True))
-    with memory_cap():
-        r = nmrf("reach", str(p), "--collision", kind, "--robot-speed", "0:0.5", "--input=-1:1", "--out", str(out))
-    assert_clean(r, [out])
-    if r.returncode == 0:
-        assert r.stderr == ""                        # not even a RuntimeWarning
-        f_tra = float(r.stdout.strip().splitlines()[-1].split()[0].split("=")[1])
-        assert math.isfinite(f_tra)
-
-
-def test_random_model_json_to_reach(tmp_path_factory):
-    @settings(max_examples=25, **SETTINGS)
+@examples(25, 80)
+def test_random_model_json_to_reach(tmp_path_factory, n_examples):
+    @settings(max_examples=n_examples, **SETTINGS)
     @given(doc=models(), kind=st.sampled_from(["unconstrained", "constrained"]))
     def prop(doc, kind):
-        _reach_property(tmp_path_factory, doc, kind)
-    prop()
-
-
-@pytest.mark.slow
-def test_random_model_json_to_reach_many(tmp_path_factory):
-    @settings(max_examples=80, **SETTINGS)
-    @given(doc=models(), kind=st.sampled_from(["unconstrained", "constrained"]))
-    def prop(doc, kind):
-        _reach_property(tmp_path_factory, doc, kind)
+        d = tmp_path_factory.mktemp("reach")
+        p, out = d / "m.json", d / "r.csv"
+        p.write_text(json.dumps(doc, allow_nan=True))
+        with memory_cap():
+            r = nmrf("reach", str(p), "--collision", kind, "--robot-speed", "0:0.5", "--input=-1:1",
+                     "--out", str(out))
+        assert_clean(r, [out])
+        if r.returncode == 0:
+            assert r.stderr == ""                        # not even a RuntimeWarning
+            f_tra = float(r.stdout.strip().splitlines()[-1].split()[0].split("=")[1])
+            assert math.isfinite(f_tra)
     prop()
