@@ -7,9 +7,14 @@ seeds used nowhere else, written as MCAP and ingested as a user would. ``identif
 checked on every unseen case. Unseen sessions have their own sensor bias, noise and bandwidth (the
 simulator draws them per session), so the figures include session-to-session variation.
 
+Both model classes are fitted on the same cases: the paper's (``speed_term=False``, eq. 12) and
+nmrf's extension with V growing in the closing speed (``speed_term=True``, the CLI default).
+
 ``NMRF_BENCH_DRAWS`` (default 1) repeats with other training sessions: the guarantee is marginal,
-over training draws, so a single draw may fall below it. ``NMRF_BENCH_OUT=FILE.json`` also writes
-the figures to a file. The README quotes them.
+over training draws, so a single draw may fall below it. ``NMRF_BENCH_TRAIN_SESSIONS`` (default 1)
+draws the 40 training cases from that many sessions instead of one (what the README recommends a
+lab to do). ``NMRF_BENCH_CACHE=DIR`` keeps the simulated sessions' case tables between runs;
+``NMRF_BENCH_OUT=FILE.json`` also writes the figures to a file. The README quotes them.
 """
 
 from __future__ import annotations
@@ -35,17 +40,29 @@ TRAIN_CASES = 40
 SESSION_CASES = 40
 TRAIN_SEED = {"unconstrained": 7100, "constrained": 7200}       # + 10 * draw
 UNSEEN_SEED = {"unconstrained": 8100, "constrained": 8200}      # + session
+CLASSES = ("eq12", "speed_term")
 
 
 def _session_cases(kind: str, n: int, seed: int, folder: Path) -> CaseSet:
-    s = simulate_session(kind, n, seed)
-    mcap = folder / f"{kind}_{seed}.mcap"
-    write_streams(mcap, s.streams, s.metadata)
-    df = assemble([ingest_scan(scan(mcap), IngestSettings())])
-    pq = folder / f"{kind}_{seed}.parquet"
-    df.to_parquet(pq, index=False)
-    mcap.unlink()
+    cache = os.environ.get("NMRF_BENCH_CACHE")
+    folder = Path(cache) if cache else folder
+    folder.mkdir(parents=True, exist_ok=True)
+    pq = folder / f"{kind}_{n}_{seed}.parquet"
+    if not pq.exists():
+        s = simulate_session(kind, n, seed)
+        mcap = folder / f"{kind}_{n}_{seed}.mcap"
+        write_streams(mcap, s.streams, s.metadata)
+        df = assemble([ingest_scan(scan(mcap), IngestSettings())])
+        df.to_parquet(pq, index=False)
+        mcap.unlink()
     return read_cases([pq])[kind]
+
+
+def _training(kind: str, draw: int, sessions: int, folder: Path) -> CaseSet:
+    if sessions <= 1:
+        return _session_cases(kind, TRAIN_CASES, TRAIN_SEED[kind] + 10 * draw, folder)
+    per = -(-TRAIN_CASES // sessions)
+    return _concat([_session_cases(kind, per, TRAIN_SEED[kind] + 10 * draw + 1000 + j, folder) for j in range(sessions)])
 
 
 def _concat(sets: list[CaseSet]) -> CaseSet:
@@ -77,53 +94,61 @@ def _cv_inflated(est: ConformantIdentification, cases: CaseSet):
     d = float(np.sort(scores)[k - 1])
     m = est.plain_model_
     return make_model(cases.kind, cases.robot, _params_of(m), m.W,
-                      Interval(m.V.lo - shape[1] * d, m.V.hi + shape[0] * d), m.horizon_s)
+                      Interval(m.V.lo - shape[1] * d, m.V.hi + shape[0] * d), m.horizon_s, m.V_speed)
 
 
 @pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
 def test_unseen_conformance_plain_vs_calibrated(benchmark, tmp_path, kind):
     n_sessions = int(os.environ.get("NMRF_BENCH_UNSEEN_SESSIONS", "5"))
     draws = int(os.environ.get("NMRF_BENCH_DRAWS", "1"))
+    train_sessions = int(os.environ.get("NMRF_BENCH_TRAIN_SESSIONS", "1"))
     sessions = [_session_cases(kind, SESSION_CASES, UNSEEN_SEED[kind] + j, tmp_path) for j in range(n_sessions)]
     unseen = _concat(sessions)
-    trainings = [_session_cases(kind, TRAIN_CASES, TRAIN_SEED[kind] + 10 * d, tmp_path) for d in range(draws)]
+    trainings = [_training(kind, d, train_sessions, tmp_path) for d in range(draws)]
     results = []
 
     def run():
-        return [ConformantIdentification(kind, folds=5, coverage=COVERAGE).fit(tr) for tr in trainings]
-    ests = benchmark.pedantic(run, rounds=1, iterations=1)
-    for tr, est in zip(trainings, ests):
-        cal = est.calibration_
-        v = est.validity_
-        inside = (unseen.v_r0 >= v.v_r0_mps[0]) & (unseen.v_r0 <= v.v_r0_mps[1]) \
-            & (unseen.u.min(axis=1) >= v.u_mps2[0]) & (unseen.u.max(axis=1) <= v.u_mps2[1])
-        if kind == "unconstrained":
-            inside &= (unseen.v_h0 >= v.v_h0_mps[0]) & (unseen.v_h0 <= v.v_h0_mps[1])
-        row = {"n_train": tr.m, "n_unseen": unseen.m, "seconds": est.seconds_,
-               "cv_conformant_share": est.cv_conformant_share_, "cv_worst_violation_N": est.cv_worst_violation_N_,
-               "guaranteed_coverage": cal.guaranteed_coverage_, "n_calibration": cal.n_calibration_,
-               "delta_N": cal.delta_N_, "shape": list(cal.shape_),
-               "unseen_share_inside_training_domain": float(inside.mean()),
-               "plain": _figures(est.plain_model_, unseen, sessions),
-               "fit_part_uncalibrated": _figures(cal.fit_model_, unseen, sessions),
-               "calibrated": _figures(est.model_, unseen, sessions),
-               "cv_inflated_plain_no_guarantee": _figures(_cv_inflated(est, tr), unseen, sessions)}
-        chk = conformance.check(est.model_, unseen)
-        row["calibrated"]["share_inside_training_domain"] = float(chk.conformant[inside].mean()) if inside.any() else None
+        return [{cls: ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=cls == "speed_term").fit(tr)
+                 for cls in CLASSES} for tr in trainings]
+    fits = benchmark.pedantic(run, rounds=1, iterations=1)
+    for tr, by_class in zip(trainings, fits):
+        row: dict = {"n_train": tr.m, "train_sessions": train_sessions, "n_unseen": unseen.m}
+        for cls, est in by_class.items():
+            cal = est.calibration_
+            v = est.validity_
+            inside = (unseen.v_r0 >= v.v_r0_mps[0]) & (unseen.v_r0 <= v.v_r0_mps[1]) \
+                & (unseen.u.min(axis=1) >= v.u_mps2[0]) & (unseen.u.max(axis=1) <= v.u_mps2[1])
+            if kind == "unconstrained":
+                inside &= (unseen.v_h0 >= v.v_h0_mps[0]) & (unseen.v_h0 <= v.v_h0_mps[1])
+            r = {"seconds": est.seconds_,
+                 "cv_conformant_share": est.cv_conformant_share_, "cv_worst_violation_N": est.cv_worst_violation_N_,
+                 "guaranteed_coverage": cal.guaranteed_coverage_, "n_calibration": cal.n_calibration_,
+                 "delta_N": cal.delta_N_, "shape": list(cal.shape_),
+                 "unseen_share_inside_training_domain": float(inside.mean()),
+                 "plain": _figures(est.plain_model_, unseen, sessions),
+                 "fit_part_uncalibrated": _figures(cal.fit_model_, unseen, sessions),
+                 "calibrated": _figures(est.model_, unseen, sessions),
+                 "cv_inflated_plain_no_guarantee": _figures(_cv_inflated(est, tr), unseen, sessions)}
+            chk = conformance.check(est.model_, unseen)
+            r["calibrated"]["share_inside_training_domain"] = float(chk.conformant[inside].mean()) if inside.any() else None
+            row[cls] = r
         results.append(row)
-    summary = {"kind": kind, "coverage_target": COVERAGE, "draws": results,
-               "mean_unseen_share": {k: float(np.mean([r[k]["unseen_conformant_share"] for r in results]))
-                                     for k in ("plain", "fit_part_uncalibrated", "calibrated",
-                                               "cv_inflated_plain_no_guarantee")}}
+    summary = {"kind": kind, "coverage_target": COVERAGE, "train_sessions": train_sessions, "draws": results,
+               "mean_unseen_share": {cls: {k: float(np.mean([r[cls][k]["unseen_conformant_share"] for r in results]))
+                                           for k in ("plain", "fit_part_uncalibrated", "calibrated",
+                                                     "cv_inflated_plain_no_guarantee")} for cls in CLASSES},
+               "mean_width_N": {cls: {k: float(np.mean([r[cls][k]["mean_width_N"] for r in results]))
+                                      for k in ("plain", "calibrated")} for cls in CLASSES}}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
     print(json.dumps(summary, indent=1))
     out = os.environ.get("NMRF_BENCH_OUT")
     if out:
         path = Path(out)
         doc = json.loads(path.read_text()) if path.exists() else {}
-        doc[kind] = summary
+        doc[f"{kind}_train_sessions_{train_sessions}"] = summary
         path.write_text(json.dumps(doc, indent=1) + "\n")
     # the calibrated sets are never narrower than the fit part's, and carry their guarantee
     for r in results:
-        assert r["calibrated"]["mean_width_N"] >= r["fit_part_uncalibrated"]["mean_width_N"] - 1e-9
-        assert r["guaranteed_coverage"] >= COVERAGE
+        for cls in CLASSES:
+            assert r[cls]["calibrated"]["mean_width_N"] >= r[cls]["fit_part_uncalibrated"]["mean_width_N"] - 1e-9
+            assert r[cls]["guaranteed_coverage"] >= COVERAGE
