@@ -35,7 +35,8 @@ def identify(
     beta: Annotated[float, typer.Option("--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails).")] = SCENARIO_BETA_DEFAULT,
     coverage: Annotated[float, typer.Option("--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (split conformal: fits on about half of the cases, calibrates on the rest). 0: the plain fit of eq. 12 on all cases (no guarantee).")] = DEFAULT_COVERAGE,
     speed_term: Annotated[bool, typer.Option("--speed-term/--no-speed-term", help="Also fit V_speed [N·s/m]: V widens with the closing speed at contact (absorbs the model's onset jump d_h·(v_r0 - v_h0); an extension of the paper's model class). --no-speed-term --coverage 0: exactly the paper's eq. 12.")] = DEFAULT_SPEED_TERM,
-    require_coverage: Annotated[float | None, typer.Option("--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P; the model file is still written.")] = None,
+    confidence: Annotated[float | None, typer.Option("--confidence", metavar="C", help="With --coverage P: calibrate so that, with probability >= C over the draw of the calibration cases, this model's own coverage is >= P (training-conditional; needs more cases: log(1-C)/log(P) calibration cases, 45 for P = 0.95, C = 0.9). Default: the marginal guarantee.")] = None,
+    require_coverage: Annotated[float | None, typer.Option("--require-coverage", metavar="P", help="Exit 1 when a kind's share (the guarantee if calibrated, else the cross-validated share of held-out cases inside) is below P, or the --confidence asked is not reached; the model file is still written.")] = None,
 ) -> None:
     """Identify m_h [kg], d_h [N·s/m], k_h [N/m] and the uncertainty sets W and V (paper eq. 12).
 
@@ -56,6 +57,10 @@ def identify(
     if require_coverage is not None and not (0.0 < require_coverage < 1.0):
         raise InputError(f"--require-coverage: must lie in (0, 1), got {require_coverage:g}")
     calibrate: float | None = coverage or None       # 0: the plain fit
+    if confidence is not None and not (0.0 < confidence < 1.0):
+        raise InputError(f"--confidence: must lie in (0, 1), got {confidence:g}")
+    if confidence is not None and calibrate is None:
+        raise InputError("--confidence: needs a calibration (--coverage P with 0 < P < 1)")
     check_writable(out, "--out", inputs=cases)
     if plot is not None:
         check_plot_dir(plot, "--plot", inputs=cases)
@@ -67,7 +72,7 @@ def identify(
     fitted = {}
     for k, cs in sets.items():
         est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=calibrate,
-                                       speed_term=speed_term)
+                                       speed_term=speed_term, confidence=confidence)
         what = f"identifying {k} ({cs.m} cases)"
         with current().progress(what, unit="evaluations") as update:
             try:
@@ -119,6 +124,8 @@ def _record(est, cs) -> dict:
             "scenario_epsilon": est.scenario_epsilon_, "scenario_beta": est.beta,
             "sets_in_force": "in_sample" if est.calibration_ is None else "calibrated",
             "coverage_target": est.coverage, "guaranteed_coverage": est.guaranteed_coverage_,
+            "confidence_target": est.confidence,
+            "achieved_confidence": None if est.calibration_ is None else est.calibration_.achieved_confidence_,
             "plain_V_lo_N": est.plain_model_.V.lo, "plain_V_hi_N": est.plain_model_.V.hi, "plain_cost_Ns": est.plain_cost_}
 
 
@@ -172,7 +179,9 @@ def _report_generalisation(fitted, target: float) -> list[str]:
             g = "guarantee: none (plain fit of eq. 12)"
         else:
             g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
-                 f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
+                 + ("" if cal.achieved_confidence_ is None else
+                    f"and P(coverage >= {cal.coverage:g}) >= {cal.achieved_confidence_:.3f} over the calibration draw ")
+                 + f"(split conformal, {cal.n_calibration_} calibration cases, V widened by "
                  f"-{cal.shape_[1] * cal.delta_N_:.2f}/+{cal.shape_[0] * cal.delta_N_:.2f} N)")
         current().line(f"{k}: {cv}; {g}")
         share = est.generalisation_share_()
@@ -184,4 +193,9 @@ def _report_generalisation(fitted, target: float) -> list[str]:
             hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
                     if cal is not None else "; calibrate with --coverage")
             print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
+        elif cal is not None and cal.short_of_confidence:
+            short.append(k)
+            print(f"warning: {k}: confidence {cal.achieved_confidence_:.3f} is below the {cal.confidence:g} asked; "
+                  f"{cal.n_calibration_} calibration cases allow at most {cal.achieved_confidence_:.3f}, record more",
+                  file=sys.stderr, flush=True)
     return short

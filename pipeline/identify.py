@@ -72,7 +72,17 @@ being right. The calibration cases need not conform: with k = n_c all do. W is n
 effect is zero at the onset, where new cases leave the set. The speed term, if fitted, is the fit
 part's and stays as it is; the widening δ is added to V's constant part, for every speed. The parameters in force are F's,
 fitted on about half of the cases; the plain fit on all cases is kept in the model file for
-comparison. ``nmrf identify`` calibrates to 95 % by default (measured against the plain fit on
+comparison.
+
+Training-conditional guarantee (``confidence`` c): the marginal statement averages over
+calibration draws; per draw the coverage of the k-th smallest of n_c exchangeable continuous
+scores is Beta(k, n_c + 1 − k) distributed (Vovk 2012, "Conditional validity of inductive conformal
+predictors"). With c, k is the smallest rank with P(Beta(k, n_c + 1 − k) ≥ 1 − α) ≥ c, so that with
+probability ≥ c over the calibration draw the calibrated model's own coverage is ≥ 1 − α; with
+ties the scores' coverage is only larger. It needs (1 − α)^n_c ≤ 1 − c, e.g. 45 calibration cases
+for 95 % at c = 0.9; with fewer, k = n_c and the confidence reached is reported.
+
+``nmrf identify`` calibrates to 95 % by default (measured against the plain fit on
 unseen simulated sessions in ``tests/benchmarks/test_bench_identify_unseen.py``, see README);
 this estimator keeps eq. 12 as its own default (``coverage=None``), as the paper states it.
 """
@@ -304,6 +314,7 @@ class ConformantIdentification:
     bounds: dict = field(default_factory=lambda: dict(BOUNDS))
     coverage: float | None = None      # None: the plain fit of eq. 12; else SplitConformal(coverage)
     speed_term: bool = False           # also fit V_speed (models/collision.py); False: the paper's class
+    confidence: float | None = None    # with coverage: training-conditional calibration (SplitConformal)
 
     def _x_to_params(self, x) -> dict:
         return {name: float(10.0 ** v) for name, v in zip(PARAMS[self.kind], x)}
@@ -380,7 +391,7 @@ class ConformantIdentification:
         if self.coverage is not None:
             # the fit part's global search first; the plain fit on all cases then starts from its
             # optimum (Nelder–Mead only), so calibrating costs about one global search more, not two
-            self.calibration_ = SplitConformal(self.coverage).fit(self, cases)
+            self.calibration_ = SplitConformal(self.coverage, self.confidence).fit(self, cases)
             self._stage = "plain fit on all cases"
             x, _, _, model = self._search(cases, x0=self.calibration_.x_fit_)
         else:
@@ -490,6 +501,7 @@ class SplitConformal:
     """
 
     coverage: float
+    confidence: float | None = None      # None: marginal guarantee; else training-conditional (below)
     calibration_share: float = 0.5
     shape_folds: int = 4
     min_shape: float = 0.1
@@ -506,21 +518,39 @@ class SplitConformal:
 
     def __post_init__(self):
         if not (0.0 < self.coverage < 1.0):
-            raise InputError(f"coverage must lie in (0, 1), got {self.coverage:g}")
+            raise InputError(f"{{option}} must lie in (0, 1), got {self.coverage:g}", option="coverage")
+        if self.confidence is not None and not (0.0 < self.confidence < 1.0):
+            raise InputError(f"{{option}} must lie in (0, 1), got {self.confidence:g}", option="confidence")
 
     @property
     def alpha(self) -> float:
         return 1.0 - self.coverage
 
     def n_calibration(self, n: int) -> int:
-        """Calibration cases out of n: half, and at least ⌈1/α⌉ − 1 (the fewest with which k ≤ n_c),
-        leaving at least max(3, n/3) cases to fit on."""
+        """Calibration cases out of n: half, and at least ⌈1/α⌉ − 1 (the fewest with which k ≤ n_c;
+        with a confidence c, the fewest with (1 − α)^n_c ≤ 1 − c), leaving at least max(3, n/3)
+        cases to fit on."""
         need = math.ceil(1.0 / self.alpha - 1e-9) - 1
+        if self.confidence is not None:
+            need = max(need, math.ceil(math.log1p(-self.confidence) / math.log1p(-self.alpha) - 1e-9))
         keep = max(3, math.ceil(n / 3))
         return max(1, min(max(need, int(round(self.calibration_share * n))), n - keep))
 
     def rank(self, n_cal: int) -> int:
-        return min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
+        """k: the order statistic of the calibration scores that sets δ. Marginal: ⌈(n_c + 1)(1 − α)⌉.
+        With a confidence c: the smallest k whose coverage, Beta(k, n_c + 1 − k) distributed over the
+        calibration draw, is at least 1 − α with probability c (at most n_c)."""
+        if self.confidence is None:
+            return min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
+        for k in range(1, n_cal + 1):
+            if self.confidence_of(k, n_cal) >= self.confidence:
+                return k
+        return n_cal
+
+    def confidence_of(self, k: int, n_cal: int) -> float:
+        """P(coverage >= 1 − α) over the calibration draw when δ is the k-th of n_c scores:
+        1 − Beta(k, n_c + 1 − k).cdf(1 − α) (Vovk 2012; exact for continuous scores, conservative with ties)."""
+        return float(scipy.stats.beta.sf(self.coverage, k, n_cal + 1 - k))
 
     def fit(self, ident: ConformantIdentification, cases: CaseSet) -> SplitConformal:
         n = cases.m
@@ -558,6 +588,7 @@ class SplitConformal:
         self.delta_N_ = delta
         self.n_fit_, self.n_calibration_, self.rank_ = F.m, n_cal, k
         self.guaranteed_coverage_ = k / (n_cal + 1)
+        self.achieved_confidence_ = self.confidence_of(k, n_cal) if self.confidence is not None else None
         self.calibration_conformant_share_ = float(np.mean(scores <= delta))
         return self
 
@@ -576,9 +607,20 @@ class SplitConformal:
         return make_model(C.kind, C.robot, _params_of(model), model.W, V, model.horizon_s, model.V_speed), delta, k, scores
 
     def guarantee_text(self) -> str:
-        return (f"P(a new case conforms) >= {self.guaranteed_coverage_:.4f} = {self.rank_}/({self.n_calibration_}+1) "
+        text = (f"P(a new case conforms) >= {self.guaranteed_coverage_:.4f} = {self.rank_}/({self.n_calibration_}+1) "
                 f"(target {self.coverage:g}) for a case exchangeable with the {self.n_calibration_} calibration cases; "
                 "split conformal calibration of V, marginal over the calibration draw")
+        if self.achieved_confidence_ is not None:
+            text += (f"; and, over the calibration draw, P(this model's coverage >= {self.coverage:g}) >= "
+                     f"{self.achieved_confidence_:.4f} (asked {self.confidence:g}; training-conditional, "
+                     f"k = {self.rank_} of {self.n_calibration_})")
+        return text
+
+    @property
+    def short_of_confidence(self) -> bool:
+        if self.achieved_confidence_ is None or self.confidence is None:
+            return False
+        return self.achieved_confidence_ < self.confidence - 1e-12
 
     def record(self, cases: CaseSet) -> dict:
         T = float(cases.t[-1])
@@ -586,6 +628,7 @@ class SplitConformal:
         fit_cost = width_cost(self.fit_model_, cases)
         return {"method": "split conformal: eq. 12 on the fit part, V widened by the k-th smallest calibration score",
                 "coverage_target": self.coverage, "guaranteed_coverage": self.guaranteed_coverage_,
+                "confidence_target": self.confidence, "achieved_confidence": self.achieved_confidence_,
                 "n_fit": self.n_fit_, "n_calibration": self.n_calibration_, "rank_k": self.rank_,
                 "delta_N": self.delta_N_, "shape_up": self.shape_[0], "shape_down": self.shape_[1],
                 "V_widening_N": {"lo": -self.shape_[1] * self.delta_N_, "hi": self.shape_[0] * self.delta_N_},

@@ -305,6 +305,44 @@ def test_split_conformal_sizes():
     assert SplitConformal(0.8).rank(9) == 8                           # ceil(10 * 0.8)
     with pytest.raises(InputError):
         SplitConformal(1.0)
+    with pytest.raises(InputError, match="confidence must lie"):
+        SplitConformal(0.95, confidence=1.0)
+    # training-conditional: with k = n_c the coverage falls below 0.95 with probability 0.95^n_c
+    pac = SplitConformal(0.95, confidence=0.9)
+    assert pac.confidence_of(20, 20) == pytest.approx(1 - 0.95 ** 20)
+    assert pac.n_calibration(100) == 50 and pac.rank(50) == 50       # 45 needed: 0.95^45 = 0.0994
+    assert pac.n_calibration(70) == 45 and pac.rank(45) == 45
+    assert pac.rank(20) == 20 and pac.confidence_of(20, 20) < 0.9    # too few: k = n_c, said so
+    # with many cases k < n_c: P(Beta(k, n+1-k) >= 0.95) >= 0.9 at the smallest such k
+    k = pac.rank(400)
+    assert k < 400 and pac.confidence_of(k, 400) >= 0.9 > pac.confidence_of(k - 1, 400)
+    # independently: the k-th of n uniform order statistics is below x iff Binomial(n, x) >= k
+    import scipy.stats
+    assert pac.confidence_of(k, 400) == pytest.approx(scipy.stats.binom.cdf(k - 1, 400, 0.95), rel=1e-9)
+
+
+def test_training_conditional_calibration_holds_per_draw():
+    """With a confidence c the calibrated model's own coverage reaches the target in at least a
+    share c of calibration draws (the marginal one only on average). The model is fixed, so each
+    case's score is computed once; a draw is a random calibration set, its coverage the share of
+    the rest of the population within δ."""
+    from nmrf.pipeline.identify import SplitConformal
+    pool = _offset_cases(3000, seed=23)
+    model = ConstrainedCollision(ROBOT, 500.0, 25000.0, Box.zeros(2), Interval(-1.0, 1.0), pool.t[-1])
+    kern = PointKernel.build(model.system(), pool.dt, pool.n_steps)
+    _, _, _, scores = SplitConformal(0.95).calibrate(model, pool, kernel=kern)     # every case's score
+    rng = np.random.default_rng(5)
+    hit = {}
+    for name, sc, n_c in (("marginal", SplitConformal(0.95), 19), ("conditional", SplitConformal(0.95, 0.9), 45)):
+        k = sc.rank(n_c)
+        ok = []
+        for _ in range(1500):
+            idx = rng.permutation(pool.m)
+            delta = np.sort(scores[idx[:n_c]])[k - 1]
+            ok.append(np.mean(scores[idx[n_c:]] <= delta) >= 0.95)
+        hit[name] = float(np.mean(ok))
+    # theory: 1 - 0.95^19 = 0.62 and 1 - 0.95^45 = 0.90 (the population is finite, ties are rare)
+    assert hit["marginal"] < 0.75 and hit["conditional"] >= 0.86, hit
 
 
 def test_calibration_reaches_its_guarantee_over_draws():
@@ -366,7 +404,25 @@ def test_cli_coverage_writes_calibrated_sets_and_says_when_short(tmp_path):
         assert needle in page
 
 
-@pytest.mark.parametrize("args,needle", [(("--coverage", "1.5"), "--coverage"), (("--require-coverage", "0"), "--require-coverage")])
+def test_cli_confidence_says_when_the_cases_are_too_few(tmp_path):
+    cases = _offset_cases(10, seed=5)
+    p = _write_cases(tmp_path / "c.parquet", cases)
+    out = tmp_path / "m.json"
+    r = nmrf("identify", p, "--out", out, "--folds", "0", "--coverage", "0.8", "--confidence", "0.9",
+             "--require-coverage", "0.8")
+    # P = 0.8, C = 0.9 would need 11 calibration cases; 10 cases leave 6: k = 6, confidence 1 - 0.8^6
+    assert r.returncode == 1, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and f"{1 - 0.8 ** 6:.3f}" in warn[0] and "0.9 asked" in warn[0], warn
+    fit = json.loads(out.read_text())["fit"]["constrained"]
+    assert fit["calibrated"]["n_calibration"] == 6 and fit["calibrated"]["rank_k"] == 6
+    assert fit["calibrated"]["achieved_confidence"] == pytest.approx(1 - 0.8 ** 6)
+    assert "training-conditional" in fit["guarantee"]
+
+
+@pytest.mark.parametrize("args,needle", [(("--coverage", "1.5"), "--coverage"), (("--require-coverage", "0"), "--require-coverage"),
+                                         (("--coverage", "0", "--confidence", "0.9"), "--confidence"),
+                                         (("--confidence", "1"), "--confidence")])
 def test_cli_bad_coverage(tmp_path, args, needle):
     cases = _offset_cases(6, seed=7)
     p = _write_cases(tmp_path / "c.parquet", cases)
