@@ -45,6 +45,7 @@ from scipy.interpolate import CubicSpline
 
 from nmrf.conventions import CYCLE_S_DEFAULT, STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
 from nmrf.errors import InputError
+from nmrf.limits import MAX_HAND_LATENCY_S
 from nmrf.models.robot import SerialRobot
 from nmrf.reach import ExactBoxSupport, SymmetricForceBound, steps_for
 
@@ -472,13 +473,13 @@ class Verifier:
             raise InputError(f"{model_name}: verify-trajectory needs a model with both an unconstrained "
                              "and a constrained section")
         if not (math.isfinite(settings.v_hand_max) and settings.v_hand_max > 0):
-            raise InputError(f"v_hand_max must be a positive speed in m/s, got {settings.v_hand_max:g}")
+            raise InputError(f"{{option}} must be a positive speed in m/s, got {settings.v_hand_max:g}", option="v_hand_max")
         lat = settings.hand_latency_s
-        if not (math.isfinite(lat) and 0.0 <= lat <= 10.0):
-            raise InputError(f"hand latency must lie between 0 and 10 s, got {lat:g}")
+        if not (math.isfinite(lat) and 0.0 <= lat <= MAX_HAND_LATENCY_S):
+            raise InputError(f"{{option}} must lie between 0 and {MAX_HAND_LATENCY_S:g} s, got {lat:g}", option="hand_latency")
         vi = settings.v_hand_impact
         if vi is not None and not (math.isfinite(vi) and vi >= 0):
-            raise InputError(f"v_hand_impact must be a non-negative speed in m/s, got {vi:g}")
+            raise InputError(f"{{option}} must be a non-negative speed in m/s, got {vi:g}", option="hand_impact_speed")
         self.robot = model_file.robot
         n1 = _horizon_steps(un, "unconstrained", model_name)
         n2 = _horizon_steps(con, "constrained", model_name)
