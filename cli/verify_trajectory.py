@@ -114,7 +114,7 @@ def verify_trajectory(
     from nmrf.pipeline.mcapscan import scan
     from nmrf.pipeline.trajectory import read_hand, read_trajectory
     from nmrf.pipeline.verify import JOINT_TOL, PathKinematics, Verifier, VerifySettings, run
-    from nmrf.pipeline.verify_domain import domain_line, domain_report
+    from nmrf.pipeline.verify_domain import domain_line, domain_report, model_sets_line, model_sets_report
 
     if not (math.isfinite(v_hand_max) and v_hand_max > 0):
         raise InputError(f"--v-hand-max: must be a positive speed in m/s, got {v_hand_max:g}")
@@ -160,6 +160,7 @@ def verify_trajectory(
     iso = dataclasses.replace(region, f_tra_lim=lim_tra, f_qs_lim=lim_qs).pfl_speed()   # the run's limits
     collisions, measured, coll_note = _collisions(traj, sc, wrench_topic, limit_speed, df, float(trajectory.t[0]))
     domain = domain_report(mf, result.rows, v_impact)
+    model_sets = model_sets_report(mf)
     dist = df.hand_distance_m.to_numpy(dtype=float)
     summary: dict[str, Any] = {
         "completion_s": result.completion_s if result.completed else None,
@@ -204,7 +205,8 @@ def verify_trajectory(
                                          "tolerance covers the bound's cell-wise overestimate and brake rates set "
                                          "at the limit"),
                         "joint_limit_tol": JOINT_TOL,
-                        "qd_max": [float(x) for x in arm.qd_max]},
+                        "qd_max": [float(x) for x in arm.qd_max],
+                        "model_sets": model_sets},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
@@ -233,6 +235,7 @@ def verify_trajectory(
                    + f"; occupancy: hand up to {v_hand_max:g} m/s")
     current().line(_collision_line(collisions, coll_note))
     current().line(domain_line(domain))
+    current().line(model_sets_line(model_sets))
     given = [name for name, v in (("f_tra", f_tra_lim), ("f_qs", f_qs_lim)) if v is not None]
     current().line(f"limits f_tra {lim_tra:g} N, f_qs {lim_qs:g} N ("
                    + (f"{' and '.join(given)} given, otherwise " if given else "") + f"body region {region.key}; "

@@ -71,3 +71,33 @@ def domain_line(report: dict) -> str:
             parts.append(f"{kind}: {r['cycles_outside']} of {r['cycles_asked']} cycles outside"
                          + (f" ({names}: {detail})" if names else ""))
     return "model domain: " + "; ".join(parts)
+
+
+def model_sets_report(model_file) -> dict:
+    """Per collision kind: what the verdict assumes of the force model's sets — which fit is in
+    force, its stated chance of holding on a new collision, and V with its growth in the closing
+    speed (read with the largest closing speed a cycle allows, robot plus hand impact speed)."""
+    out = {}
+    for kind in KINDS:
+        m = getattr(model_file, kind)
+        fit = model_file.fit.get(kind) if isinstance(model_file.fit.get(kind), dict) else {}
+        out[kind] = {
+            "sets_in_force": fit.get("sets_in_force", "given (not fitted by nmrf identify)"),
+            "guaranteed_coverage": fit.get("guaranteed_coverage"),
+            "guarantee": fit.get("guarantee", "none stated by the model file"),
+            "V_N": [m.V.lo, m.V.hi],
+            "V_speed_Nspm": [m.V_speed.lo, m.V_speed.hi],
+            "closing_speed": ("V widens by V_speed x s, s the largest closing speed of the cycle's question "
+                              "(robot speed plus hand impact speed; the robot speed for the constrained kind)"),
+        }
+    return out
+
+
+def model_sets_line(report: dict) -> str:
+    """One line: the guarantee each kind's sets carry."""
+    parts = []
+    for kind, r in report.items():
+        g = r["guaranteed_coverage"]
+        parts.append(f"{kind} {r['sets_in_force']}" + (f", P(new collision conforms) >= {g:.3f}" if g is not None
+                                                        else ", no coverage guarantee"))
+    return "model sets: " + "; ".join(parts)

@@ -277,6 +277,23 @@ def test_cli_check_mode_and_outputs(tmp_path):
         assert key in summary
     assert summary["limits"]["f_tra_lim_N"] == 220.0 and summary["min_hand_distance_m"] < 0.0
     assert (out / "verification.png").read_bytes()[:4] == b"\x89PNG"
+    # the verdict states what it assumes of the model's sets: Table I carries no guarantee
+    sets = summary["assumptions"]["model_sets"]
+    assert sets["constrained"]["guaranteed_coverage"] is None and sets["unconstrained"]["V_speed_Nspm"] == [0.0, 0.0]
+    assert "model sets: unconstrained given (not fitted by nmrf identify), no coverage guarantee" in r.stdout
+
+
+def test_model_sets_report_states_the_guarantee_and_the_speed_term():
+    from nmrf.pipeline.verify_domain import model_sets_line, model_sets_report
+    doc = json.loads(modelfile.load("paper").dumps())
+    doc["constrained"]["V_speed"] = {"lo": 12.0, "hi": 30.0}
+    doc["fit"] = {"constrained": {"sets_in_force": "calibrated", "guaranteed_coverage": 0.952,
+                                  "guarantee": "P(a new case conforms) >= 0.952"}}
+    rep = model_sets_report(modelfile.from_dict(doc))
+    assert rep["constrained"]["V_speed_Nspm"] == [12.0, 30.0] and rep["constrained"]["guaranteed_coverage"] == 0.952
+    assert rep["unconstrained"]["guaranteed_coverage"] is None
+    line = model_sets_line(rep)
+    assert "constrained calibrated, P(new collision conforms) >= 0.952" in line and "no coverage guarantee" in line
 
 
 def test_cli_csv_inputs_and_limit_speed(tmp_path):
