@@ -15,7 +15,7 @@ OUR_FILES = {"conformance.csv", "summary.png", "report.html", "plots"}
 
 
 def conform_check(
-    model: Annotated[str, typer.Argument(metavar="MODEL", help="nmrf-model/1 file, or 'paper'.")],
+    model: Annotated[str, typer.Argument(metavar="MODEL", help="nmrf-model file, or 'paper'.")],
     cases: Annotated[list[Path], typer.Argument(metavar="CASES.parquet...", help="Test cases written by nmrf ingest.")],
     *,
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Directory for conformance.csv, plots/, summary.png, report.html.")],

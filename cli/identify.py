@@ -27,7 +27,7 @@ DEFAULT_TARGET = 0.95
 def identify(
     cases: Annotated[list[Path], typer.Argument(metavar="CASES.parquet...", help="Test cases written by nmrf ingest.")],
     *,
-    out: Annotated[Path, typer.Option("--out", metavar="MODEL.json", help="nmrf-model/1 file to write.")],
+    out: Annotated[Path, typer.Option("--out", metavar="MODEL.json", help="nmrf-model file to write.")],
     kind: Annotated[Kind | None, typer.Option("--kind", metavar="KIND", help="Identify only this kind (unconstrained|constrained); default: every kind present.")] = None,
     folds: Annotated[int, typer.Option("--folds", metavar="K", min=0, help="Cross-validation folds (0 or 1: none).")] = FOLDS_DEFAULT,
     plot: Annotated[Path | None, typer.Option("--plot", metavar="DIR", help="Also plot reachable force bands [N] against the measured cases over time [ms].")] = None,

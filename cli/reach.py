@@ -16,7 +16,7 @@ from nmrf.limits import MAX_INPUT_MPS2, MAX_SPEED_MPS, check_horizon, check_magn
 
 
 def reach(
-    model: Annotated[str, typer.Argument(metavar="MODEL", help="Model file (nmrf-model/1 JSON) or the built-in name 'paper' (Table I of the paper).")],
+    model: Annotated[str, typer.Argument(metavar="MODEL", help="Model file (nmrf-model JSON) or the built-in name 'paper' (Table I of the paper).")],
     *,
     collision: Annotated[Kind, typer.Option("--collision", metavar="KIND", help="Collision model: 'unconstrained' (free hand) or 'constrained' (hand clamped).")],
     robot_speed: Annotated[str, typer.Option("--robot-speed", metavar="LO:HI", help="Robot velocity at contact along the normal [m/s], e.g. 0:0.5.")],

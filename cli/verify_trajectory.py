@@ -77,7 +77,7 @@ def verify_trajectory(
     traj: Annotated[Path, typer.Argument(metavar="TRAJ", help="MCAP with sensor_msgs/msg/JointState, or CSV t,q1..q6 [s, rad].")],
     *,
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Directory for verification.csv, summary.json, verification.png.")],
-    model: Annotated[str, typer.Option("--model", metavar="MODEL", help="nmrf-model/1 file with both collision models, or 'paper'.")] = "paper",
+    model: Annotated[str, typer.Option("--model", metavar="MODEL", help="nmrf-model file with both collision models, or 'paper'.")] = "paper",
     human: Annotated[Path | None, typer.Option("--human", metavar="HUMAN", help="Hand track: MCAP (TransformStamped/PoseStamped) or CSV t,x,y,z [s, m, robot base frame]; default: TRAJ's hand topic if it has one.")] = None,
     hand_latency: Annotated[float, typer.Option("--hand-latency", metavar="S", min=0.0, max=MAX_HAND_LATENCY_S, help="Bound on how much older each hand frame is than its time stamp [s] (sensing and transport delay plus any offset between the hand and robot clocks); added to every frame's age, so the hand's reach grows by --v-hand-max × S. Default 0: stamps are true measurement times on the robot's clock.")] = 0.0,
     no_tracking: Annotated[bool, typer.Option("--no-tracking", help="Ignore any hand track: assume contact is possible at every cycle (t_c = t_k).")] = False,

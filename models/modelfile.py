@@ -13,7 +13,9 @@ Layout (SI units; either model section may be absent; unknown keys survive a rou
 Each section may carry ``"V_speed": {"lo": N·s/m, "hi": N·s/m}``: the slopes of nmrf's
 speed-dependent widening of V (``models/collision.py``: V grows by lo·s below and hi·s above for
 a closing speed s at contact). Missing means 0, the paper's model class; ``nmrf identify``
-fits it unless told not to.
+fits it unless told not to. A file with a non-zero V_speed is written as ``nmrf-model/2`` (same
+layout): an older reader would take it for /1 and silently drop the term, computing bounds that
+are too small; it refuses /2 instead. Both are read.
 
 Each section may carry ``"validity"``: the domain of the training cases an identified model
 was fitted on, ``{"n_cases": N, "v_r0_mps": [lo, hi], "v_h0_mps": [lo, hi], "u_mps2": [lo, hi]}``
@@ -46,6 +48,11 @@ from nmrf.reach import check_substep_budget
 from nmrf.sets import Box, Interval
 
 FORMAT = "nmrf-model/1"
+#: written instead when a section has a non-zero V_speed: a reader that predates the speed term
+#: would keep V_speed as an unknown key of an nmrf-model/1 file and compute narrower bounds than
+#: the model's, without a word; it refuses /2. Files without the term stay /1.
+FORMAT_SPEED = "nmrf-model/2"
+READABLE = (FORMAT, FORMAT_SPEED)
 BUILTIN = {"paper": "paper.json"}
 MAX_MODEL_CHARS = 10_000_000      # a model file is a few kB; more is not a model
 
@@ -122,6 +129,8 @@ class ModelFile:
                 sec.pop("validity", None)
             doc[kind] = sec
         doc["fit"] = self.fit
+        speed = any(m is not None and not m.V_speed.is_zero for m in (self.unconstrained, self.constrained))
+        doc["format"] = FORMAT_SPEED if speed else FORMAT
         return doc
 
     def dumps(self) -> str:
@@ -227,8 +236,8 @@ def from_dict(doc: Any, source: str = "<memory>") -> ModelFile:
     if not isinstance(doc, dict):
         raise InputError(f"{source}: expected a JSON object")
     fmt = doc.get("format")
-    if fmt != FORMAT:
-        raise InputError(f"{source}: 'format' must be {FORMAT!r}, got {fmt!r}")
+    if fmt not in READABLE:
+        raise InputError(f"{source}: 'format' must be {FORMAT!r} (or {FORMAT_SPEED!r} with V_speed), got {fmt!r}")
     try:
         r = _get(doc, "robot", source)
         robot = RobotImpedance(_param(r, "m_r", f"{source}: robot"), _param(r, "d_r", f"{source}: robot"),

@@ -62,7 +62,11 @@ def test_speed_term_round_trips_and_defaults_to_the_papers_class(tmp_path):
     assert (V.lo, V.hi) == pytest.approx((m.unconstrained.V.lo - 42.5 * 0.4, m.unconstrained.V.hi + 3.25 * 0.4))
     dst = tmp_path / "out.json"
     m.save(dst)
-    assert json.loads(dst.read_text()) == doc
+    # written as /2, which a reader that predates the term refuses instead of dropping the term
+    assert json.loads(dst.read_text()) == {**doc, "format": "nmrf-model/2"}
+    assert modelfile.load(dst).unconstrained.V_speed.lo == 42.5
+    # without the term the file stays /1
+    assert json.loads(modelfile.load("paper").dumps())["format"] == "nmrf-model/1"
 
 
 def test_missing_section_is_allowed(tmp_path):
