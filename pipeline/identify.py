@@ -44,10 +44,10 @@ The outer search also looks at the data, so for the whole procedure the figure i
 Calibrated sets (``coverage``): eq. 12 makes the *training* cases conform and nothing more; a
 new collision often leaves the set, mostly at the onset, where the model's force jumps by
 d_h·(v_r0 − v_h0) and only V (and the speed term) can absorb the jump (W acts through the
-dynamics and has no effect at t = 0), so V covers the training speeds only. ``SplitConformal`` targets a coverage 1 − α on
-new cases instead, by split conformal prediction (Vovk, Gammerman & Shafer 2005; Lei et al. 2018),
-chosen because it is the one conformal method whose result is a single model of the paper's
-class, which the model file and the verification need:
+dynamics and has no effect at t = 0), so V covers the training speeds only. ``SplitConformal``
+targets a coverage 1 − α on new cases instead, by split conformal prediction (Vovk, Gammerman &
+Shafer 2005; Lei et al. 2018), chosen because it is the one conformal method whose result is a
+single model of the paper's class, which the model file and the verification need:
 
 1. The cases are shuffled (seeded) and split into a fit part F and a calibration part C of
    n_c cases (half, and at least ⌈1/α⌉ − 1 when the cases allow it).
@@ -70,9 +70,9 @@ about one in twenty calibrated models may cover a bit less), nothing about colli
 experiment distribution (other speeds, subjects, robots), and it needs no assumption on the model
 being right. The calibration cases need not conform: with k = n_c all do. W is not inflated: its
 effect is zero at the onset, where new cases leave the set. The speed term, if fitted, is the fit
-part's and stays as it is; the widening δ is added to V's constant part, for every speed. The parameters in force are F's,
-fitted on about half of the cases; the plain fit on all cases is kept in the model file for
-comparison.
+part's and stays as it is; the widening δ is added to V's constant part, for every speed. The
+parameters in force are F's, fitted on about half of the cases; the plain fit on all cases is
+kept in the model file for comparison.
 
 Training-conditional guarantee (``confidence`` c): the marginal statement averages over
 calibration draws; per draw the coverage of the k-th smallest of n_c exchangeable continuous
