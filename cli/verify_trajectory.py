@@ -206,7 +206,15 @@ def verify_trajectory(
                                          "at the limit"),
                         "joint_limit_tol": JOINT_TOL,
                         "qd_max": [float(x) for x in arm.qd_max],
-                        "model_sets": model_sets},
+                        "model_sets": model_sets,
+                        "force_model_horizons_s": {"unconstrained": mf.unconstrained.horizon_s,
+                                                   "constrained": mf.constrained.horizon_s,
+                                                   "constrained_settling": verifier.settling_time_s},
+                        "force_model_horizons": ("f_tra bounds the force of an impact lasting at most the unconstrained "
+                                                 "horizon (a free hand is taken to separate after it) and of a clamped "
+                                                 "contact over the constrained horizon; f_qs is read at the end of the "
+                                                 "constrained horizon, which must be past the clamped contact's settling "
+                                                 "time (every mode down to 0.1 %)")},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},

@@ -446,6 +446,30 @@ def _horizon_steps(section, kind: str, source: str) -> int:
                          "(a shorter horizon would be the unsafe direction)") from None
 
 
+#: f_qs is the constrained force bound at the end of the model's horizon; it is the quasi-static
+#: force only if the clamped contact has settled by then: every mode of the constrained model must
+#: have decayed to this fraction at the horizon's end. Without the check a model file with a horizon
+#: of a few ms verified motions whose clamping force the same model puts far above the limit (the
+#: paper model at 2 ms: f_qs 114 N instead of 186 N for u = 20 m/s² at rest).
+QS_SETTLED_FRACTION = 1e-3
+
+
+def settling_time_s(section) -> float:
+    """Time [s] for the slowest mode of the section's dynamics to decay to QS_SETTLED_FRACTION."""
+    sigma = float(np.min(-section.system().poles().real))
+    return math.log(1.0 / QS_SETTLED_FRACTION) / sigma if sigma > 0 else math.inf
+
+
+def _check_settled(section, source: str) -> float:
+    t_settle = settling_time_s(section)
+    if not section.horizon_s >= t_settle:
+        raise InputError(f"{source}: constrained horizon_s {section.horizon_s:g} s is shorter than the clamped "
+                         f"contact's settling time {t_settle:.3g} s (slowest mode down to "
+                         f"{QS_SETTLED_FRACTION:g}); the force at its end, read as f_qs, would not be the "
+                         f"quasi-static force: give a horizon of at least {t_settle:.3g} s")
+    return t_settle
+
+
 _FB_CACHE: dict = {}
 
 
@@ -483,6 +507,7 @@ class Verifier:
         self.robot = model_file.robot
         n1 = _horizon_steps(un, "unconstrained", model_name)
         n2 = _horizon_steps(con, "constrained", model_name)
+        self.settling_time_s = _check_settled(con, model_name)
         self.fb1 = _force_bound(un, n1, (1, 3))
         self.fb2 = _force_bound(con, n2, (1,))
         self.hand = hand if settings.tracking else None

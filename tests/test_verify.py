@@ -281,6 +281,33 @@ def test_cli_check_mode_and_outputs(tmp_path):
     sets = summary["assumptions"]["model_sets"]
     assert sets["constrained"]["guaranteed_coverage"] is None and sets["unconstrained"]["V_speed_Nspm"] == [0.0, 0.0]
     assert "model sets: unconstrained given (not fitted by nmrf identify), no coverage guarantee" in r.stdout
+    hz = summary["assumptions"]["force_model_horizons_s"]
+    assert (hz["unconstrained"], hz["constrained"]) == (0.06, 0.5) and hz["constrained_settling"] < 0.5
+
+
+def test_a_constrained_horizon_too_short_to_settle_is_refused(tmp_path):
+    """f_qs is read at the end of the constrained horizon. With the paper model cut to 2 ms the force
+    bound at rest under u = 20 m/s² reads 114 N where the same model settles at 186 N: a verdict on
+    such a file would pass motions the model itself puts over the limit. It is refused, naming the
+    file and the horizon; the paper's 0.5 s is far past the settling time (0.09 s)."""
+    import dataclasses
+
+    from nmrf.pipeline.verify import _force_bound, settling_time_s
+    con = modelfile.load("paper").constrained
+    short = dataclasses.replace(con, horizon_s=0.002)
+    f_short = _force_bound(short, 2, (1,))((0.0,), 20.0)[1]
+    f_long = _force_bound(con, 500, (1,))((0.0,), 20.0)[1]
+    assert f_short < 140.0 < f_long                                  # the unsafe answer the check prevents
+    assert settling_time_s(con) == pytest.approx(math.log(1e3) / float(np.min(-con.system().poles().real)))
+    assert settling_time_s(con) < 0.1 < con.horizon_s
+    doc = json.loads(modelfile.load("paper").dumps())
+    doc["constrained"]["horizon_s"] = 0.002
+    bad = tmp_path / "short.json"
+    bad.write_text(json.dumps(doc))
+    r = nmrf("verify-trajectory", RUNS, "--out", tmp_path / "v", "--model", bad, "--limit-speed")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(bad) in r.stderr and "constrained horizon_s 0.002 s is shorter than" in r.stderr
+    assert not (tmp_path / "v").exists()
 
 
 def test_model_sets_report_states_the_guarantee_and_the_speed_term():
