@@ -209,12 +209,14 @@ def verify_trajectory(
                         "model_sets": model_sets,
                         "force_model_horizons_s": {"unconstrained": mf.unconstrained.horizon_s,
                                                    "constrained": mf.constrained.horizon_s,
-                                                   "constrained_settling": verifier.settling_time_s},
+                                                   "constrained_settling": verifier.settling_time_s,
+                                                   "unconstrained_impact": verifier.impact_time_s},
                         "force_model_horizons": ("f_tra bounds the force of an impact lasting at most the unconstrained "
                                                  "horizon (a free hand is taken to separate after it) and of a clamped "
                                                  "contact over the constrained horizon; f_qs is read at the end of the "
                                                  "constrained horizon, which must be past the clamped contact's settling "
-                                                 "time (every mode down to 0.1 %)")},
+                                                 "time (every mode down to 0.1 %), and the unconstrained horizon must outlast the "
+                                                 "contact oscillation (down to 5 %)")},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},

@@ -470,6 +470,30 @@ def _check_settled(section, source: str) -> float:
     return t_settle
 
 
+#: the unconstrained bound covers the impact, which lasts until the free hand separates; a horizon
+#: that ends before the contact oscillation (the fastest pair of modes) has decayed to this fraction
+#: cuts the impact short and can miss its peak (the paper model cut to 2 ms: f_tra 90.9 N instead of
+#: 100.0 N for a robot at rest under u = 20 m/s²)
+IMPACT_DECAYED_FRACTION = 0.05
+
+
+def impact_time_s(section) -> float:
+    """Time [s] for the contact oscillation of the unconstrained model (its fastest pair of modes)
+    to decay to IMPACT_DECAYED_FRACTION."""
+    poles = section.system().poles()
+    sigma = float(-poles[np.argmax(np.abs(poles))].real)
+    return math.log(1.0 / IMPACT_DECAYED_FRACTION) / sigma if sigma > 0 else math.inf
+
+
+def _check_impact(section, source: str) -> float:
+    t_impact = impact_time_s(section)
+    if not section.horizon_s >= t_impact:
+        raise InputError(f"{source}: unconstrained horizon_s {section.horizon_s:g} s ends before the contact "
+                         f"oscillation has decayed to {IMPACT_DECAYED_FRACTION:g} ({t_impact:.3g} s): the transient "
+                         f"bound would cut the impact short: give a horizon of at least {t_impact:.3g} s")
+    return t_impact
+
+
 _FB_CACHE: dict = {}
 
 
@@ -508,6 +532,7 @@ class Verifier:
         n1 = _horizon_steps(un, "unconstrained", model_name)
         n2 = _horizon_steps(con, "constrained", model_name)
         self.settling_time_s = _check_settled(con, model_name)
+        self.impact_time_s = _check_impact(un, model_name)
         self.fb1 = _force_bound(un, n1, (1, 3))
         self.fb2 = _force_bound(con, n2, (1,))
         self.hand = hand if settings.tracking else None

@@ -283,6 +283,7 @@ def test_cli_check_mode_and_outputs(tmp_path):
     assert "model sets: unconstrained given (not fitted by nmrf identify), no coverage guarantee" in r.stdout
     hz = summary["assumptions"]["force_model_horizons_s"]
     assert (hz["unconstrained"], hz["constrained"]) == (0.06, 0.5) and hz["constrained_settling"] < 0.5
+    assert hz["unconstrained_impact"] < 0.06
 
 
 def test_a_constrained_horizon_too_short_to_settle_is_refused(tmp_path):
@@ -308,6 +309,23 @@ def test_a_constrained_horizon_too_short_to_settle_is_refused(tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert str(bad) in r.stderr and "constrained horizon_s 0.002 s is shorter than" in r.stderr
     assert not (tmp_path / "v").exists()
+
+
+def test_an_unconstrained_horizon_that_cuts_the_impact_short_is_refused(tmp_path):
+    import dataclasses
+
+    from nmrf.pipeline.verify import _force_bound, impact_time_s
+    un = modelfile.load("paper").unconstrained
+    cut = dataclasses.replace(un, horizon_s=0.002)
+    assert _force_bound(cut, 2, (1, 3))((0.0, 0.0), 20.0)[0] < _force_bound(un, 60, (1, 3))((0.0, 0.0), 20.0)[0] - 5.0
+    assert impact_time_s(un) < un.horizon_s                             # 0.03 s against 0.06 s
+    doc = json.loads(modelfile.load("paper").dumps())
+    doc["unconstrained"]["horizon_s"] = 0.01
+    bad = tmp_path / "cut.json"
+    bad.write_text(json.dumps(doc))
+    r = nmrf("verify-trajectory", RUNS, "--out", tmp_path / "v", "--model", bad, "--limit-speed")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(bad) in r.stderr and "unconstrained horizon_s 0.01 s ends before the contact oscillation" in r.stderr
 
 
 def test_model_sets_report_states_the_guarantee_and_the_speed_term():
