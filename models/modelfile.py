@@ -184,11 +184,10 @@ def _speed(sec: dict, where: str) -> SpeedTerm:
     if g is None:
         return SpeedTerm()
     where = f"{where}.V_speed"
-    lo, hi = _num(g, "lo", where), _num(g, "hi", where)
-    for end, x in (("lo", lo), ("hi", hi)):
-        if not 0.0 <= x <= limits.MAX_V_SPEED_NS_PER_M:
-            raise InputError(f"{where}: {end!r} = {x:g} N·s/m must lie in [0, {limits.MAX_V_SPEED_NS_PER_M:g}]")
-    return SpeedTerm(lo, hi)
+    try:
+        return SpeedTerm(_num(g, "lo", where), _num(g, "hi", where))     # checks the range
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
 
 
 def _param(sec: dict, key: str, where: str) -> float:

@@ -96,7 +96,7 @@ def _broken(tmp_path, mutate):
     (lambda d: d["unconstrained"]["V"].update(lo=100.0), "exceeds upper bound"),
     (lambda d: d["constrained"]["V"].update(hi="a lot"), "must be a number"),
     (lambda d: d.update(format="nmrf-model/0"), "'format' must be"),
-    (lambda d: d["unconstrained"].update(V_speed={"lo": -1.0, "hi": 0.0}), r"V_speed: 'lo' = -1 N·s/m must lie in"),
+    (lambda d: d["unconstrained"].update(V_speed={"lo": -1.0, "hi": 0.0}), r"unconstrained.V_speed: V_speed.lo = -1 N·s/m must lie in \[0, "),
     (lambda d: d["constrained"].update(V_speed={"lo": 3.0}), r"V_speed: missing key 'hi'"),
 ])
 def test_bad_model_files_name_file_and_problem(tmp_path, mutate, match):
