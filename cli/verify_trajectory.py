@@ -211,12 +211,11 @@ def verify_trajectory(
                                                    "constrained": mf.constrained.horizon_s,
                                                    "constrained_settling": verifier.settling_time_s,
                                                    "unconstrained_impact": verifier.impact_time_s},
-                        "force_model_horizons": ("f_tra bounds the force of an impact lasting at most the unconstrained "
-                                                 "horizon (a free hand is taken to separate after it) and of a clamped "
-                                                 "contact over the constrained horizon; f_qs is read at the end of the "
-                                                 "constrained horizon, which must be past the clamped contact's settling "
-                                                 "time (every mode down to 0.1 %), and the unconstrained horizon must outlast the "
-                                                 "contact oscillation (down to 5 %)")},
+                        "force_model_horizons": ("f_tra and f_qs bound the force over each model's horizon plus what it "
+                                                 "can still gain after it (a rigorous tail bound), so a short horizon "
+                                                 "makes them conservative, never smaller; the settling and impact times "
+                                                 "are the constrained model's slowest mode down to 0.1 % and the "
+                                                 "unconstrained contact's down to 5 %")},
         "model": str(model), "trajectory": trajectory.source, "hand_track": hand.source if hand else None,
         "cycle_time_us": {"median": float(np.median(result.cycle_seconds) * 1e6),
                           "p99": float(np.percentile(result.cycle_seconds, 99) * 1e6)},
@@ -245,7 +244,7 @@ def verify_trajectory(
                    + f"; occupancy: hand up to {v_hand_max:g} m/s")
     current().line(_collision_line(collisions, coll_note))
     current().line(domain_line(domain))
-    current().line(model_sets_line(model_sets))
+    current().line(model_sets_line(model_sets, domain))
     given = [name for name, v in (("f_tra", f_tra_lim), ("f_qs", f_qs_lim)) if v is not None]
     current().line(f"limits f_tra {lim_tra:g} N, f_qs {lim_qs:g} N ("
                    + (f"{' and '.join(given)} given, otherwise " if given else "") + f"body region {region.key}; "

@@ -66,7 +66,8 @@ speeds and sensor chain), then P(the new case conforms) ≥ k/(n_c + 1) ≥ 1 �
 taken over the calibration draw and the new case together, for the F that was drawn; "conforms"
 means every sample of the case, as ingested, lies in its time-point reachable force set
 (``conformance.check``). It says nothing about a single calibration draw (it is not conditional:
-about one in twenty calibrated models may cover a bit less), nothing about collisions outside the
+with k = n_c = 20 and α = 0.05, P(Beta(20, 1) < 0.95) = 0.95^20 = 0.36, so about a third of
+calibrated models cover less than 95 %; see ``confidence``), nothing about collisions outside the
 experiment distribution (other speeds, subjects, robots), and it needs no assumption on the model
 being right. The calibration cases need not conform: with k = n_c all do. W is not inflated: its
 effect is zero at the onset, where new cases leave the set. The speed term, if fitted, is the fit
@@ -538,11 +539,14 @@ class SplitConformal:
 
     def rank(self, n_cal: int) -> int:
         """k: the order statistic of the calibration scores that sets δ. Marginal: ⌈(n_c + 1)(1 − α)⌉.
-        With a confidence c: the smallest k whose coverage, Beta(k, n_c + 1 − k) distributed over the
-        calibration draw, is at least 1 − α with probability c (at most n_c)."""
+        With a confidence c: the smallest k, not below the marginal one, whose coverage, Beta(k, n_c + 1 − k)
+        distributed over the calibration draw, is at least 1 − α with probability c (at most n_c)."""
+        marginal = min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
         if self.confidence is None:
-            return min(n_cal, math.ceil((n_cal + 1) * self.coverage - 1e-9))
-        for k in range(1, n_cal + 1):
+            return marginal
+        # never below the marginal rank: a confidence under about 1/2 would otherwise pick a smaller k
+        # and silently trade the marginal guarantee k/(n_c + 1) >= 1 - α away (C = 0.01, n_c = 20: k = 17, 0.81)
+        for k in range(marginal, n_cal + 1):
             if self.confidence_of(k, n_cal) >= self.confidence:
                 return k
         return n_cal

@@ -41,6 +41,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 from scipy.interpolate import CubicSpline
 
 from nmrf.conventions import CYCLE_S_DEFAULT, STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
@@ -446,12 +447,14 @@ def _horizon_steps(section, kind: str, source: str) -> int:
                          "(a shorter horizon would be the unsafe direction)") from None
 
 
-#: f_qs is the constrained force bound at the end of the model's horizon; it is the quasi-static
-#: force only if the clamped contact has settled by then: every mode of the constrained model must
-#: have decayed to this fraction at the horizon's end. Without the check a model file with a horizon
-#: of a few ms verified motions whose clamping force the same model puts far above the limit (the
-#: paper model at 2 ms: f_qs 114 N instead of 186 N for u = 20 m/s² at rest).
+#: A force bound over the model's horizon says nothing about later instants, yet a clamped contact
+#: goes on (f_qs is read at the horizon's end as the quasi-static force) and an impact may outlast a
+#: short horizon. ``Verifier.forces`` therefore adds what the force can still gain after the horizon
+#: (``_tail_row``, rigorous): without it a model file with a horizon of 2 ms verified motions whose
+#: clamping force the same model puts far above the limit (the paper model: f_qs 114 N instead of
+#: 186 N for u = 20 m/s² at rest). The times below are reported next to the verdict, for people.
 QS_SETTLED_FRACTION = 1e-3
+IMPACT_DECAYED_FRACTION = 0.05
 
 
 def settling_time_s(section) -> float:
@@ -460,38 +463,44 @@ def settling_time_s(section) -> float:
     return math.log(1.0 / QS_SETTLED_FRACTION) / sigma if sigma > 0 else math.inf
 
 
-def _check_settled(section, source: str) -> float:
-    t_settle = settling_time_s(section)
-    if not section.horizon_s >= t_settle:
-        raise InputError(f"{source}: constrained horizon_s {section.horizon_s:g} s is shorter than the clamped "
-                         f"contact's settling time {t_settle:.3g} s (slowest mode down to "
-                         f"{QS_SETTLED_FRACTION:g}); the force at its end, read as f_qs, would not be the "
-                         f"quasi-static force: give a horizon of at least {t_settle:.3g} s")
-    return t_settle
-
-
-#: the unconstrained bound covers the impact, which lasts until the free hand separates; a horizon
-#: that ends before the contact oscillation (the fastest pair of modes) has decayed to this fraction
-#: cuts the impact short and can miss its peak (the paper model cut to 2 ms: f_tra 90.9 N instead of
-#: 100.0 N for a robot at rest under u = 20 m/s²)
-IMPACT_DECAYED_FRACTION = 0.05
-
-
 def impact_time_s(section) -> float:
-    """Time [s] for the contact oscillation of the unconstrained model (its fastest pair of modes)
-    to decay to IMPACT_DECAYED_FRACTION."""
+    """Time [s] for the unconstrained model's pole pair of largest modulus (the contact oscillation,
+    when it is underdamped) to decay to IMPACT_DECAYED_FRACTION. Informational only."""
     poles = section.system().poles()
     sigma = float(-poles[np.argmax(np.abs(poles))].real)
     return math.log(1.0 / IMPACT_DECAYED_FRACTION) / sigma if sigma > 0 else math.inf
 
 
-def _check_impact(section, source: str) -> float:
-    t_impact = impact_time_s(section)
-    if not section.horizon_s >= t_impact:
-        raise InputError(f"{source}: unconstrained horizon_s {section.horizon_s:g} s ends before the contact "
-                         f"oscillation has decayed to {IMPACT_DECAYED_FRACTION:g} ({t_impact:.3g} s): the transient "
-                         f"bound would cut the impact short: give a horizon of at least {t_impact:.3g} s")
-    return t_impact
+def _l1_tail(A: np.ndarray, y: np.ndarray, b: np.ndarray) -> float:
+    """Upper bound of ∫_0^∞ |y' e^{As} b| ds for Hurwitz A: Cauchy–Schwarz against e^{-μs},
+    ∫ |h| <= sqrt(∫ e^{-2μs} ds · ∫ e^{2μs} h² ds) = sqrt(y' X y / (2μ)), X the Gramian of
+    (A + μI, b); the best of a few μ in (0, σ_min). Within 15 % of the true value on the paper's
+    and the identified models."""
+    sig = float(np.min(-np.linalg.eigvals(A).real))
+    if not sig > 0:
+        return math.inf
+    best = math.inf
+    for frac in (0.25, 0.5, 0.75, 0.9):
+        mu = frac * sig
+        X = scipy.linalg.solve_continuous_lyapunov(A + mu * np.eye(A.shape[0]), -np.outer(b, b))
+        best = min(best, math.sqrt(max(float(y @ X @ y), 0.0) / (2.0 * mu)))
+    return best * (1.0 + 1e-6) + 1e-12
+
+
+def _tail_row(section, horizon: float, uncertain: tuple) -> np.ndarray:
+    """Coefficients [1, a_1.., u_bar] of how much the force bound can still grow after ``horizon``:
+    W's terms by ∫_T^∞ |g_j| |w_j|, the initial-velocity terms by ∫_T^∞ |g_i'| (so
+    sup_{t>=T} |g_i(t)| <= |g_i(T)| + that), the input term by ∫_T^∞ |C e^{As} B|. Added to the bound
+    at the horizon's end, it bounds the force at every later instant (every row coefficient is >= 0)."""
+    S = section.system()
+    A, B, C = S.A, S.B, S.C
+    n = A.shape[0]
+    E = scipy.linalg.expm(A * horizon)
+    y, yA = E.T @ C, E.T @ (A.T @ C)          # C e^{AT}, C A e^{AT}
+    w = np.maximum(np.abs(section.W.lo), np.abs(section.W.hi))
+    eye = np.eye(n)
+    base = sum(w[j] * _l1_tail(A, y, eye[j]) for j in range(n) if w[j] > 0)
+    return np.array([base, *(_l1_tail(A, yA, eye[i]) for i in uncertain), _l1_tail(A, y, B)])
 
 
 _FB_CACHE: dict = {}
@@ -531,8 +540,11 @@ class Verifier:
         self.robot = model_file.robot
         n1 = _horizon_steps(un, "unconstrained", model_name)
         n2 = _horizon_steps(con, "constrained", model_name)
-        self.settling_time_s = _check_settled(con, model_name)
-        self.impact_time_s = _check_impact(un, model_name)
+        # a short horizon makes the bounds conservative (tail rows), never unsafe; the times are reported
+        self.settling_time_s = settling_time_s(con)
+        self.impact_time_s = impact_time_s(un)
+        self.tail1 = _tail_row(un, n1 * STEP_S, (1, 3))
+        self.tail2 = _tail_row(con, n2 * STEP_S, (1,))
         self.fb1 = _force_bound(un, n1, (1, 3))
         self.fb2 = _force_bound(con, n2, (1,))
         self.hand = hand if settings.tracking else None
@@ -541,9 +553,13 @@ class Verifier:
     def forces(self, v_r: float, u_bar: float) -> tuple[float, float]:
         """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_h (the hand impact
         speed, by default v_hand_max) and inputs [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13)."""
-        f1, _ = self.fb1((v_r, self.v_hand_impact), u_bar)
+        vh = self.v_hand_impact
+        f1, f1_end = self.fb1((v_r, vh), u_bar)
         f2, f_qs = self.fb2((v_r,), u_bar)
-        return max(f1, f2), f_qs
+        # after the horizons: the bound at their end plus what it can still gain (``_tail_row``)
+        f1_after = f1_end + float(self.tail1 @ np.array([1.0, v_r, vh, u_bar]))
+        f_qs = f_qs + float(self.tail2 @ np.array([1.0, v_r, u_bar]))
+        return max(f1, f1_after, f2, f_qs), f_qs
 
     def standstill_forces(self) -> tuple[float, float]:
         """The smallest question any cycle with possible contact asks: the robot at rest within its

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from nmrf.conventions import KINDS
 
 UNKNOWN = "unknown"
@@ -73,18 +75,61 @@ def domain_line(report: dict) -> str:
     return "model domain: " + "; ".join(parts)
 
 
+def _record_in_force(fit: dict) -> dict | None:
+    """The fit record of the sets the file says are in force (``fit[kind][sets_in_force]``)."""
+    name = fit.get("sets_in_force")
+    rec = fit.get(name) if isinstance(name, str) else None
+    return rec if isinstance(rec, dict) else None
+
+
+def _same(a, b) -> bool:
+    try:
+        x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return x.shape == y.shape and bool(np.all(np.abs(x - y) <= 1e-9 * (1.0 + np.abs(y))))
+
+
+def _sets_match(m, rec: dict) -> bool:
+    """Does the section carry the parameters and sets its fit record describes? A file edited by hand
+    (V narrowed, a section pasted from another file) keeps the record, not the guarantee."""
+    p, W, V = rec.get("params") or {}, rec.get("W") or {}, rec.get("V") or {}
+    g = rec.get("V_speed") or {"lo": 0.0, "hi": 0.0}
+    names = ("m_h", "d_h", "k_h") if m.kind == "unconstrained" else ("d_h", "k_h")
+    try:
+        return (all(_same(getattr(m, n), p[n]) for n in names) and _same(m.W.lo, W["lo"]) and _same(m.W.hi, W["hi"])
+                and _same([m.V.lo, m.V.hi], [V["lo"], V["hi"]])
+                and _same([m.V_speed.lo, m.V_speed.hi], [g["lo"], g["hi"]]))
+    except (KeyError, TypeError, AttributeError):
+        return False
+
+
 def model_sets_report(model_file) -> dict:
     """Per collision kind: what the verdict assumes of the force model's sets — which fit is in
     force, its stated chance of holding on a new collision, and V with its growth in the closing
-    speed (read with the largest closing speed a cycle allows, robot plus hand impact speed)."""
+    speed (read with the largest closing speed a cycle allows, robot plus hand impact speed).
+    A guarantee is only repeated when the section still carries the sets its fit record describes
+    and the record states it as a probability."""
     out = {}
     for kind in KINDS:
         m = getattr(model_file, kind)
         fit = model_file.fit.get(kind) if isinstance(model_file.fit.get(kind), dict) else {}
+        in_force = fit.get("sets_in_force", "given (not fitted by nmrf identify)")
+        gc = fit.get("guaranteed_coverage")
+        guarantee = fit.get("guarantee", "none stated by the model file")
+        if isinstance(gc, bool) or not isinstance(gc, (int, float)) or not 0.0 <= gc <= 1.0:
+            gc = None
+        if fit:
+            rec = _record_in_force(fit)
+            if rec is None or not _sets_match(m, rec):
+                in_force = f"edited ({in_force!s:.40} in the fit record, but the section differs from it)"
+                gc = None
+                guarantee = ("none: the section's parameters or sets differ from those its fit record describes "
+                             "(edited or combined by hand), so the record's guarantee does not apply")
         out[kind] = {
-            "sets_in_force": fit.get("sets_in_force", "given (not fitted by nmrf identify)"),
-            "guaranteed_coverage": fit.get("guaranteed_coverage"),
-            "guarantee": fit.get("guarantee", "none stated by the model file"),
+            "sets_in_force": in_force,
+            "guaranteed_coverage": gc,
+            "guarantee": guarantee,
             "V_N": [m.V.lo, m.V.hi],
             "V_speed_Nspm": [m.V_speed.lo, m.V_speed.hi],
             "closing_speed": ("V widens by V_speed x s, s the largest closing speed of the cycle's question "
@@ -93,11 +138,16 @@ def model_sets_report(model_file) -> dict:
     return out
 
 
-def model_sets_line(report: dict) -> str:
-    """One line: the guarantee each kind's sets carry."""
+def model_sets_line(report: dict, domain: dict | None = None) -> str:
+    """One line: the guarantee each kind's sets carry, and where the run asked outside the domain it
+    was measured on (there it says nothing)."""
     parts = []
     for kind, r in report.items():
         g = r["guaranteed_coverage"]
-        parts.append(f"{kind} {r['sets_in_force']}" + (f", P(new collision conforms) >= {g:.3f}" if g is not None
-                                                        else ", no coverage guarantee"))
+        txt = f"{kind} {r['sets_in_force']}" + (f", P(new collision conforms) >= {g:.3f}" if g is not None
+                                                 else ", no coverage guarantee")
+        d = (domain or {}).get(kind)
+        if g is not None and isinstance(d, dict) and d.get("cycles_outside"):
+            txt += f" (not for the {d['cycles_outside']} of {d['cycles_asked']} cycles asked outside its training domain)"
+        parts.append(txt)
     return "model sets: " + "; ".join(parts)

@@ -314,6 +314,8 @@ def test_split_conformal_sizes():
     assert pac.n_calibration(100) == 50 and pac.rank(50) == 50       # 45 needed: 0.95^45 = 0.0994
     assert pac.n_calibration(70) == 45 and pac.rank(45) == 45
     assert pac.rank(20) == 20 and pac.confidence_of(20, 20) < 0.9    # too few: k = n_c, said so
+    # a small confidence never lowers the rank below the marginal one (it would weaken the guarantee)
+    assert SplitConformal(0.95, confidence=0.01).rank(20) == SplitConformal(0.95).rank(20) == 20
     # with many cases k < n_c: P(Beta(k, n+1-k) >= 0.95) >= 0.9 at the smallest such k
     k = pac.rank(400)
     assert k < 400 and pac.confidence_of(k, 400) >= 0.9 > pac.confidence_of(k - 1, 400)

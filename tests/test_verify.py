@@ -286,59 +286,87 @@ def test_cli_check_mode_and_outputs(tmp_path):
     assert hz["unconstrained_impact"] < 0.06
 
 
-def test_a_constrained_horizon_too_short_to_settle_is_refused(tmp_path):
-    """f_qs is read at the end of the constrained horizon. With the paper model cut to 2 ms the force
-    bound at rest under u = 20 m/s² reads 114 N where the same model settles at 186 N: a verdict on
-    such a file would pass motions the model itself puts over the limit. It is refused, naming the
-    file and the horizon; the paper's 0.5 s is far past the settling time (0.09 s)."""
+def _l1_dense(A, y, b, T, T_end, n=400_001):
+    """∫_T^T_end |y' e^{As} b| ds by the trapezoid rule on a fine grid (independent of the Gramians)."""
+    import scipy.linalg
+    s = np.linspace(T, T_end, n)
+    step = scipy.linalg.expm(A * (s[1] - s[0]))
+    x, vals = scipy.linalg.expm(A * T) @ b, np.empty(n)
+    for i in range(n):
+        vals[i] = abs(y @ x)
+        x = step @ x
+    return float(np.trapezoid(vals, s))
+
+
+@pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
+def test_tail_bound_encloses_what_the_force_gains_after_the_horizon(kind):
+    """``_tail_row``: the input, initial-velocity and W coefficients of what the force can gain after
+    the horizon bound the true tails (dense quadrature out to 12 s), and are not vacuous."""
     import dataclasses
 
-    from nmrf.pipeline.verify import _force_bound, settling_time_s
-    con = modelfile.load("paper").constrained
-    short = dataclasses.replace(con, horizon_s=0.002)
-    f_short = _force_bound(short, 2, (1,))((0.0,), 20.0)[1]
-    f_long = _force_bound(con, 500, (1,))((0.0,), 20.0)[1]
-    assert f_short < 140.0 < f_long                                  # the unsafe answer the check prevents
-    assert settling_time_s(con) == pytest.approx(math.log(1e3) / float(np.min(-con.system().poles().real)))
-    assert settling_time_s(con) < 0.1 < con.horizon_s
-    doc = json.loads(modelfile.load("paper").dumps())
-    doc["constrained"]["horizon_s"] = 0.002
-    bad = tmp_path / "short.json"
-    bad.write_text(json.dumps(doc))
-    r = nmrf("verify-trajectory", RUNS, "--out", tmp_path / "v", "--model", bad, "--limit-speed")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert str(bad) in r.stderr and "constrained horizon_s 0.002 s is shorter than" in r.stderr
-    assert not (tmp_path / "v").exists()
+    from nmrf.pipeline.verify import _tail_row
+    m = getattr(modelfile.load("paper"), kind)
+    m = dataclasses.replace(m, horizon_s=0.01)
+    S = m.system()
+    idx = (1, 3) if kind == "unconstrained" else (1,)
+    row = _tail_row(m, m.horizon_s, idx)
+    u_true = _l1_dense(S.A, S.C, S.B, m.horizon_s, 12.0)
+    assert u_true <= row[-1] <= 1.5 * u_true + 1e-9
+    for col, i in enumerate(idx, start=1):
+        v_true = _l1_dense(S.A, S.C @ S.A, np.eye(S.A.shape[0])[i], m.horizon_s, 12.0)
+        assert v_true <= row[col] <= 4.0 * v_true + 1e-9          # Cauchy–Schwarz: 2.7x on the free hand's v_r
 
 
-def test_an_unconstrained_horizon_that_cuts_the_impact_short_is_refused(tmp_path):
+def test_short_horizons_give_conservative_bounds_not_unsafe_ones(path):
+    """The paper model cut to 2 ms: at rest under u = 20 m/s² its constrained bound over the horizon
+    reads f_qs = 114 N where the model settles at 186 N, so a verdict on that file would pass
+    motions the model itself puts over 140 N. With the tail after the horizon the verifier's answer
+    for the cut model is never below the full model's, for either kind."""
     import dataclasses
 
-    from nmrf.pipeline.verify import _force_bound, impact_time_s
-    un = modelfile.load("paper").unconstrained
-    cut = dataclasses.replace(un, horizon_s=0.002)
-    assert _force_bound(cut, 2, (1, 3))((0.0, 0.0), 20.0)[0] < _force_bound(un, 60, (1, 3))((0.0, 0.0), 20.0)[0] - 5.0
-    assert impact_time_s(un) < un.horizon_s                             # 0.03 s against 0.06 s
-    doc = json.loads(modelfile.load("paper").dumps())
-    doc["unconstrained"]["horizon_s"] = 0.01
-    bad = tmp_path / "cut.json"
-    bad.write_text(json.dumps(doc))
-    r = nmrf("verify-trajectory", RUNS, "--out", tmp_path / "v", "--model", bad, "--limit-speed")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert str(bad) in r.stderr and "unconstrained horizon_s 0.01 s ends before the contact oscillation" in r.stderr
+    from nmrf.pipeline.verify import _force_bound
+    full = modelfile.load("paper")
+    con = full.constrained
+    assert _force_bound(dataclasses.replace(con, horizon_s=0.002), 2, (1,))((0.0,), 20.0)[1] < 140.0 \
+        < _force_bound(con, 500, (1,))((0.0,), 20.0)[1]                # the unsafe answer without the tail
+    cut = modelfile.ModelFile(full.robot, dataclasses.replace(full.unconstrained, horizon_s=0.002),
+                              dataclasses.replace(con, horizon_s=0.002), {}, {}, "cut", {})
+    for hand_speed in (0.0, 2.0):
+        s = VerifySettings(v_hand_impact=hand_speed)
+        v_full, v_cut = Verifier(path, full, s), Verifier(path, cut, s)
+        assert v_full.settling_time_s < con.horizon_s and v_full.impact_time_s < full.unconstrained.horizon_s
+        for v_r, u in ((0.0, 20.0), (0.05, 20.0), (0.3, 2.0), (0.5, 50.0)):
+            f_full, q_full = v_full.forces(v_r, u)
+            f_cut, q_cut = v_cut.forces(v_r, u)
+            assert f_cut >= f_full - 1e-6 and q_cut >= q_full - 1e-6, (hand_speed, v_r, u)
+        # the tail is negligible on the paper's own horizons (< 0.1 N at these questions)
+        no_tail = max(v_full.fb1((0.3, hand_speed), 2.0)[0], v_full.fb2((0.3,), 2.0)[0])
+        assert v_full.forces(0.3, 2.0)[0] == pytest.approx(no_tail, abs=0.1)
 
 
 def test_model_sets_report_states_the_guarantee_and_the_speed_term():
+    """The guarantee is taken from the fit record only when the section is the one the record
+    describes; a hand-edited section, or a malformed coverage, carries none."""
     from nmrf.pipeline.verify_domain import model_sets_line, model_sets_report
     doc = json.loads(modelfile.load("paper").dumps())
-    doc["constrained"]["V_speed"] = {"lo": 12.0, "hi": 30.0}
-    doc["fit"] = {"constrained": {"sets_in_force": "calibrated", "guaranteed_coverage": 0.952,
+    sec = doc["constrained"]
+    sec["V_speed"] = {"lo": 12.0, "hi": 30.0}
+    record = {"params": {"d_h": sec["d_h"], "k_h": sec["k_h"]}, "W": sec["W"], "V": sec["V"], "V_speed": sec["V_speed"]}
+    doc["fit"] = {"constrained": {"sets_in_force": "calibrated", "calibrated": record, "guaranteed_coverage": 0.952,
                                   "guarantee": "P(a new case conforms) >= 0.952"}}
     rep = model_sets_report(modelfile.from_dict(doc))
     assert rep["constrained"]["V_speed_Nspm"] == [12.0, 30.0] and rep["constrained"]["guaranteed_coverage"] == 0.952
     assert rep["unconstrained"]["guaranteed_coverage"] is None
     line = model_sets_line(rep)
     assert "constrained calibrated, P(new collision conforms) >= 0.952" in line and "no coverage guarantee" in line
+    # V narrowed by hand after identification: the record's guarantee no longer applies
+    edited = json.loads(json.dumps(doc))
+    edited["constrained"]["V"] = {"lo": -5.0, "hi": 0.0}
+    rep = model_sets_report(modelfile.from_dict(edited))
+    assert rep["constrained"]["guaranteed_coverage"] is None and "edited" in rep["constrained"]["sets_in_force"]
+    bad = json.loads(json.dumps(doc))
+    bad["fit"]["constrained"]["guaranteed_coverage"] = "0.95"
+    assert model_sets_report(modelfile.from_dict(bad))["constrained"]["guaranteed_coverage"] is None
 
 
 def test_cli_csv_inputs_and_limit_speed(tmp_path):
