@@ -104,7 +104,8 @@ class ModelFile:
 
     def to_dict(self) -> dict:
         doc = copy.deepcopy(self.extra)
-        doc["format"] = FORMAT
+        speed = any(m is not None and not m.V_speed.is_zero for m in (self.unconstrained, self.constrained))
+        doc["format"] = FORMAT_SPEED if speed else FORMAT
         robot: dict = doc["robot"] if isinstance(doc.get("robot"), dict) else {}
         robot.update({"m_r": self.robot.m_r, "d_r": self.robot.d_r, "k_r": self.robot.k_r})
         doc["robot"] = robot
@@ -129,8 +130,6 @@ class ModelFile:
                 sec.pop("validity", None)
             doc[kind] = sec
         doc["fit"] = self.fit
-        speed = any(m is not None and not m.V_speed.is_zero for m in (self.unconstrained, self.constrained))
-        doc["format"] = FORMAT_SPEED if speed else FORMAT
         return doc
 
     def dumps(self) -> str:

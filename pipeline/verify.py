@@ -457,9 +457,14 @@ QS_SETTLED_FRACTION = 1e-3
 IMPACT_DECAYED_FRACTION = 0.05
 
 
+def _slowest_decay_rate(A: np.ndarray) -> float:
+    """σ_min [1/s]: the decay rate of A's slowest mode (<= 0 if A is not Hurwitz)."""
+    return float(np.min(-np.linalg.eigvals(A).real))
+
+
 def settling_time_s(section) -> float:
     """Time [s] for the slowest mode of the section's dynamics to decay to QS_SETTLED_FRACTION."""
-    sigma = float(np.min(-section.system().poles().real))
+    sigma = _slowest_decay_rate(section.system().A)
     return math.log(1.0 / QS_SETTLED_FRACTION) / sigma if sigma > 0 else math.inf
 
 
@@ -476,7 +481,7 @@ def _l1_tail(A: np.ndarray, y: np.ndarray, b: np.ndarray) -> float:
     ∫ |h| <= sqrt(∫ e^{-2μs} ds · ∫ e^{2μs} h² ds) = sqrt(y' X y / (2μ)), X the Gramian of
     (A + μI, b); the best of a few μ in (0, σ_min). Within 15 % of the true value on the paper's
     and the identified models."""
-    sig = float(np.min(-np.linalg.eigvals(A).real))
+    sig = _slowest_decay_rate(A)
     if not sig > 0:
         return math.inf
     best = math.inf
