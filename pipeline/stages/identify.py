@@ -140,6 +140,7 @@ from typing import ClassVar
 import numpy as np
 import scipy.optimize
 import scipy.stats
+from threadpoolctl import threadpool_limits
 
 from nmrf.conventions import CONTACTS, FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT, STATE_DIM
 from nmrf.errors import InputError, VerificationError
@@ -464,7 +465,16 @@ class ConformantIdentification:
         return model
 
     def fit(self, cases: CaseSet, progress=None) -> ConformantIdentification:
-        """``progress(n_evaluations, stage)`` is called at every outer evaluation, if given."""
+        """``progress(n_evaluations, stage)`` is called at every outer evaluation, if given.
+
+        BLAS runs on one thread meanwhile: every matrix here is small (at most a few hundred rows by
+        2n), where a multi-threaded BLAS only spins its threads; on a loaded 2-core machine that took
+        two thirds of identify's CPU time (40 unconstrained cases with 5-fold CV: 61 s CPU, 20 s on
+        one thread, same result), mostly in the matrix exponential of every outer evaluation."""
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(cases, progress)
+
+    def _fit(self, cases: CaseSet, progress) -> ConformantIdentification:
         if cases.kind != self.kind:
             raise ValueError("cases of another kind")
         minimum = max(3, self.folds)
