@@ -29,10 +29,10 @@ DEFAULT_SPEED_TERM = True
 DEFAULT_CONTACT = Contact("kelvin")
 #: the share below which identify warns when neither --coverage nor --require-coverage is given
 DEFAULT_TARGET = 0.95
-#: default --calibration: split conformal, the one of the two whose guarantee holds for the sets it
-#: writes; cv-plus covered well below target in several training draws (README "Coverage per
-#: training draw", tests/benchmarks/test_bench_identify_draws.py) and states no guarantee
-DEFAULT_CALIBRATION = "split"
+#: default --calibration: cross-fit (split conformal on recordings the fit part has not seen, δ also
+#: covering the fit part's held-out scores): on development draws it kept >= 95 % of unseen collisions
+#: in more draws than split at no more width (docs/identification.md, "Coverage per training draw")
+DEFAULT_CALIBRATION = "cross-fit"
 
 
 def identify(
@@ -45,7 +45,7 @@ def identify(
     seed: Annotated[int, typer.Option("--seed", metavar="S", min=0, max=SEED_MAX, help="Seed of the global search (results are deterministic per seed).")] = 0,
     beta: Annotated[float, typer.Option("--beta", metavar="B", help="Confidence parameter of the scenario bound (probability that it fails).")] = SCENARIO_BETA_DEFAULT,
     coverage: Annotated[float, typer.Option("--coverage", metavar="P", help="Calibrate V so that a new collision from the same experiments conforms with probability >= P (see --calibration). 0: the plain fit of eq. 12 on all cases (no guarantee).")] = DEFAULT_COVERAGE,
-    calibration: Annotated[str, typer.Option("--calibration", metavar="METHOD", help="How --coverage calibrates: split (split conformal: fits on about half of the cases, calibrates on the rest; P(new case conforms) >= k/(n_c+1)) or cv-plus (jackknife+, CV+ with one case per fold, every case calibrates; its refits share m_h, d_h, k_h and W with the all-case fit, so its 1 - 2*alpha bound does not apply and no guarantee is stated; measured below target on unseen simulated collisions).")] = DEFAULT_CALIBRATION,
+    calibration: Annotated[str, typer.Option("--calibration", metavar="METHOD", help="How --coverage calibrates. cross-fit: split conformal whose calibration cases come from recordings the fit part has not seen, with the widening also covering every held-out miss of the fit part's own fold refits; split: split conformal on a random half of the cases. Both fit on about half of the cases and state P(new case conforms) >= k/(n_c+1).")] = DEFAULT_CALIBRATION,
     speed_term: Annotated[bool, typer.Option("--speed-term/--no-speed-term", help="Also fit V_speed [N·s/m]: V widens with the closing speed at contact (absorbs the model's onset jump d_h·(v_r0 - v_h0); an extension of the paper's model class). --no-speed-term --coverage 0: exactly the paper's eq. 12.")] = DEFAULT_SPEED_TERM,
     confidence: Annotated[float | None, typer.Option("--confidence", metavar="C", help="With --coverage P: calibrate so that, with probability >= C over the draw of the calibration cases, this model's own coverage is >= P (training-conditional; needs more cases: log(1-C)/log(P) calibration cases, 45 for P = 0.95, C = 0.9). Default: the marginal guarantee.")] = None,
     contact: Annotated[Contact, typer.Option("--contact", metavar="CLASS", help="Contact class of the tissue: 'zener' (standard linear solid: a spring k_s in series with the damper, the force starts at 0; one state and one parameter more than the paper's) or 'kelvin' (the paper's spring parallel to a damper; the force jumps to d_h·v at contact).")] = DEFAULT_CONTACT,
@@ -76,8 +76,6 @@ def identify(
         raise InputError("--confidence: needs a calibration (--coverage P with 0 < P < 1)")
     if calibration not in CALIBRATIONS:
         raise InputError(f"--calibration: must be one of {', '.join(CALIBRATIONS)}, got {calibration!r}")
-    if confidence is not None and calibration != "split":
-        raise InputError("--confidence: training-conditional calibration needs --calibration split")
     check_writable(out, "--out", inputs=cases)
     if plot is not None:
         check_plot_dir(plot, "--plot", inputs=cases)
@@ -202,9 +200,6 @@ def _report_generalisation(fitted, target: float) -> list[str]:
         cal = est.calibration_
         if cal is None:
             g = "guarantee: none (plain fit of eq. 12)"
-        elif cal.guaranteed_coverage_ is None:
-            g = (f"calibrated to {100 * cal.coverage:g} % ({cal.summary_text()}); guarantee: none (the jackknife+ "
-                 f"bound {cal.jackknife_bound_:.3f} needs refits that have not seen their case; see the model file)")
         else:
             g = (f"calibrated to {100 * cal.coverage:g} %: P(new case conforms) >= {cal.guaranteed_coverage_:.3f} "
                  + ("" if cal.achieved_confidence_ is None else
@@ -214,19 +209,14 @@ def _report_generalisation(fitted, target: float) -> list[str]:
         share = est.generalisation_share_()
         if share is None or share < target - 1e-12:
             short.append(k)
-            guaranteed = cal is not None and cal.guaranteed_coverage_ is not None
-            if share is None and cal is None:   # --folds 0 without --coverage: nothing says how it does on new cases
+            if share is None:   # --folds 0 without --coverage: nothing says how it does on new cases
                 what = "no estimate of how the model does on new collisions (no cross-validation with --folds 0, no calibration)"
                 hint = "; run --folds K (K >= 2) to estimate it, or calibrate with --coverage P for a guarantee"
-            elif share is None:
-                what = "has no guarantee and no CV share (--folds 0)"
-                hint = "; --calibration split states a guarantee"
             else:
-                what = ((f"guarantee {share:.3f}" if guaranteed else f"CV share {100 * share:.0f} %")
+                what = ((f"guarantee {share:.3f}" if cal is not None else f"CV share {100 * share:.0f} %")
                         + f" is below the target {100 * target:g} %")
-                hint = (f"; {cal.n_calibration_} calibration cases allow at most {cal.guaranteed_coverage_:.3f}, record more"
-                        if guaranteed else "; --calibration split states a guarantee" if cal is not None
-                        else "; calibrate with --coverage")
+                hint = (f"; {cal.n_calibration_} calibration cases allow at most {share:.3f}, record more"
+                        if cal is not None else "; calibrate with --coverage")
             print(f"warning: {k}: {what}{hint}", file=sys.stderr, flush=True)
         elif cal is not None and cal.short_of_confidence:
             short.append(k)

@@ -1,6 +1,6 @@
-"""Calibration of identified sets (pipeline/stages/identify.py): the jackknife+ rule against its stated
-bound on exchangeable synthetic cases with a known distribution, the speed-adaptive score scale, and
-the guarantee as the model file carries it."""
+"""Calibration of identified sets (pipeline/stages/identify.py): the recording split, the cross-fit
+floor of δ (every held-out score of the fit part's refits), the speed-adaptive score scale, and the
+guarantee as the model file and the summary line carry it."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import pytest
 from nmrf.models.collision import ConstrainedCollision, SpeedTerm
 from nmrf.models.modelfile import ModelFile, from_dict, load
 from nmrf.pipeline.stages import conformance
+from nmrf.pipeline.stages.cases import CaseSet
 from nmrf.pipeline.stages.identify import (
     ConformantIdentification,
-    InnerLP,
-    JackknifePlus,
     SpeedScale,
+    SplitConformal,
     normalised_scores,
     widen,
 )
@@ -25,73 +25,7 @@ from nmrf.pipeline.verification.domain import model_sets_report
 from nmrf.errors import InputError
 from nmrf.sets import Box, Interval
 from tests.clirun import nmrf
-from tests.test_identify import ROBOT, _offset_cases, _write_cases, synthetic_cases
-
-
-def _draw_excess(rng, m):
-    """Exchangeable cases as the jackknife+ rule sees them, from a known law: closing speed s ~ U(0.05,
-    1.2) m/s, excess above the V = 0 set 4 + 10 s + (1 + 3 s)·Exp(1) N (the onset jump's miss grows with
-    s), the least excess below −4 − (1 + s)·Exp(1) N."""
-    s = rng.uniform(0.05, 1.2, m)
-    up = 4.0 + 10.0 * s + (1.0 + 3.0 * s) * rng.exponential(1.0, m)
-    dn = -4.0 - (1.0 + s) * rng.exponential(1.0, m)
-    return up, dn, s
-
-
-@pytest.mark.parametrize("scale", ["constant", "speed"])
-def test_jackknife_plus_reaches_its_stated_bound_over_draws(scale):
-    """Marginal coverage of the rule, measured independently: over many training draws of n = 19
-    exchangeable cases, the share of fresh cases (same law) inside the calibrated sets, checked from
-    the sets' V and V_speed directly. The fit refitted leaving each case out is the V/V_speed LP, the
-    whole algorithm here, so the theorem applies exactly: the mean must reach 1 − 2α = 2k/(n+1) − 1;
-    the sets contain the jackknife-minmax set, so about k/(n+1) is expected; and the leave-one-out
-    sets alone must fall short (the calibration does something)."""
-    jp = JackknifePlus(0.95, scale=scale)
-    n = 39
-    k = jp.rank(n)
-    assert k == 39 and jp.guarantee_of(k, n) == pytest.approx(0.95)           # 2·39/40 − 1
-    rng = np.random.default_rng(11)
-    cover, raw = [], []
-    for d in range(80):
-        up, dn, s = _draw_excess(rng, n)
-        sc = SpeedScale.from_speeds(scale, s)
-        V, g, delta, (a_up, a_dn), scores, loo = jp.calibrate_excess(up, dn, s, True, sc)
-        tu, td, ts = _draw_excess(rng, 4000)
-        sig = 1.0 + ts * (0.0 if scale == "constant" else 1.0 / s.mean())      # σ(s), written out
-        inside = ((tu <= V.hi + g.hi * ts + a_up * delta * sig) & (td >= V.lo - g.lo * ts - a_dn * delta * sig))
-        cover.append(inside.mean())
-        raw.append(((tu <= V.hi + g.hi * ts) & (td >= V.lo - g.lo * ts)).mean())
-        # each training case lies inside every refit that kept it, hence inside the union
-        for j in range(n):
-            keep = np.arange(n) != j
-            v_lo, v_hi, g_lo, g_hi = loo[j]
-            assert np.all(up[keep] <= v_hi + g_hi * s[keep] + 1e-7) and np.all(dn[keep] >= v_lo - g_lo * s[keep] - 1e-7)
-        # the refits are those of the LP itself: a binding case's refit is its own LP without it
-        for j in np.flatnonzero(np.any(loo != loo[0], axis=1))[:1 if d < 10 else 0]:
-            assert np.allclose(loo[j], JackknifePlus.loo_sets(up, dn, s, True, j))
-    mean, uncal = float(np.mean(cover)), float(np.mean(raw))
-    # per draw the coverage varies (sd ~0.03); 80 draws of 4000 fresh cases: SE ~0.0035
-    assert mean >= jp.guarantee_of(k, n) - 0.005, mean
-    assert mean <= 0.995, mean                                                 # not vacuous
-    assert uncal < mean - 0.01, (uncal, mean)                                  # the union alone covers less
-
-
-def test_loo_lp_on_all_cases_is_the_inner_lps_v_part():
-    """With W at the plain fit's optimum, the V/V_speed LP on all cases finds the inner LP's width
-    (same objective, W fixed at its optimum), computed here from the inner LP's own solution."""
-    cases = synthetic_cases("constrained", 8, 0.02, seed=3, params={"d_h": 500.0, "k_h": 25000.0}, noise=1.0)
-    cases.f += np.linspace(0.0, 6.0, cases.m)[:, None] * (cases.v_r0[:, None] / cases.v_r0.max())
-    model = ConstrainedCollision(ROBOT, 500.0, 25000.0, Box.zeros(2), Interval(0.0, 0.0), cases.t[-1])
-    inner = InnerLP(cases, speed_term=True).solve(model)
-    assert inner.ok
-    base = ConstrainedCollision(ROBOT, 500.0, 25000.0, inner.W, Interval(0.0, 0.0), cases.t[-1])
-    chk = conformance.check(base, cases)
-    up, dn = (cases.f - chk.hi).max(axis=1), (cases.f - chk.lo).min(axis=1)
-    s = np.abs(cases.v_r0)
-    v_lo, v_hi, g_lo, g_hi = JackknifePlus.loo_sets(up, dn, s, True)
-    ours = cases.m * (v_hi - v_lo) + s.sum() * (g_lo + g_hi)
-    theirs = cases.m * (inner.V.hi - inner.V.lo) + s.sum() * (inner.V_speed.lo + inner.V_speed.hi)
-    assert ours == pytest.approx(theirs, rel=1e-6, abs=1e-6)
+from tests.test_identify import ROBOT, _offset_cases, _write_cases
 
 
 def test_speed_scale_grows_with_closing_speed_and_keeps_a_floor():
@@ -114,70 +48,91 @@ def test_speed_scale_grows_with_closing_speed_and_keeps_a_floor():
     assert sc_ == pytest.approx([5.0])
 
 
-def test_speed_scale_needs_the_speed_term_and_confidence_needs_split():
+def test_speed_scale_needs_the_speed_term_and_cv_plus_is_gone():
     with pytest.raises(InputError, match="speed term"):
         ConformantIdentification("constrained", coverage=0.9, scale="speed")
     with pytest.raises(InputError, match="calibration must be one of"):
         ConformantIdentification("constrained", coverage=0.9, calibration="bootstrap")
-    with pytest.raises(InputError, match="split calibration only"):
-        ConformantIdentification("constrained", coverage=0.9, calibration="cv-plus", confidence=0.9)
+    with pytest.raises(InputError, match="calibration must be one of"):
+        ConformantIdentification("constrained", coverage=0.9, calibration="cv-plus")           # removed: unsound
     assert ConformantIdentification("constrained", speed_term=True).scale == "speed"
-    assert ConformantIdentification("unconstrained", speed_term=True).scale == "constant"      # measured, no gain
+    assert ConformantIdentification("unconstrained", speed_term=True).scale == "constant"      # split: measured, no gain
+    assert ConformantIdentification("unconstrained", speed_term=True, calibration="cross-fit").scale == "speed"
     assert ConformantIdentification("constrained").scale == "constant"
 
 
-def test_cv_plus_fit_contains_every_refit_and_round_trips_with_its_guarantee(capsys):
-    """A small cv-plus identification: every training case conforms, each leave-one-out set widened by
-    δ·σ lies inside the sets in force, and the model file names the jackknife+ bound 1 − 2α (not
-    1 − α) but states no guarantee for these sets (their refits share m_h, d_h, k_h and W), and the
-    verification's report and the summary line say none."""
-    cases = _offset_cases(12, seed=8)
+def _in_recordings(cases: CaseSet, sizes) -> CaseSet:
+    """``cases`` as if recorded in len(sizes) recordings of the given numbers of cases."""
+    sources = [f"rec{j}.mcap" for j, n in enumerate(sizes) for _ in range(n)]
+    assert len(sources) == cases.m
+    return CaseSet(cases.kind, cases.case_ids, sources, cases.t, cases.f, cases.u, cases.v_r0, cases.v_h0, cases.robot)
+
+
+def test_recording_split_calibrates_on_recordings_the_fit_part_has_not_seen():
+    cases = _in_recordings(_offset_cases(12, seed=4), [4, 3, 5])
+    sc = SplitConformal(0.8, split_by="source")
+    for seed in range(6):
+        order = sc.split_order(cases, seed)
+        assert sorted(order) == list(range(cases.m))
+        src = [cases.sources[i] for i in order]
+        # whole recordings one after the other: each recording's cases are contiguous in the order
+        runs = [s for j, s in enumerate(src) if j == 0 or s != src[j - 1]]
+        assert len(runs) == 3 == len(set(runs))
+        n_cal = sc.n_calibration(cases.m)
+        cal, fit = set(src[:n_cal]), set(src[n_cal:])
+        assert len(cal & fit) <= 1                                   # only the recording the split cuts is in both
+    # one recording: the random case split, as before the recording split existed
+    one = _in_recordings(_offset_cases(12, seed=4), [12])
+    assert np.array_equal(sc.split_order(one, 3), SplitConformal(0.8).split_order(one, 3))
+    assert np.array_equal(SplitConformal(0.8).split_order(one, 3), np.random.default_rng(3).permutation(12))
+
+
+def test_cross_fit_delta_covers_every_held_out_score_and_states_the_split_guarantee(capsys):
+    """A small cross-fit identification: δ is at least the k-th calibration score and every held-out score
+    of the fit part's refits, so the widening at each fit-part case's closing speed is at least the miss
+    of that case from the refit that left it out (checked from the raw misses and the sets' V, V_speed), the sets contain split conformal's own, the guarantee is
+    split conformal's k/(n_c + 1) and the model file and summary line say which method it was."""
+    cases = _in_recordings(_offset_cases(14, seed=8), [5, 5, 4])
     est = ConformantIdentification("constrained", folds=0, coverage=0.8, popsize=4, maxiter=4, local_maxfev=30,
-                                   speed_term=True, calibration="cv-plus").fit(cases)
+                                   speed_term=True, calibration="cross-fit").fit(cases)
     cal = est.calibration_
-    n, k = cases.m, cal.rank_
-    # the jackknife+ bound is computed, but not stated as a guarantee: the refits share m_h, d_h, k_h, W
-    assert k == math.ceil(13 * 0.9) == 12 and cal.jackknife_bound_ == pytest.approx(2 * 12 / 13 - 1)
-    assert est.guaranteed_coverage_ is None
-    assert cal.minmax_coverage_ == pytest.approx(12 / 13)
-    assert np.all(conformance.check(est.model_, cases).conformant)
-    assert est.model_.d_h == est.plain_model_.d_h and np.all(est.model_.W.lo == est.plain_model_.W.lo)
-    for v_lo, v_hi, g_lo, g_hi in cal.loo_sets_:
-        for s in (0.0, 0.3, 2.0):
-            sig = cal.scale_(s)
-            assert est.model_.V.hi + est.model_.V_speed.hi * s >= v_hi + g_hi * s + cal.shape_[0] * cal.delta_N_ * sig - 1e-9
-            assert est.model_.V.lo - est.model_.V_speed.lo * s <= v_lo - g_lo * s - cal.shape_[1] * cal.delta_N_ * sig + 1e-9
-    other = load("paper").unconstrained          # the sets report reads both kinds
-    mf = ModelFile(cases.robot, unconstrained=other, constrained=est.model_, fit={"constrained": est.fit_record(cases)},
+    assert est.scale == "speed" and cal.split_by == "source" and cal.cross_fit
+    n_c, k = cal.n_calibration_, cal.rank_
+    assert est.guaranteed_coverage_ == pytest.approx(k / (n_c + 1)) and k == math.ceil((n_c + 1) * 0.8)
+    assert cal.delta_N_ >= np.sort(cal.scores_N_)[k - 1] and cal.delta_N_ >= cal.fit_part_scores_N_.max()
+    up, dn, s = cal.fit_part_heldout_
+    assert up.size == cal.n_fit_ and np.all(up >= 0.0) and np.all(dn >= 0.0)
+    m, f = est.model_, cal.fit_model_
+    assert np.all(m.V.hi + m.V_speed.hi * s >= f.V.hi + f.V_speed.hi * s + up - 1e-9)
+    assert np.all(m.V.lo - m.V_speed.lo * s <= f.V.lo - f.V_speed.lo * s - dn + 1e-9)
+    # split conformal's set on the same fit part and calibration cases lies inside
+    by_id = {c: i for i, c in enumerate(cases.case_ids)}
+    C = cases.subset(np.array([by_id[c] for c in cal.calibration_ids_]))
+    plain, d0, _, _ = SplitConformal(0.8).calibrate(f, C, cal.shape_, scale=cal.scale_)
+    assert d0 <= cal.delta_N_ and m.V.lo <= plain.V.lo and m.V.hi >= plain.V.hi
+    assert m.V_speed.lo >= plain.V_speed.lo and m.V_speed.hi >= plain.V_speed.hi
+    assert np.all(conformance.check(m, cases).conformant)        # k = n_c: every training case is inside
+    other = load("paper").unconstrained
+    mf = ModelFile(cases.robot, unconstrained=other, constrained=m, fit={"constrained": est.fit_record(cases)},
                    validity={"constrained": est.validity_})
     back = from_dict(json.loads(mf.dumps()))
-    b, m = back.constrained, est.model_
-    assert (b.d_h, b.k_h, b.V, b.V_speed, b.horizon_s) == (m.d_h, m.k_h, m.V, m.V_speed, m.horizon_s)
-    assert np.array_equal(b.W.lo, m.W.lo) and np.array_equal(b.W.hi, m.W.hi)
     fit = back.fit["constrained"]
-    assert fit["calibration"] == "cv-plus" and fit["calibrated"]["calibration"] == "cv-plus"
-    assert fit["guaranteed_coverage"] is None and fit["guarantee"].startswith("none for these sets")
-    assert fit["calibrated"]["jackknife_plus_bound"] == pytest.approx(2 * k / (n + 1) - 1)
-    assert "1 - 2*alpha" in fit["guarantee"] and "Barber" in fit["guarantee"] and "not 1 - alpha" in fit["guarantee"]
-    assert any("V and V_speed only" in a for a in fit["assumptions"])
+    assert fit["calibration"] == "cross-fit" and fit["calibrated"]["calibration"] == "cross-fit"
+    assert fit["calibrated"]["split_by"] == "source"
+    assert fit["guaranteed_coverage"] == pytest.approx(k / (n_c + 1))
+    assert "recordings the fit part has not seen" in fit["guarantee"] and "k/(n_c+1)" in fit["guarantee"]
+    assert len(fit["calibrated"]["fit_part_heldout_scores_N"]) == cal.n_fit_
     rep = model_sets_report(back)["constrained"]
-    assert rep["guaranteed_coverage"] is None and rep["sets_in_force"] == "calibrated"
-    # the summary line says the same: no guarantee, and why; one warning line
+    assert rep["guaranteed_coverage"] == pytest.approx(k / (n_c + 1))
     from nmrf.cli.identify import _report_generalisation
-    assert _report_generalisation({"constrained": (est, cases)}, 0.8) == ["constrained"]
-    io = capsys.readouterr()
-    line = io.out.strip().splitlines()[-1]
-    assert line.startswith("constrained: CV not run") and "guarantee: none" in line
-    assert f"jackknife+ bound {2 * k / (n + 1) - 1:.3f}" in line and "jackknife+ (CV+) on all 12 cases" in line
-    assert "V_speed by" in line
-    assert io.err.strip().splitlines() == ["warning: constrained: has no guarantee and no CV share (--folds 0); "
-                                           "--calibration split states a guarantee"]
+    _report_generalisation({"constrained": (est, cases)}, 0.8)
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert f">= {k / (n_c + 1):.3f}" in line and "cross-fit split conformal" in line and "V_speed by" in line
 
 
 def test_cli_calibration_option_refuses_bad_values(tmp_path):
     p = _write_cases(tmp_path / "c.parquet", _offset_cases(4, seed=5))
-    for args, needle in ((("--calibration", "bootstrap"), "--calibration"),
-                         (("--calibration", "cv-plus", "--confidence", "0.9"), "--confidence")):
+    for args, needle in ((("--calibration", "bootstrap"), "--calibration"), (("--calibration", "cv-plus"), "--calibration")):
         bad = tmp_path / "bad.json"
         r = nmrf("identify", p, "--out", bad, "--folds", "0", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr

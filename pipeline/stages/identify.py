@@ -88,8 +88,8 @@ probability ≥ c over the calibration draw the calibrated model's own coverage 
 ties the scores' coverage is only larger. It needs (1 − α)^n_c ≤ 1 − c, e.g. 45 calibration cases
 for 95 % at c = 0.9; with fewer, k = n_c and the confidence reached is reported.
 
-Locally adaptive score (``scale="speed"``, ``SpeedScale``; with the speed term the default for the
-constrained kind, ``DEFAULT_SCALE``, measured): the
+Locally adaptive score (``scale="speed"``, ``SpeedScale``; with the speed term the default of
+cross-fit and, for split, of the constrained kind, ``DEFAULT_SCALE``, measured): the
 held-out misses cluster at fast strikes, so one additive δ is set by them and widens every slow
 approach as much. The score is instead divided by σ(s) = 1 + s/s_ref, s the case's closing speed
 and s_ref the mean closing speed of the cases the model was fitted on, and the sets are widened by
@@ -98,31 +98,29 @@ a margin at slow approach (the constrained fits put almost all of V into the slo
 the case's own closing speed and the fit's cases only, never on the calibration scores, so the
 guarantees above and below hold as stated; ``scale="constant"`` (σ = 1) is the additive δ.
 
-Calibration on every case (``calibration="cv-plus"``, ``JackknifePlus``): split conformal fits on
-half the cases and calibrates on the other half, so δ is the largest of about 20 scores and one
-case sets a draw's width. Jackknife+ (Barber, Candès, Ramdas & Tibshirani 2021, "Predictive
-inference with the jackknife+", Ann. Statist. 49(1); CV+ with one case per fold) lets every case
-calibrate: for each case j, V and V_speed are refitted on the other n − 1 cases (for m_h, d_h,
-k_h and W of the plain fit on all cases: a 4-variable LP, so n refits cost less than one outer
-evaluation), case j's score is its miss from that refit's set, and δ is the k-th smallest of the
-n held-out scores. Jackknife+'s guarantee is 1 − 2α, not split conformal's 1 − α: with
-α = 1 − k/(n + 1), P(a new exchangeable case is in the jackknife+ set) ≥ 1 − 2α, so k =
-⌈(n + 1)(1 + P)/2⌉ for a target P (n ≥ 39 for 95 %). Every refit has the same parameters and W, so
-the union of the refits' sets, each widened by δ·σ(s), is one model of the class: V from the
-smallest V.lo to the largest V.hi of the refits, V_speed the largest slopes, widened by δ. That is
-the jackknife-minmax set, which contains the jackknife+ set (and whose own bound is 1 − α, same
-paper). Condition beyond exchangeability: the theorems need refits that have not seen their case;
-here only V and V_speed are refitted, m_h, d_h, k_h and W are shared with the all-case fit, so a
-case's influence through them is not left out. Measured (``test_bench_identify_draws.py``, README):
-that matters — most held-out scores are 0 (only the few cases that bind V's LP move it), so they
-do not see how far the shared parameters and W were fitted to each case, and the sets covered well
-below the bound (71–98 % per draw, 88–90 % on average, target 95 %). So no guarantee is stated for them (``guaranteed_coverage_`` None; the record
-keeps the bound as ``jackknife_plus_bound`` with what it would need); a valid jackknife+ needs a
-full refit per case (n outer searches) and its union is not one model.
-Why not K-fold CV+ with the existing fold fits (each with its own m_h, d_h, k_h): their union is
-not one model, and with n = 40, K = 5 its bound 1 − 2α − min{2(1 − 1/K)/(n/K + 1),
-(1 − K/n)/(K + 1)} (same paper) stays below 0.81 for any α. ``confidence`` is split-only (the Beta
-law of the split rank has no counterpart here).
+Cross-fit calibration (``calibration="cross-fit"``, the CLI's default; ``SplitConformal`` with
+``split_by="source"``, ``cross_fit=True``): two changes to the split above, both measured on
+development draws (docs/identification.md). (a) The calibration cases are taken recording by
+recording (``CaseSet.sources``, in a seeded order; one recording may be cut to reach n_c): a lab's
+cases come in sessions, each with its own sensor bias, noise and bandwidth, and a new collision
+usually comes from a session the fit has not seen; calibration cases from the fit part's own
+sessions understate that shift (with a random case split, unseen sessions were covered 92 % on
+average against the 95.2 % bound). With a single recording the order is the random case split.
+(b) Every training case calibrates: δ is at least the largest held-out score of the fit part's
+fold refits of step 2 (each refit's m_h, d_h, k_h, W and V fitted without the scored case, so it
+did not see it), scored with the same shape and scale. Guarantee: the widened set contains split
+conformal's set, so P(a new case conforms) ≥ k/(n_c + 1) as stated above, and no more is claimed;
+what (b) adds is a second look at held-out misses, which lowers the chance that one calibration
+draw covers less (per-draw figures in docs/identification.md), at some width.
+
+Why not CV+ or jackknife+ (Barber, Candès, Ramdas & Tibshirani 2021, Ann. Statist. 49(1)) on the
+cross-validation fold fits: their sets are the union of K models with different m_h, d_h, k_h and W,
+not one model of the class, which the model file and the verification need; and with n = 40, K = 5
+the bound CV+ carries, 1 − 2α − min{2(1 − 1/K)/(n/K + 1), (1 − K/n)/(K + 1)}, stays below 0.81 for
+any α. Jackknife+ (K = n) needs n full identifications and its union is not one model either. The
+previous ``cv-plus`` option refitted only V and V_speed leaving each case out, for the all-case
+fit's parameters and W; its held-out scores did not see how far those were fitted to each case, and
+it covered 86–90 % of unseen collisions on average against its nominal 95 %; it is removed.
 
 ``nmrf identify`` calibrates to 95 % by default (measured against the plain fit on
 unseen simulated sessions in ``tests/benchmarks/test_bench_identify_unseen.py`` and over training
@@ -379,7 +377,7 @@ class ConformantIdentification:
     speed_term: bool = False           # also fit V_speed (models/collision.py); False: the paper's class
     confidence: float | None = None    # with coverage: training-conditional calibration (SplitConformal)
     contact: str = "kelvin"            # contact class (models/collision.py): "kelvin" (the paper's) or "zener"
-    calibration: str = "split"         # with coverage: "split" (SplitConformal) or "cv-plus" (JackknifePlus)
+    calibration: str = "split"         # with coverage: "split" or "cross-fit" (both SplitConformal)
     scale: str | None = None           # score scale: "constant" or "speed" (SpeedScale); None: DEFAULT_SCALE
 
     def __post_init__(self) -> None:
@@ -389,15 +387,12 @@ class ConformantIdentification:
             raise InputError(f"{{option}} must be one of {', '.join(CALIBRATIONS)}, got {self.calibration!r}",
                              option="calibration")
         if self.scale is None:
-            self.scale = DEFAULT_SCALE.get(self.kind, "constant") if self.speed_term else "constant"
+            self.scale = DEFAULT_SCALE[self.calibration].get(self.kind, "constant") if self.speed_term else "constant"
         self._scale: str = self.scale
         if self.scale not in SCALES:
             raise InputError(f"{{option}} must be one of {', '.join(SCALES)}, got {self.scale!r}", option="scale")
         if self.scale == "speed" and not self.speed_term:
             raise InputError("{option} 'speed' widens V_speed, which needs the speed term", option="scale")
-        if self.confidence is not None and self.calibration != "split":
-            raise InputError("{option} (training-conditional calibration) is available for split calibration only",
-                             option="confidence")
 
     @property
     def param_names_(self) -> tuple[str, ...]:
@@ -485,11 +480,13 @@ class ConformantIdentification:
         self.n_evaluations_ = 0
         self.n_inner_solves_ = 0
         self._progress = progress
-        self.calibration_: SplitConformal | JackknifePlus | None = None
-        if self.coverage is not None and self.calibration == "split":
+        self.calibration_: SplitConformal | None = None
+        if self.coverage is not None:
             # the fit part's global search first; the plain fit on all cases then starts from its
             # optimum (Nelder–Mead only), so calibrating costs about one global search more, not two
-            self.calibration_ = SplitConformal(self.coverage, self.confidence, scale=self._scale).fit(self, cases)
+            cross = self.calibration == "cross-fit"
+            self.calibration_ = SplitConformal(self.coverage, self.confidence, scale=self._scale,
+                                               split_by="source" if cross else "case", cross_fit=cross).fit(self, cases)
             self._stage = "plain fit on all cases"
             x, _, _, model = self._search(cases, x0=self.calibration_.x_fit_)
         else:
@@ -497,9 +494,6 @@ class ConformantIdentification:
             x, _, _, model = self._search(cases)
         self.plain_model_ = model
         self.plain_cost_ = InnerLP(cases, self.speed_term, self.contact).solve(model).cost
-        if self.coverage is not None and self.calibration == "cv-plus":
-            self._stage = "calibration: leave-one-out refits of V"
-            self.calibration_ = JackknifePlus(self.coverage, scale=self._scale).fit(model, cases, self.speed_term)
         self.n_cases_, self.n_samples_ = cases.m, int(cases.f.size)
         self.validity_ = validity_of(cases)
         if self.calibration_ is not None:
@@ -596,12 +590,15 @@ def _box_dict(b: Box) -> dict:
     return {"lo": b.lo.tolist(), "hi": b.hi.tolist()}
 
 
-CALIBRATIONS = ("split", "cv-plus")
+CALIBRATIONS = ("cross-fit", "split")
 SCALES = ("constant", "speed")
-#: score scale with the speed term, per kind, chosen by tests/benchmarks/test_bench_identify_draws.py
-#: (README "Coverage per training draw"): constrained, 5 of 6 draws at >= 95 % against 3 of 6 with the
-#: additive δ, at no more width; unconstrained, no gain (2 of 6 either way, 2 % wider), so additive
-DEFAULT_SCALE = {"unconstrained": "constant", "constrained": "speed"}
+#: score scale with the speed term, per calibration and kind. split: chosen by the benchmark draws of
+#: tests/benchmarks/test_bench_identify_draws.py in the round before (constrained 5 of 6 draws at >= 95 %
+#: against 3 of 6 with the additive δ; unconstrained no gain). cross-fit: the speed score for both kinds,
+#: chosen on development draws of other seeds than the benchmark's (8 unconstrained draws: 5 of 8 at
+#: >= 95 % against 4 of 8 with the additive δ, at the same width; docs/identification.md)
+DEFAULT_SCALE = {"split": {"unconstrained": "constant", "constrained": "speed"},
+                 "cross-fit": {"unconstrained": "speed", "constrained": "speed"}}
 
 
 def closing_speeds(cases: CaseSet) -> np.ndarray:
@@ -695,6 +692,8 @@ class SplitConformal:
     shape_folds: int = 4
     min_shape: float = 0.1
     scale: str = "constant"              # "speed": scores normalised by SpeedScale of the fit part
+    split_by: str = "case"               # "source": calibrate on recordings the fit part has not seen
+    cross_fit: bool = False              # δ also covers every held-out score of the fit part's refits
 
     ASSUMPTIONS: ClassVar[list[str]] = [
         "the calibration cases and the new case are exchangeable (e.g. independent draws from one experiment "
@@ -745,17 +744,32 @@ class SplitConformal:
         1 − Beta(k, n_c + 1 − k).cdf(1 − α) (Vovk 2012; exact for continuous scores, conservative with ties)."""
         return float(scipy.stats.beta.sf(self.coverage, k, n_cal + 1 - k))
 
+    def split_order(self, cases: CaseSet, seed: int) -> np.ndarray:
+        """The cases in the order the split takes them (the first n_c calibrate). ``split_by`` "case": a
+        seeded permutation. "source": whole recordings first, in a seeded order of the recordings (cases
+        of one recording in a seeded order), so the calibration cases come from recordings the fit part
+        has not seen, up to the one recording the split cuts."""
+        rng = np.random.default_rng(seed)
+        case_order = rng.permutation(cases.m)
+        if self.split_by == "case":
+            return case_order
+        names = sorted(set(cases.sources))
+        rank = dict(zip(names, rng.permutation(len(names))))
+        pos = np.empty(cases.m, int)
+        pos[case_order] = np.arange(cases.m)
+        return np.array(sorted(range(cases.m), key=lambda i: (rank[cases.sources[i]], pos[i])))
+
     def fit(self, ident: ConformantIdentification, cases: CaseSet) -> SplitConformal:
         n = cases.m
         n_cal = self.n_calibration(n)
         if n - n_cal < 3 or n_cal < 1:
             raise InputError(f"{cases.kind}: {n} case(s) are too few to calibrate (need at least 4; the plain fit needs 3)")
-        order = np.random.default_rng(ident.seed + 1).permutation(n)
+        order = self.split_order(cases, ident.seed + 1)
         cal, fit = np.sort(order[:n_cal]), np.sort(order[n_cal:])
         F, C = cases.subset(fit), cases.subset(cal)
         # the fit part alone: eq. 12, then its own folds for the shape of the inflation
         x_f, _, _, model_f = ident._search(F)
-        up, dn = [], []
+        up, dn, held = [], [], []
         folds = min(self.shape_folds, F.m)
         for j, fold in enumerate(np.array_split(np.random.default_rng(ident.seed + 2).permutation(F.m), folds)):
             ident._stage = f"calibration: shape refit {j + 1}/{folds}"
@@ -765,10 +779,16 @@ class SplitConformal:
             a, b = side_scores(m_k, F.subset(fold))
             up.append(a)
             dn.append(b)
+            held.append(fold)
         up_max, dn_max = float(np.max(np.concatenate(up))), float(np.max(np.concatenate(dn)))
         a_up, a_dn = _shape_of(up_max, dn_max, self.min_shape)
         self.scale_ = SpeedScale.of(self.scale, F)
-        self.model_, delta, k, scores = self.calibrate(model_f, C, (a_up, a_dn), scale=self.scale_)
+        # held-out scores of the fit part's cases, each from a refit (parameters, W and V) without its fold
+        self.fit_part_heldout_ = (np.concatenate(up), np.concatenate(dn), closing_speeds(F)[np.concatenate(held)])
+        self.fit_part_scores_N_ = normalised_scores(*self.fit_part_heldout_, (a_up, a_dn), self.scale_)
+        self.fit_part_floor_N_ = float(np.max(self.fit_part_scores_N_)) if self.cross_fit else 0.0
+        self.model_, delta, k, scores = self.calibrate(model_f, C, (a_up, a_dn), scale=self.scale_,
+                                                       floor=self.fit_part_floor_N_)
         self.fit_model_, self.x_fit_ = model_f, x_f
         self.fit_ids_ = [cases.case_ids[i] for i in fit]
         self.calibration_ids_ = [cases.case_ids[i] for i in cal]
@@ -782,17 +802,18 @@ class SplitConformal:
         return self
 
     def calibrate(self, model, C: CaseSet, shape=(1.0, 1.0), kernel: PointKernel | None = None,
-                  scale: SpeedScale | None = None):
+                  scale: SpeedScale | None = None, floor: float = 0.0):
         """(calibrated model, δ [N], k, scores [N]): the set of ``model`` widened by the k-th smallest score
-        of the calibration cases C (times σ(s) with a ``scale``; default constant); ``model`` must not have
-        seen C. ``kernel``: the model's, if at hand."""
+        of the calibration cases C, or by ``floor`` if larger (times σ(s) with a ``scale``; default constant);
+        ``model`` must not have seen C. ``kernel``: the model's, if at hand. A floor only widens the split
+        conformal set, so its guarantee holds as it is."""
         scale = scale or SpeedScale()
         s_up, s_dn = side_scores(model, C, kernel)
         scores = normalised_scores(s_up, s_dn, closing_speeds(C), shape, scale)
         if not np.all(np.isfinite(scores)):
             raise VerificationError(f"{C.kind}: non-finite reachable sets on calibration cases")
         k = self.rank(C.m)
-        delta = float(np.sort(scores)[k - 1])
+        delta = max(float(np.sort(scores)[k - 1]), float(floor))
         delta += 1e-9 * (1.0 + float(np.max(np.abs(C.f))))      # a score equal to δ still conforms after rounding
         return widen(model, delta, shape, scale), delta, k, scores
 
@@ -801,6 +822,11 @@ class SplitConformal:
                 f"(target {self.coverage:g}) for a case exchangeable with the {self.n_calibration_} calibration cases; "
                 "split conformal calibration of V (Vovk, Gammerman & Shafer 2005; Lei et al. 2018), marginal over "
                 "the calibration draw")
+        if self.cross_fit:
+            text += (f"; the calibration cases come from recordings the fit part has not seen (but for the one "
+                     f"recording the split cuts), and delta is at least every held-out score of the fit part's "
+                     f"{self.shape_folds}-fold refits, so every training case is covered by a model that did not see it "
+                     "(this only widens the split conformal set: the bound stays k/(n_c+1), it does not grow)")
         if self.achieved_confidence_ is not None:
             text += (f"; and, over the calibration draw, P(this model's coverage >= {self.coverage:g}) >= "
                      f"{self.achieved_confidence_:.4f} (asked {self.confidence:g}; training-conditional, "
@@ -809,6 +835,9 @@ class SplitConformal:
 
     def summary_text(self) -> str:
         """The summary line's account of the calibration (cli/identify.py)."""
+        if self.cross_fit:
+            return (f"cross-fit split conformal, {self.n_calibration_} calibration cases from other recordings and "
+                    f"{self.n_fit_} held-out fit-part cases, " + _widening_text(self.delta_N_, self.shape_, self.scale_))
         return (f"split conformal, {self.n_calibration_} calibration cases, "
                 + _widening_text(self.delta_N_, self.shape_, self.scale_))
 
@@ -822,8 +851,15 @@ class SplitConformal:
         T = float(cases.t[-1])
         cost = width_cost(self.model_, cases)
         fit_cost = width_cost(self.fit_model_, cases)
-        return {"method": "split conformal: eq. 12 on the fit part, V widened by the k-th smallest calibration score",
-                "calibration": "split",
+        method = "split conformal: eq. 12 on the fit part, V widened by the k-th smallest calibration score"
+        if self.cross_fit:
+            method += (" or by the largest held-out score of the fit part's fold refits, if larger; calibration cases "
+                       "from recordings the fit part has not seen")
+        return {"method": method,
+                "calibration": "cross-fit" if self.cross_fit else "split",
+                "split_by": self.split_by,
+                "fit_part_heldout_scores_N": sorted(float(v) for v in self.fit_part_scores_N_),
+                "delta_floor_from_fit_part_N": self.fit_part_floor_N_,
                 "coverage_target": self.coverage, "guaranteed_coverage": self.guaranteed_coverage_,
                 "confidence_target": self.confidence, "achieved_confidence": self.achieved_confidence_,
                 "n_fit": self.n_fit_, "n_calibration": self.n_calibration_, "rank_k": self.rank_,
@@ -856,183 +892,6 @@ def _widening_text(delta: float, shape, scale: SpeedScale) -> str:
         k = scale.slope_per_mps
         text += f" and V_speed by {a_dn * delta * k:.1f}/{a_up * delta * k:.1f} N·s/m (score scale 1 + s/{scale.s_ref_mps:.2f} m/s)"
     return text
-
-
-@dataclass
-class JackknifePlus:
-    """Calibration on every case: jackknife+ (CV+ with one case per fold; Barber, Candès, Ramdas &
-    Tibshirani 2021, "Predictive inference with the jackknife+", Ann. Statist. 49(1)); see the module doc.
-
-    ``fit(model, cases)`` takes the plain fit on all cases (m_h, d_h, k_h, W) and returns self with
-    ``model_`` (the sets in force), ``delta_N_``, ``shape_``, ``scale_``, ``rank_``,
-    ``jackknife_bound_`` (jackknife+, 1 − 2α) and ``minmax_coverage_`` (jackknife-minmax, 1 − α), the
-    bounds that would hold for refits that have not seen their case. ``guaranteed_coverage_`` is None:
-    these refits share m_h, d_h, k_h and W with the all-case fit, and on unseen simulated collisions
-    the sets covered less than the bound (module doc), so no guarantee is stated for them.
-    """
-
-    coverage: float
-    scale: str = "constant"          # "speed": scores normalised by SpeedScale of the cases
-    min_shape: float = 0.1
-    confidence: ClassVar[None] = None
-    achieved_confidence_: ClassVar[None] = None
-    short_of_confidence: ClassVar[bool] = False
-
-    ASSUMPTIONS: ClassVar[list[str]] = [
-        "the training cases and the new case are exchangeable (e.g. independent draws from one experiment "
-        "distribution: same robot and controller, subjects, speeds, inputs, sensor chain and ingest settings)",
-        "the guarantee is marginal: over the draw of the training cases and the new case together, not for "
-        "every training draw",
-        "the leave-one-out refits leave the case out of V and V_speed only: m_h, d_h, k_h and W are the fit on "
-        "all cases, shared by every refit (so that the sets in force are one model of the class); a case's "
-        "influence through the shared parameters is not left out, which voids the jackknife+ bound for these "
-        "sets (measured below it on unseen simulated collisions): no guarantee is stated",
-        "a case conforms when every ingested force sample lies in the time-point reachable force set at its "
-        "instant, from its measured onset velocities and recorded input (nmrf conform-check)",
-        "it does not extend to conditions outside the training domain (section 'validity')",
-    ]
-
-    def __post_init__(self):
-        if not (0.0 < self.coverage < 1.0):
-            raise InputError(f"{{option}} must lie in (0, 1), got {self.coverage:g}", option="coverage")
-        if self.scale not in SCALES:
-            raise InputError(f"{{option}} must be one of {', '.join(SCALES)}, got {self.scale!r}", option="scale")
-
-    def rank(self, n: int) -> int:
-        """k: the order statistic of the n leave-one-out scores that sets δ, ⌈(n + 1)(1 − α)⌉ with
-        α = (1 − P)/2, so that jackknife+'s 1 − 2α reaches the target P (at most n)."""
-        return max(1, min(n, math.ceil((n + 1) * (1.0 + self.coverage) / 2.0 - 1e-9)))
-
-    @staticmethod
-    def guarantee_of(k: int, n: int) -> float:
-        """Jackknife+ with the k-th of n scores: α = 1 − k/(n + 1), P(conforms) >= 1 − 2α = 2k/(n + 1) − 1."""
-        return max(0.0, 2.0 * k / (n + 1) - 1.0)
-
-    @staticmethod
-    def loo_sets(excess_up: np.ndarray, excess_dn: np.ndarray, speeds: np.ndarray, speed_term: bool,
-                 leave_out: int | None = None) -> tuple[float, float, float, float]:
-        """(v_lo, v_hi, g_lo, g_hi): V [N] and V_speed [N·s/m] of least summed width (eq. 12a's V part)
-        that contain every case but ``leave_out``, for fixed parameters and W. ``excess_up[i]``: how far
-        case i rises above the set with V = 0 at most (max over samples of f − hi₀), ``excess_dn[i]``:
-        the least f − lo₀; a case is inside when v_hi + g_hi·s_i >= excess_up[i] and
-        v_lo − g_lo·s_i <= excess_dn[i]."""
-        keep = np.ones(excess_up.size, bool)
-        if leave_out is not None:
-            keep[leave_out] = False
-        up, dn, s = excess_up[keep], excess_dn[keep], speeds[keep]
-        m = up.size
-        if not speed_term:
-            lo, hi = float(dn.min()), float(up.max())
-            return (lo, hi, 0.0, 0.0) if lo <= hi else (0.5 * (lo + hi), 0.5 * (lo + hi), 0.0, 0.0)
-        # x = [v_lo, v_hi, g_lo, g_hi]; width per case v_hi − v_lo + s_i (g_lo + g_hi)
-        c = np.array([-m, m, s.sum(), s.sum()], dtype=float)
-        A = np.zeros((2 * m + 1, 4))
-        A[:m, 1], A[:m, 3] = -1.0, -s                    # −v_hi − g_hi s_i <= −excess_up
-        A[m:2 * m, 0], A[m:2 * m, 2] = 1.0, -s           # v_lo − g_lo s_i <= excess_dn
-        A[-1, 0], A[-1, 1] = 1.0, -1.0                   # v_lo <= v_hi
-        b = np.concatenate([-up, dn, [0.0]])
-        res = scipy.optimize.linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 2 + [(0.0, None)] * 2, method="highs")
-        if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x)):
-            raise VerificationError(f"leave-one-out LP of V failed ({res.message})")
-        v_lo, v_hi, g_lo, g_hi = (float(v) for v in res.x)
-        # absorb solver tolerance: the kept cases must be inside exactly
-        v_hi += max(0.0, float(np.max(up - v_hi - max(g_hi, 0.0) * s)))
-        v_lo -= max(0.0, float(np.max(v_lo - max(g_lo, 0.0) * s - dn)))
-        return v_lo, v_hi, max(g_lo, 0.0), max(g_hi, 0.0)
-
-    def calibrate_excess(self, up: np.ndarray, dn: np.ndarray, speeds: np.ndarray, speed_term: bool,
-                         scale: SpeedScale, tol: float = 0.0):
-        """The rule on the cases' excesses over the set with V = 0 (``loo_sets``): (V, V_speed of the union
-        of the leave-one-out sets, δ, shape, held-out scores, leave-one-out sets (n, 4)). The sets in force
-        are the union widened by δ·σ(s) (``widen``): a case with excesses (u, d) and closing speed s is
-        inside when u <= V.hi + V_speed.hi·s + a⁺δσ(s) and d >= V.lo − V_speed.lo·s − a⁻δσ(s)."""
-        n = up.size
-        # a case strictly inside the all-case solution does not bind it: leaving it out keeps that
-        # solution optimal, so only the binding cases need a refit of their own
-        full = self.loo_sets(up, dn, speeds, speed_term)
-        slack = np.minimum(full[1] + full[3] * speeds - up, dn - full[0] + full[2] * speeds)
-        binds = slack <= 1e-9 * (1.0 + float(np.max(np.abs(up)) + np.max(np.abs(dn))))
-        loo = np.array([self.loo_sets(up, dn, speeds, speed_term, j) if binds[j] else full for j in range(n)])  # (n, 4)
-        v_lo, v_hi, g_lo, g_hi = loo.T
-        e_up = np.maximum(up - v_hi - g_hi * speeds, 0.0)       # held-out miss above its refit's set [N]
-        e_dn = np.maximum(v_lo - g_lo * speeds - dn, 0.0)       # and below
-        shape = _shape_of(float(e_up.max()), float(e_dn.max()), self.min_shape)
-        scores = normalised_scores(e_up, e_dn, speeds, shape, scale)
-        delta = float(np.sort(scores)[self.rank(n) - 1]) + tol    # a score equal to δ still conforms after rounding
-        # every refit's set widened by δ·σ(s) lies inside: the jackknife-minmax set, and with it the
-        # jackknife+ set, at every closing speed s >= 0 (V and V_speed take the refits' extremes)
-        V = Interval(float(v_lo.min()), float(v_hi.max()))
-        g = SpeedTerm(float(g_lo.max()), float(g_hi.max()))
-        return V, g, delta, shape, scores, loo
-
-    def fit(self, model, cases: CaseSet, speed_term: bool | None = None) -> JackknifePlus:
-        """``model``: the plain fit on all ``cases``; ``speed_term``: refit V_speed too (default: when the
-        model has one)."""
-        n = cases.m
-        if n < 2:
-            raise InputError(f"{cases.kind}: {n} case(s) are too few to calibrate (need at least 2)")
-        speed_term = (not model.V_speed.is_zero) if speed_term is None else speed_term
-        base = make_model(cases.kind, cases.robot, _params_of(model), model.W, Interval(0.0, 0.0), model.horizon_s)
-        chk = conformance.check(base, cases)
-        up = np.where(np.isfinite(chk.hi), cases.f - chk.hi, np.inf).max(axis=1)
-        dn = np.where(np.isfinite(chk.lo), cases.f - chk.lo, -np.inf).min(axis=1)
-        if not (np.all(np.isfinite(up)) and np.all(np.isfinite(dn))):
-            raise VerificationError(f"{cases.kind}: non-finite reachable sets on the training cases")
-        s = closing_speeds(cases)
-        self.scale_ = SpeedScale.of(self.scale, cases)
-        V, g, delta, self.shape_, scores, loo = self.calibrate_excess(
-            up, dn, s, speed_term, self.scale_, tol=1e-9 * (1.0 + float(np.max(np.abs(cases.f)))))
-        self.model_ = widen(base, delta, self.shape_, self.scale_, V=V, V_speed=g)
-        self.fit_model_ = model
-        self.loo_sets_ = loo
-        self.scores_N_ = scores
-        k = self.rank(n)
-        self.delta_N_, self.rank_ = delta, k
-        self.n_fit_ = self.n_calibration_ = n
-        self.jackknife_bound_ = self.guarantee_of(k, n)
-        self.minmax_coverage_ = k / (n + 1)
-        self.guaranteed_coverage_: float | None = None
-        self.calibration_conformant_share_ = float(np.mean(scores <= delta))
-        return self
-
-    def guarantee_text(self) -> str:
-        n, k = self.n_calibration_, self.rank_
-        return ("none for these sets. Jackknife+ (CV+ with one case per fold; Barber, Candes, Ramdas & "
-                "Tibshirani 2021, Ann. Statist. 49(1)) gives P(a new exchangeable case conforms) >= 1 - 2*alpha "
-                f"= {self.jackknife_bound_:.4f}, alpha = 1 - {k}/({n}+1), not 1 - alpha (the sets in force contain "
-                f"the jackknife-minmax set, bound 1 - alpha = {self.minmax_coverage_:.4f}), marginal over the "
-                "training draw, but only for refits that have not seen their case; here V and V_speed are "
-                "refitted leaving each case out while m_h, d_h, k_h and W are the all-case fit's, and on unseen "
-                "simulated collisions these sets covered less than the bound "
-                "(tests/benchmarks/test_bench_identify_draws.py); --calibration split states a guarantee")
-
-    def summary_text(self) -> str:
-        return (f"jackknife+ (CV+) on all {self.n_calibration_} cases, "
-                + _widening_text(self.delta_N_, self.shape_, self.scale_))
-
-    def record(self, cases: CaseSet) -> dict:
-        T = float(cases.t[-1])
-        cost = width_cost(self.model_, cases)
-        return {"method": "jackknife+ (CV+ with one case per fold): V and V_speed refitted leaving each case out, "
-                          "the sets widened by the k-th smallest held-out score; one model containing every "
-                          "refit's widened set (jackknife-minmax)",
-                "calibration": "cv-plus",
-                "coverage_target": self.coverage, "guaranteed_coverage": self.guaranteed_coverage_,
-                "jackknife_plus_bound": self.jackknife_bound_,
-                "jackknife_plus_bound_holds_for": "refits that have not seen their case (not these: m_h, d_h, k_h, "
-                                                  "W are shared with the all-case fit)",
-                "minmax_coverage": self.minmax_coverage_,
-                "n_fit": self.n_fit_, "n_calibration": self.n_calibration_, "rank_k": self.rank_,
-                "delta_N": self.delta_N_, "shape_up": self.shape_[0], "shape_down": self.shape_[1],
-                "score_scale": self.scale_.to_dict(),
-                **_widening_dict(self.delta_N_, self.shape_, self.scale_),
-                "calibration_scores_N": sorted(float(v) for v in self.scores_N_),
-                "leave_one_out_V_N": {"lo": [float(self.loo_sets_[:, 0].min()), float(self.loo_sets_[:, 0].max())],
-                                      "hi": [float(self.loo_sets_[:, 1].min()), float(self.loo_sets_[:, 1].max())]},
-                "params": _params_of(self.model_), "W": _box_dict(self.model_.W),
-                "V": {"lo": self.model_.V.lo, "hi": self.model_.V.hi},
-                "V_speed": _speed_dict(self.model_),
-                "cost": cost, "mean_width_N": cost / (cases.m * T)}
 
 
 def _speed_dict(model) -> dict:

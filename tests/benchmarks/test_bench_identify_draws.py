@@ -7,19 +7,20 @@ sessions of 10 (each session draws its own sensor bias, noise and bandwidth, eac
 own tissue), and checks every calibrated model on the same unseen collisions of
 ``test_bench_identify_unseen.py`` (5 sessions of 40 per kind, ``NMRF_BENCH_UNSEEN_SESSIONS``).
 
-Methods, all with the speed term (the CLI default), 5-fold CV, target 0.95:
+Methods, all with the speed term (the CLI default), 5-fold CV, target 0.95. Two identifications
+per draw, ``split`` and ``cross-fit`` (timed: ``seconds`` wall and ``*_cpu`` CPU of the whole
+``fit`` including CV); the other rows re-calibrate one of their fit parts (well under a second):
 
-- ``split``: split conformal with the additive δ (the default before issue 24),
-- ``split-speed``: the same fit part and calibration cases, scores scaled by σ(s) = 1 + s/s_ref,
-- ``cv-plus-constant``: jackknife+ on all cases with the additive δ,
-- ``cv-plus``: jackknife+ on all cases with the speed scale.
+- ``split-constant``, ``split-speed``: split conformal on a random half of the cases, additive δ or
+  the speed score σ(s) = 1 + s/s_ref (the ``split`` identification runs the kind's default scale),
+- ``recordings-speed``: calibration cases from recordings the fit part has not seen, speed score,
+  δ from the calibration cases alone (what the recording split does by itself),
+- ``cross-fit-constant``, ``cross-fit-speed``: the same split, δ also covering the fit part's
+  held-out scores (``cross-fit-speed`` is the CLI default).
 
-The two identifications per draw (split and cv-plus) are timed (``seconds``, whole ``fit``
-including CV; wall ``seconds`` and CPU ``*_cpu``, which on a shared machine is the figure that
-compares with an idle one); the other two re-calibrate the same fits (the calibration alone costs well under a
-second). Reported per method and kind: per-draw unseen coverage, worst miss [N], mean set width [N]
-on the unseen cases, the share of draws at >= 95 %, the spread of widths, the coverage of the
-fastest third of closing speeds. ``NMRF_BENCH_CACHE=DIR`` keeps the case tables;
+Reported per method and kind: per-draw unseen coverage, worst miss [N], mean set width [N] on the
+unseen cases, the share of draws at >= 95 %, the spread of widths, the coverage of the fastest
+third of closing speeds. ``NMRF_BENCH_CACHE=DIR`` keeps the case tables;
 ``NMRF_BENCH_OUT=FILE.json`` writes the figures.
 """
 
@@ -35,17 +36,17 @@ import pytest
 from nmrf.pipeline.stages import conformance
 from nmrf.pipeline.stages.identify import (
     ConformantIdentification,
-    JackknifePlus,
     SpeedScale,
     SplitConformal,
     closing_speeds,
+    normalised_scores,
     width_cost,
 )
 
 from tests.benchmarks.test_bench_identify_unseen import SESSION_CASES, UNSEEN_SEED, _concat, _session_cases, _training
 
 COVERAGE = 0.95
-METHODS = ("split", "split-speed", "cv-plus-constant", "cv-plus")
+METHODS = ("split-constant", "split-speed", "recordings-speed", "cross-fit-constant", "cross-fit-speed")
 
 
 def _figures(model, unseen, fast) -> dict:
@@ -58,26 +59,38 @@ def _figures(model, unseen, fast) -> dict:
             "V": [model.V.lo, model.V.hi], "V_speed": [model.V_speed.lo, model.V_speed.hi]}
 
 
-def _models(kind: str, tr) -> tuple[dict, dict, dict]:
-    """(models by method, guarantees by method, seconds by identification)"""
-    c0 = time.process_time()
-    split = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="split",
-                                     scale="constant").fit(tr)
-    c1 = time.process_time()
-    cvp = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="cv-plus",
-                                   scale="speed").fit(tr)
-    c2 = time.process_time()
-    cal = split.calibration_
+def _recalibrated(cal: SplitConformal, tr, scale: str, cross_fit: bool):
+    """The sets of ``cal``'s fit part calibrated again on its calibration cases with another scale (and
+    with or without the fit part's held-out scores as the floor of δ)."""
     by_id = {c: i for i, c in enumerate(tr.case_ids)}
     F = tr.subset(np.array([by_id[c] for c in cal.fit_ids_]))
     C = tr.subset(np.array([by_id[c] for c in cal.calibration_ids_]))
-    split_speed, _, _, _ = SplitConformal(COVERAGE).calibrate(cal.fit_model_, C, cal.shape_, scale=SpeedScale.of("speed", F))
-    jp_const = JackknifePlus(COVERAGE, scale="constant").fit(cvp.plain_model_, tr, True)
-    models = {"split": split.model_, "split-speed": split_speed, "cv-plus-constant": jp_const.model_, "cv-plus": cvp.model_}
-    guarantees = {"split": split.guaranteed_coverage_, "split-speed": split.guaranteed_coverage_,
-                  "cv-plus-constant": jp_const.guaranteed_coverage_, "cv-plus": cvp.guaranteed_coverage_}
-    return models, guarantees, {"split": split.seconds_, "cv-plus": cvp.seconds_,
-                                "split_cpu": c1 - c0, "cv-plus_cpu": c2 - c1}
+    sc = SpeedScale.of(scale, F)
+    floor = float(np.max(normalised_scores(*cal.fit_part_heldout_, cal.shape_, sc))) if cross_fit else 0.0
+    model, _, _, _ = SplitConformal(COVERAGE).calibrate(cal.fit_model_, C, cal.shape_, scale=sc, floor=floor)
+    return model
+
+
+def _models(kind: str, tr) -> tuple[dict, dict, dict]:
+    """(models by method, guarantees by method, seconds by identification)"""
+    c0 = time.process_time()
+    split = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="split").fit(tr)
+    c1 = time.process_time()
+    cross = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="cross-fit",
+                                     scale="speed").fit(tr)
+    c2 = time.process_time()
+    s_cal, x_cal = split.calibration_, cross.calibration_
+    models = {"split-constant": _recalibrated(s_cal, tr, "constant", False),
+              "split-speed": _recalibrated(s_cal, tr, "speed", False),
+              "recordings-speed": _recalibrated(x_cal, tr, "speed", False),
+              "cross-fit-constant": _recalibrated(x_cal, tr, "constant", True),
+              "cross-fit-speed": cross.model_}
+    # the identification's own sets are the re-calibration of its scale (checked, not assumed)
+    own = models[f"split-{split.scale}"]
+    assert own.V == split.model_.V and own.V_speed == split.model_.V_speed
+    guarantees = {m: (s_cal if m.startswith("split") else x_cal).guaranteed_coverage_ for m in METHODS}
+    return models, guarantees, {"split": split.seconds_, "cross-fit": cross.seconds_,
+                                "split_cpu": c1 - c0, "cross-fit_cpu": c2 - c1}
 
 
 @pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
@@ -106,13 +119,13 @@ def test_coverage_per_training_draw(benchmark, tmp_path, kind):
             "worst_miss_N": float(max(r[m]["worst_miss_N"] for r in rows)),
             "mean_fast_third_coverage": float(np.mean([r[m]["fast_third_coverage"] for r in rows])),
             "guaranteed_coverage": [r[m]["guaranteed_coverage"] for r in rows]}
-    summary["seconds"] = {k: [r["seconds"][k] for r in rows] for k in ("split", "cv-plus", "split_cpu", "cv-plus_cpu")}
+    summary["seconds"] = {k: [r["seconds"][k] for r in rows] for k in ("split", "cross-fit", "split_cpu", "cross-fit_cpu")}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
     print(f"\n{kind}: {unseen.m} unseen collisions, training {train_sessions} sessions x {40 // train_sessions}")
-    print(f"{'draw':>4} " + " ".join(f"{m:>30}" for m in METHODS))
+    print(f"{'draw':>4} " + " ".join(f"{m:>26}" for m in METHODS))
     for r in rows:
-        print(f"{r['draw']:>4} " + " ".join(f"{100 * r[m]['coverage']:6.1f} % {r[m]['worst_miss_N']:6.1f} N "
-                                              f"{r[m]['mean_width_N']:7.1f} N" for m in METHODS))
+        print(f"{r['draw']:>4} " + " ".join(f"{100 * r[m]['coverage']:5.1f}% {r[m]['worst_miss_N']:5.1f}N "
+                                              f"{r[m]['mean_width_N']:6.1f}N" for m in METHODS))
     for m, v in summary["methods"].items():
         print(f"{m:>18}: {v['draws_at_or_above_95']}/{v['draws']} draws >= 95 %, mean {100 * v['mean_coverage']:.1f} %, "
               f"min {100 * v['min_coverage']:.1f} %, width {v['mean_width_N']:.1f} N "
@@ -125,5 +138,5 @@ def test_coverage_per_training_draw(benchmark, tmp_path, kind):
         doc[kind] = summary
         path.write_text(json.dumps(doc, indent=1) + "\n")
     for r in rows:
-        for m in ("split", "split-speed"):                 # cv-plus states none (identify.py module doc)
+        for m in METHODS:
             assert r[m]["guaranteed_coverage"] >= COVERAGE - 1e-12
