@@ -33,8 +33,9 @@ commands that use it say so. The built-in ``paper`` model has none (Table I stat
 ``fit.<kind>`` (written by ``nmrf identify``) records how the sets were found; its
 ``guaranteed_coverage`` is the stated lower bound on P(a new exchangeable collision conforms),
 ``guarantee`` says in words which bound it is and under what conditions, ``calibration`` names
-the method (``split``: split conformal, k/(n_c + 1) >= 1 − α; ``cv-plus``: jackknife+, 1 − 2α, not
-1 − α, Barber, Candès, Ramdas & Tibshirani 2021; see ``pipeline/stages/identify.py``). Readers repeat
+the method (``split``: split conformal on a random half, ``cross-fit``: split conformal on recordings
+the fit part has not seen with δ also covering the fit part's held-out scores; both state
+k/(n_c + 1) >= 1 − α; see ``pipeline/stages/identify.py``). Readers repeat
 a guarantee only for the sets it was made for (``pipeline/verification/domain.py``).
 
 The built-in model ``paper`` is Table I of Liu & Althoff. Table I lists one number per

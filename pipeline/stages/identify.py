@@ -694,6 +694,7 @@ class SplitConformal:
     scale: str = "constant"              # "speed": scores normalised by SpeedScale of the fit part
     split_by: str = "case"               # "source": calibrate on recordings the fit part has not seen
     cross_fit: bool = False              # δ also covers every held-out score of the fit part's refits
+    refit_maxfev: int | None = None      # outer evaluations per fold refit; None: a quarter of local_maxfev
 
     ASSUMPTIONS: ClassVar[list[str]] = [
         "the calibration cases and the new case are exchangeable (e.g. independent draws from one experiment "
@@ -775,7 +776,7 @@ class SplitConformal:
             ident._stage = f"calibration: shape refit {j + 1}/{folds}"
             # a short local refit: the shape needs the size of held-out misses, not a polished optimum
             _, _, _, m_k = ident._search(F.subset(np.setdiff1d(np.arange(F.m), fold)), x0=x_f,
-                                         maxfev=max(20, ident.local_maxfev // 4))
+                                         maxfev=self.refit_maxfev or max(20, ident.local_maxfev // 4))
             a, b = side_scores(m_k, F.subset(fold))
             up.append(a)
             dn.append(b)
