@@ -120,7 +120,8 @@ def test_cross_fit_delta_covers_every_held_out_score_and_states_the_split_guaran
     assert fit["calibration"] == "cross-fit" and fit["calibrated"]["calibration"] == "cross-fit"
     assert fit["calibrated"]["split_by"] == "source"
     assert fit["guaranteed_coverage"] == pytest.approx(k / (n_c + 1))
-    assert "recordings the fit part has not seen" in fit["guarantee"] and "k/(n_c+1)" in fit["guarantee"]
+    assert cal.unseen_recordings_ == 1 == fit["calibrated"]["calibration_recordings_unseen_by_fit"]    # 7 = 5 + 2 of 14
+    assert "1 recording(s) the fit part has not seen" in fit["guarantee"] and "k/(n_c+1)" in fit["guarantee"]
     assert len(fit["calibrated"]["fit_part_heldout_scores_N"]) == cal.n_fit_
     rep = model_sets_report(back)["constrained"]
     assert rep["guaranteed_coverage"] == pytest.approx(k / (n_c + 1))
@@ -128,6 +129,7 @@ def test_cross_fit_delta_covers_every_held_out_score_and_states_the_split_guaran
     _report_generalisation({"constrained": (est, cases)}, 0.8)
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert f">= {k / (n_c + 1):.3f}" in line and "cross-fit split conformal" in line and "V_speed by" in line
+    assert "1 recording(s) the fit part has not seen" in line
 
 
 def test_cli_calibration_option_refuses_bad_values(tmp_path):

@@ -793,6 +793,10 @@ class SplitConformal:
         self.fit_model_, self.x_fit_ = model_f, x_f
         self.fit_ids_ = [cases.case_ids[i] for i in fit]
         self.calibration_ids_ = [cases.case_ids[i] for i in cal]
+        # recordings the calibration cases come from that the fit part has not seen (0: one recording only)
+        fit_sources = {cases.sources[i] for i in fit}
+        self.unseen_recordings_ = (len({cases.sources[i] for i in cal} - fit_sources)
+                                   if self.split_by == "source" else 0)
         self.scores_N_ = scores
         self.shape_ = (a_up, a_dn)
         self.delta_N_ = delta
@@ -824,8 +828,10 @@ class SplitConformal:
                 "split conformal calibration of V (Vovk, Gammerman & Shafer 2005; Lei et al. 2018), marginal over "
                 "the calibration draw")
         if self.cross_fit:
-            text += (f"; the calibration cases come from recordings the fit part has not seen (but for the one "
-                     f"recording the split cuts), and delta is at least every held-out score of the fit part's "
+            text += ((f"; the calibration cases come from {self.unseen_recordings_} recording(s) the fit part has "
+                      "not seen (and at most one recording the split cuts)" if self.unseen_recordings_ else
+                      "; the cases come from one recording, so the calibration cases are a random part of it")
+                     + f", and delta is at least every held-out score of the fit part's "
                      f"{self.shape_folds}-fold refits, so every training case is covered by a model that did not see it "
                      "(this only widens the split conformal set: the bound stays k/(n_c+1), it does not grow)")
         if self.achieved_confidence_ is not None:
@@ -837,7 +843,9 @@ class SplitConformal:
     def summary_text(self) -> str:
         """The summary line's account of the calibration (cli/identify.py)."""
         if self.cross_fit:
-            return (f"cross-fit split conformal, {self.n_calibration_} calibration cases from other recordings and "
+            where = (f" ({self.unseen_recordings_} recording(s) the fit part has not seen)" if self.unseen_recordings_
+                     else " (one recording: a random part)")
+            return (f"cross-fit split conformal, {self.n_calibration_} calibration cases{where} and "
                     f"{self.n_fit_} held-out fit-part cases, " + _widening_text(self.delta_N_, self.shape_, self.scale_))
         return (f"split conformal, {self.n_calibration_} calibration cases, "
                 + _widening_text(self.delta_N_, self.shape_, self.scale_))
@@ -858,7 +866,7 @@ class SplitConformal:
                        "from recordings the fit part has not seen")
         return {"method": method,
                 "calibration": "cross-fit" if self.cross_fit else "split",
-                "split_by": self.split_by,
+                "split_by": self.split_by, "calibration_recordings_unseen_by_fit": self.unseen_recordings_,
                 "fit_part_heldout_scores_N": sorted(float(v) for v in self.fit_part_scores_N_),
                 "delta_floor_from_fit_part_N": self.fit_part_floor_N_,
                 "coverage_target": self.coverage, "guaranteed_coverage": self.guaranteed_coverage_,
