@@ -528,3 +528,21 @@ def test_folds_0_warning_says_what_is_missing(tmp_path):
     warn = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert len(warn) == 1 and "is not measured" not in warn[0]
     assert warn[0].startswith("warning: constrained: no estimate of how the model does on new collisions")
+
+
+def test_identification_runs_blas_on_one_thread_and_restores_it():
+    """Every outer evaluation sees BLAS limited to one thread (the matrices are small; spinning threads
+    only cost CPU), and the caller's thread setting is back afterwards."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return sorted(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+
+    before = blas_threads()
+    assert before, "numpy's BLAS not found by threadpoolctl"
+    seen: list[list[int]] = []
+    cases = _offset_cases(6, seed=2)
+    ConformantIdentification("constrained", folds=0, popsize=3, maxiter=2, local_maxfev=10).fit(
+        cases, progress=lambda n, stage: seen.append(blas_threads()))
+    assert seen and all(t == [1] * len(before) for t in seen), seen[:3]
+    assert blas_threads() == before
