@@ -347,6 +347,25 @@ def test_short_horizons_give_conservative_bounds_not_unsafe_ones(path):
         assert v_full.forces(0.3, 2.0)[0] == pytest.approx(no_tail, abs=0.1)
 
 
+def test_model_sets_report_of_a_file_with_one_section():
+    """``identify --kind`` writes one section: the report speaks of that kind alone, with its
+    guarantee, and its line names only it."""
+    from nmrf.pipeline.verification.domain import model_sets_line, model_sets_report
+    for kind, other in (("constrained", "unconstrained"), ("unconstrained", "constrained")):
+        doc = json.loads(modelfile.load("paper").dumps())
+        del doc[other]
+        sec = doc[kind]
+        record = {"params": {k: sec[k] for k in ("m_h", "d_h", "k_h") if k in sec}, "W": sec["W"], "V": sec["V"]}
+        doc["fit"] = {kind: {"sets_in_force": "calibrated", "calibrated": record, "guaranteed_coverage": 0.9,
+                             "guarantee": "P(a new case conforms) >= 0.9"}}
+        mf = modelfile.from_dict(doc)
+        assert getattr(mf, other) is None
+        rep = model_sets_report(mf)
+        assert list(rep) == [kind] and rep[kind]["guaranteed_coverage"] == 0.9
+        line = model_sets_line(rep)
+        assert f"{kind} calibrated, P(new collision conforms) >= 0.900" in line and other not in line.replace(kind, "")
+
+
 def test_model_sets_report_states_the_guarantee_and_the_speed_term():
     """The guarantee is taken from the fit record only when the section is the one the record
     describes; a hand-edited section, or a malformed coverage, carries none."""

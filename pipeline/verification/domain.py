@@ -109,10 +109,13 @@ def model_sets_report(model_file) -> dict:
     force, its stated chance of holding on a new collision, and V with its growth in the closing
     speed (read with the largest closing speed a cycle allows, robot plus hand impact speed).
     A guarantee is only repeated when the section still carries the sets its fit record describes
-    and the record states it as a probability."""
+    and the record states it as a probability. A kind the file has no section for (``identify
+    --kind`` writes one) is not in the report: there are no sets to speak of."""
     out = {}
     for kind in KINDS:
         m = getattr(model_file, kind)
+        if m is None:
+            continue
         fit = model_file.fit.get(kind) if isinstance(model_file.fit.get(kind), dict) else {}
         in_force = fit.get("sets_in_force", "given (not fitted by nmrf identify)")
         gc = fit.get("guaranteed_coverage")

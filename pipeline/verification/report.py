@@ -16,8 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from nmrf.outward import fmt_lower
-
 from .domain import domain_report, model_sets_report
 from .loop import Run
 from .online import REASONS
@@ -35,7 +33,11 @@ def _nanmax(x) -> float | None:
 
 @dataclass
 class VerificationReport:
-    """A finished run as its table (``rows``, one dict per cycle with ``COLUMNS``) and ``summary``."""
+    """A finished run as its table (``rows``, one dict per cycle with ``COLUMNS``) and ``summary``.
+
+    What a person reads of it (the one summary line, the caveats, the figure, report.html) is
+    ``pipeline.reporting.verify_report``'s, from ``table()`` and ``summary``: one home for each
+    sentence, also for runs written earlier and read back from their files."""
 
     rows: list[dict]
     summary: dict[str, Any]
@@ -109,36 +111,6 @@ class VerificationReport:
         """verification.csv as a pandas DataFrame (``COLUMNS``)."""
         import pandas as pd
         return pd.DataFrame(self.rows, columns=COLUMNS)
-
-    def line(self) -> str:
-        """The one-line summary the command prints."""
-        sm, r = self.summary, self.run
-        what = "controller" if sm["mode"] == "limit-speed" else "check"
-        n = len(self.rows)
-        txt = (f"{what} ({'with' if sm['tracking'] else 'without'} hand tracking): "
-               f"{100 * sm['verified_share']:.1f} % of {n} cycles verified, {r.failsafe_activations} fail-safe "
-               "activations, " + (f"completed in {r.completion_s:.2f} s (nominal {sm['nominal_s']:.2f} s)"
-                                  if r.completed else "did not complete"))
-        iso = sm["iso_ts_15066"]
-        txt += f"; ISO/TS 15066 speed for {iso['F_N']:g} N: {fmt_lower(iso['v_max_mps'], decimals=2)} m/s"
-        txt += "; " + self.reasons_text()
-        if sm["hand_fault_cycles"]:
-            txt += f"; {sm['hand_fault_cycles']} cycles with hand-track faults (verified as without tracking)"
-        return txt
-
-    def reasons_text(self, k: int = 3) -> str:
-        """The leading reasons, e.g. ``reasons: no_interaction 60 %, f_tra_over_limit 30 % (input)``."""
-        reasons = self.summary["reasons"]
-        n = max(sum(reasons.values()), 1)
-        dom = self.summary["dominant_terms"]
-        parts = []
-        for name, c in sorted(reasons.items(), key=lambda kv: -kv[1])[:k]:
-            share = 100 * c / n
-            txt = f"{name} {share:.0f} %" if share >= 1 else f"{name} {share:.1f} %"
-            if dom.get(name):
-                txt += f" (mostly {max(dom[name], key=dom[name].get)})"
-            parts.append(txt)
-        return "reasons: " + ", ".join(parts) if parts else "reasons: none"
 
     def write(self, directory: Path) -> None:
         """verification.csv and summary.json into ``directory``."""
