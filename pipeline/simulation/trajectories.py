@@ -482,7 +482,32 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES,
     t_end = t
     nominal = _Nominal(pieces, q_a, arm)
 
-    # the hand: far (run 1), beside the path (run 2), striking the tool (run 3); base frame, metres
+    far, beside, run2, strike = _hand_and_strikes(rng, seed, strikes, arm, q_a, pieces, starts, nominal,
+                                                  impactor, t_end)
+    th, p_true, sims, speed, clearance, draws = strike
+    # the log runs on until the arm has returned to the path after the last strike: a recording that
+    # ends with the arm still moving is refused by verify-trajectory (it cannot be stopped soundly)
+    if sims:
+        t_end = max(t_end, max(float(x["t"][-1]) for x in sims) + SETTLE_S)
+    joints = _joint_stream(t_end, nominal, sims, impactor, names)
+    hand = _hand_stream(rng, th, p_true)
+    wrench, sensor = _wrench_stream(rng, t_end, nominal, arm, impactor, impactor_offset, sims)
+
+    truth = {"format": "nmrf-trajectory-truth/2", "moves_start_s": starts, "duration_s": t_end,
+             "q1": q_a.tolist(), "q2": q_b.tolist(), "joint_names": list(names), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
+             "run_2_hand_from_s": run2, "strike_windows_s": [[float(x["t"][0]), float(x["t"][-1])] for x in sims], "tool_offset_m": impactor_offset, "impactor_radius_m": IMPACTOR_RADIUS,
+             "max_hand_speed_mps": speed, "sensor": sensor, "plan_draws": draws,
+             "min_hand_clearance_between_strikes_m": clearance,
+             "strikes": [s["truth"] for s in sims]}
+    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P" if isinstance(arm, LWA4P) else arm.name,
+            "generator": "nmrf simulate", "seed": str(seed)}
+    return TrajectorySession([joints, hand, wrench], meta, truth, sims, impactor)
+
+
+def _hand_and_strikes(rng, seed: int, strikes: int, arm, q_a, pieces, starts, nominal, impactor, t_end):
+    """Where the hand is in the three runs — far (run 1), beside the path (run 2), striking the tool
+    (run 3); base frame, metres — and run 3's strikes: (far, beside, run 2's start [s],
+    (hand times [s], true hand track, simulated strikes, largest hand speed, clearance, plan draws))."""
     z = float(arm.tool_point(q_a)[2])
     r_path = float(np.linalg.norm(arm.tool_point(q_a)[:2]))
     generic = not isinstance(arm, LWA4P)             # the LWA 4P keeps the paper's placement (the sample's)
@@ -510,12 +535,11 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES,
     else:
         raise InputError(f"trajectory simulation: seed {seed}: no strike plan in {PLAN_ATTEMPTS} draws keeps the hand "
                          f"below {V_HAND_LIMIT_MPS:g} m/s, off the tool by the end of each strike window and clear of it between strikes")
+    return far, beside, run2, (th, p_true, sims, speed, clearance, attempt + 1)
 
-    # the log runs on until the arm has returned to the path after the last strike: a recording that
-    # ends with the arm still moving is refused by verify-trajectory (it cannot be stopped soundly)
-    if sims:
-        t_end = max(t_end, max(float(x["t"][-1]) for x in sims) + SETTLE_S)
-    # ---- joints: the plan plus the arm's deflection by the strikes
+
+def _joint_stream(t_end: float, nominal, sims, impactor, names) -> Stream:
+    """/joint_states: the plan plus the arm's deflection by the strikes (J⁺ of the impactor point)."""
     tj = np.arange(int(round(t_end * JOINT_RATE_HZ)) + 1) / JOINT_RATE_HZ
     q, qd = nominal(tj)
     e, de = _deflection(tj, sims)
@@ -531,15 +555,21 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES,
     payloads = [encode_joint_state(int(s), "", list(names), qq, vv, []) for s, qq, vv in zip(stamps, q, qd)]
     joints = Stream(TOPIC_JOINTS, "sensor_msgs/msg/JointState", "", None, stamps, q, stamps + 300_000)
     joints.payloads = payloads
+    return joints
 
-    # ---- hand track
+
+def _hand_stream(rng, th, p_true) -> Stream:
+    """The Vicon hand track: the true track plus 0.25 mm of noise, with its transport latency."""
     p = p_true + rng.normal(0.0, 0.00025, p_true.shape)
     vals = np.column_stack([p, np.tile([0.0, 0.0, 0.0, 1.0], (th.size, 1))])
     hs = EPOCH_NS + np.round(th * 1e9).astype(np.int64)
-    hand = Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
+    return Stream(TOPIC_HAND, "geometry_msgs/msg/TransformStamped", "world", "hand", hs, vals,
                   hs + (2e6 + rng.exponential(1.5e6, hs.size)).astype(np.int64))
 
-    # ---- F/T sensor in the flange frame: weight and inertia of the tool beyond it, contact forces
+
+def _wrench_stream(rng, t_end: float, nominal, arm, impactor, impactor_offset: float, sims) -> tuple[Stream, dict]:
+    """The F/T sensor in the flange frame: the weight and inertia of the tool beyond it, the contact
+    forces of the strikes through the sensor's low-pass, bias, noise and resolution; and its truth."""
     sensor = {"bias_force_N": rng.uniform(-3, 3, 3).tolist(), "bias_torque_Nm": rng.uniform(-0.15, 0.15, 3).tolist(),
               "noise_force_N": float(rng.uniform(0.05, 0.15)), "noise_torque_Nm": 0.003,
               "bandwidth_Hz": float(rng.uniform(300, 600))}
@@ -555,19 +585,7 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES,
     t_sens = np.einsum("kji,kj->ki", Fr, np.cross(r_tool, f_world))
     filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
     for s in sims:
-        qs = s["q"]
-        Rs = arm.frames(qs)[:, arm.flange_frame, :3, :3]
-        fw = s["fext"] + TOOL_MASS * (G[None, :] - s["ar"])
-        fs = np.einsum("kji,kj->ki", Rs, fw)
-        fn = np.linalg.norm(s["fext"], axis=1)
-        r = impactor_offset * Rs[:, :, 2]
-        on = fn > 0
-        r[on] -= s["fext"][on] / fn[on, None] * IMPACTOR_RADIUS
-        ts = np.einsum("kji,kj->ki", Rs, np.cross(r, fw))
-        b, a = filt
-        zi = scipy.signal.lfilter_zi(b, a)
-        fs = np.column_stack([scipy.signal.lfilter(b, a, fs[:, j], zi=zi * fs[0, j])[0] for j in range(3)])
-        ts = np.column_stack([scipy.signal.lfilter(b, a, ts[:, j], zi=zi * ts[0, j])[0] for j in range(3)])
+        fs, ts = _strike_wrench(s, arm, impactor_offset, filt)
         w0, w1 = s["t"][0], s["t"][-1]
         sel = (tw >= w0) & (tw <= w1)
         idx = np.clip(np.round((tw[sel] - w0) / H).astype(int), 0, s["t"].size - 1)
@@ -577,14 +595,24 @@ def simulate_trajectory(seed: int = 0, arm=None, strikes: int = MAX_STRIKES,
     w[:, 3:] += np.asarray(sensor["bias_torque_Nm"]) + rng.normal(0, sensor["noise_torque_Nm"], (tw.size, 3))
     w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -FT_RANGE, FT_RANGE)
     w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
-    wrench = _stream("wrench", tw, w, rng, latency_ms=(0.3, 0.7))
+    return _stream("wrench", tw, w, rng, latency_ms=(0.3, 0.7)), sensor
 
-    truth = {"format": "nmrf-trajectory-truth/2", "moves_start_s": starts, "duration_s": t_end,
-             "q1": q_a.tolist(), "q2": q_b.tolist(), "joint_names": list(names), "hand_far": far.tolist(), "hand_beside_path": beside.tolist(),
-             "run_2_hand_from_s": run2, "strike_windows_s": [[float(x["t"][0]), float(x["t"][-1])] for x in sims], "tool_offset_m": impactor_offset, "impactor_radius_m": IMPACTOR_RADIUS,
-             "max_hand_speed_mps": speed, "sensor": sensor, "plan_draws": attempt + 1,
-             "min_hand_clearance_between_strikes_m": clearance,
-             "strikes": [s["truth"] for s in sims]}
-    meta = {"kind": "trajectory", "robot": "Schunk LWA 4P" if isinstance(arm, LWA4P) else arm.name,
-            "generator": "nmrf simulate", "seed": str(seed)}
-    return TrajectorySession([joints, hand, wrench], meta, truth, sims, impactor)
+
+def _strike_wrench(s, arm, impactor_offset: float, filt) -> tuple[np.ndarray, np.ndarray]:
+    """One strike's force [N] and torque [N·m] in the flange frame at the simulation's steps: the
+    contact force acts at the impactor's surface, the tool's weight and inertia at its centre;
+    both through the sensor's low-pass, which starts settled at the first value."""
+    qs = s["q"]
+    Rs = arm.frames(qs)[:, arm.flange_frame, :3, :3]
+    fw = s["fext"] + TOOL_MASS * (G[None, :] - s["ar"])
+    fs = np.einsum("kji,kj->ki", Rs, fw)
+    fn = np.linalg.norm(s["fext"], axis=1)
+    r = impactor_offset * Rs[:, :, 2]
+    on = fn > 0
+    r[on] -= s["fext"][on] / fn[on, None] * IMPACTOR_RADIUS
+    ts = np.einsum("kji,kj->ki", Rs, np.cross(r, fw))
+    b, a = filt
+    zi = scipy.signal.lfilter_zi(b, a)
+    fs = np.column_stack([scipy.signal.lfilter(b, a, fs[:, j], zi=zi * fs[0, j])[0] for j in range(3)])
+    ts = np.column_stack([scipy.signal.lfilter(b, a, ts[:, j], zi=zi * ts[0, j])[0] for j in range(3)])
+    return fs, ts
