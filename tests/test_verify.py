@@ -289,15 +289,24 @@ def test_cli_check_mode_and_outputs(sample_check):
     assert hz["unconstrained_impact"] < 0.06
 
 
-def _l1_dense(A, y, b, T, T_end, n=400_001):
-    """∫_T^T_end |y' e^{As} b| ds by the trapezoid rule on a fine grid (independent of the Gramians)."""
+def _l1_dense(A, y, b, T, T_end, n=400_001, block=1000):
+    """∫_T^T_end |y' e^{As} b| ds by the trapezoid rule on a fine grid (independent of the Gramians).
+
+    The states on the grid are e^{A h} applied again and again, ``block`` steps at a time: the
+    powers e^{A h j} (j < block) are formed once by repeated multiplication."""
     import scipy.linalg
     s = np.linspace(T, T_end, n)
     step = scipy.linalg.expm(A * (s[1] - s[0]))
+    powers = np.empty((block, *A.shape))
+    powers[0] = np.eye(A.shape[0])
+    for j in range(1, block):
+        powers[j] = step @ powers[j - 1]
+    jump = step @ powers[-1]
     x, vals = scipy.linalg.expm(A * T) @ b, np.empty(n)
-    for i in range(n):
-        vals[i] = abs(y @ x)
-        x = step @ x
+    for k in range(0, n, block):
+        m = min(block, n - k)
+        vals[k:k + m] = np.abs((powers[:m] @ x) @ y)
+        x = jump @ x
     return float(np.trapezoid(vals, s))
 
 
