@@ -331,9 +331,6 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
     """Read ``path`` and return the chain from its root link to ``tip_link`` (default: the one leaf).
 
     Raises InputError naming the file, line and element for anything it cannot use soundly."""
-    import yourdfpy
-    from lxml import etree
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such URDF file")
@@ -343,13 +340,43 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
     els = _check_structure(path, root)
     _check_numbers(path, root)
     capsule_keys = _capsules_as_cylinders(root)
+    robot = _parsed_robot(path, root)
+    links = {lk.name: lk for lk in robot.links}
+    by_child, children, base = _tree(path, robot, links, els)
+    tip_link = _tip_link(path, links, children, tip_link)
+    chain_js = []                    # the chain: walk up from the tip
+    n = tip_link
+    while n != base:
+        j = by_child[n][0]
+        chain_js.append(j)
+        n = j.parent
+    chain_js.reverse()
+    chain_links = [base] + [j.child for j in chain_js]
+    chain, moving = _chain_joints(path, chain_js, els, default_qdd_max)
+    attached = _attached(path, chain_links, children, els, base, tip_link)
+    shapes, sources, tool = _collision_shapes(path, attached, links, els, tip_link, capsule_keys)
+    kept, kept_sources = _drop_contained(shapes, sources)
+    names, types, lo, hi, vel, acc, acc_src = (list(c) for c in zip(*moving)) if moving else ([] for _ in range(7))
+    arm = UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
+                  np.array(lo), np.array(hi), np.array(vel), np.array(acc), kept, kept_sources, tool)
+    arm.qdd_source = tuple(acc_src)
+    return arm
+
+
+def _parsed_robot(path: Path, root):
+    """yourdfpy's robot of the checked XML (without meshes or a scene graph)."""
+    import yourdfpy
+    from lxml import etree
     try:
         urdf = yourdfpy.URDF.load(io.BytesIO(etree.tostring(root)), build_scene_graph=False,
                                   load_meshes=False, load_collision_meshes=False)
     except Exception as exc:  # yourdfpy raises bare ValueError/KeyError/AttributeError
         raise InputError(f"{path}: not a usable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
-    robot = urdf.robot
-    links = {lk.name: lk for lk in robot.links}
+    return urdf.robot
+
+
+def _tree(path: Path, robot, links: dict, els: dict) -> tuple[dict[str, list], dict[str, list], str]:
+    """(joints by child link, joints by parent link, the root link) of a URDF that must be one tree."""
     by_child: dict[str, list] = {}
     children: dict[str, list] = {n: [] for n in links}
     for j in robot.joints:
@@ -376,6 +403,11 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
         rest = sorted(set(links) - seen)
         raise InputError(f"{path}: links {', '.join(rest)} are not reachable from the root {base!r}: "
                          "their joints form a loop")
+    return by_child, children, base
+
+
+def _tip_link(path: Path, links: dict, children: dict, tip_link: str | None) -> str:
+    """The chain's last link: the one asked for, or the URDF's only leaf."""
     leaves = sorted(n for n in links if not children[n])
     if tip_link is None:
         if len(leaves) != 1:
@@ -383,19 +415,13 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
         tip_link = leaves[0]
     if tip_link not in links:
         raise InputError(f"{path}: tip link {tip_link!r} is not a link of the URDF (leaves: {', '.join(leaves)})")
+    return tip_link
 
-    # the chain: walk up from the tip
-    chain_js = []
-    n = tip_link
-    while n != base:
-        j = by_child[n][0]
-        chain_js.append(j)
-        n = j.parent
-    chain_js.reverse()
-    chain_links = [base] + [j.child for j in chain_js]
 
-    chain = []
-    names, types, lo, hi, vel, acc, acc_src = [], [], [], [], [], [], []
+def _chain_joints(path: Path, chain_js, els: dict, default_qdd_max: float) -> tuple[list, list[tuple]]:
+    """The chain's joints, and per moving joint (name, type, lower, upper, velocity and
+    acceleration limits, where the acceleration limit comes from: "urdf" or "default")."""
+    chain, moving = [], []
     for j in chain_js:
         el = els["joints"][j.name]
         where = f"{_where(path, el)}: {_describe(el)}"
@@ -411,46 +437,45 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
             if not (math.isfinite(na) and na > 1e-12):
                 raise InputError(f"{where}: <axis> is zero or not finite")
             axis = axis / na
-            lim_el = el.find("limit")
-            if lim_el is None:
-                raise InputError(f"{where}: has no <limit> (position and velocity limits are required)")
-            if j.type == "continuous":
-                lo.append(-math.inf)
-                hi.append(math.inf)
-            else:
-                for attr in ("lower", "upper"):
-                    if lim_el.get(attr) is None:
-                        raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)} has no {attr}= "
-                                         "position limit")
-                a, b = (_number(path, lim_el, k, f"<limit> of {_describe(el)}") for k in ("lower", "upper"))
-                if not a <= b:
-                    raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: lower {a:g} > upper {b:g}")
-                lo.append(a)
-                hi.append(b)
-            if lim_el.get("velocity") is None:
-                raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)} has no velocity= limit")
-            v = _number(path, lim_el, "velocity", f"<limit> of {_describe(el)}")
-            if v <= 0:
-                raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: velocity must be positive")
-            vel.append(v)
-            a_text = lim_el.get(f"{{{NMRF_NS}}}acceleration")
-            if a_text is not None:
-                av = _number(path, lim_el, f"{{{NMRF_NS}}}acceleration", f"<limit> of {_describe(el)}")
-                if av <= 0:
-                    raise InputError(f"{_where(path, lim_el)}: <limit> of {_describe(el)}: acceleration must be positive")
-                acc.append(av)
-                acc_src.append("urdf")
-            else:
-                acc.append(float(default_qdd_max))
-                acc_src.append("default")
-            names.append(j.name)
-            types.append(j.type)
+            moving.append((j.name, j.type, *_joint_limits(path, el, j, where, default_qdd_max)))
         chain.append(ChainJoint(j.name, j.type, j.parent, j.child, origin, axis))
+    return chain, moving
 
-    # every link that moves with a chain link: rigidly (behind fixed joints), or behind one moving
-    # joint off the chain (a gripper finger), whose whole range of motion is then bounded
+
+def _joint_limits(path: Path, el, j, where: str, default_qdd_max: float) -> tuple[float, float, float, float, str]:
+    """(lower, upper, velocity, acceleration, its source) of a moving joint's <limit>."""
+    lim_el = el.find("limit")
+    if lim_el is None:
+        raise InputError(f"{where}: has no <limit> (position and velocity limits are required)")
+    what = f"<limit> of {_describe(el)}"
+    if j.type == "continuous":
+        a, b = -math.inf, math.inf
+    else:
+        for attr in ("lower", "upper"):
+            if lim_el.get(attr) is None:
+                raise InputError(f"{_where(path, lim_el)}: {what} has no {attr}= position limit")
+        a, b = (_number(path, lim_el, k, what) for k in ("lower", "upper"))
+        if not a <= b:
+            raise InputError(f"{_where(path, lim_el)}: {what}: lower {a:g} > upper {b:g}")
+    if lim_el.get("velocity") is None:
+        raise InputError(f"{_where(path, lim_el)}: {what} has no velocity= limit")
+    v = _number(path, lim_el, "velocity", what)
+    if v <= 0:
+        raise InputError(f"{_where(path, lim_el)}: {what}: velocity must be positive")
+    if lim_el.get(f"{{{NMRF_NS}}}acceleration") is None:
+        return a, b, v, float(default_qdd_max), "default"
+    av = _number(path, lim_el, f"{{{NMRF_NS}}}acceleration", what)
+    if av <= 0:
+        raise InputError(f"{_where(path, lim_el)}: {what}: acceleration must be positive")
+    return a, b, v, av, "urdf"
+
+
+def _attached(path: Path, chain_links: list[str], children: dict, els: dict, base: str, tip_link: str) -> list[tuple]:
+    """Every link that moves with a chain link: rigidly (behind fixed joints), or behind one moving
+    joint off the chain (a gripper finger), whose whole range of motion is then bounded. Per link
+    (link, frame index, link pose in the chain frame, off-chain joint or None, that joint's pose)."""
     on_chain = set(chain_links)
-    attached = []        # (link, frame index, link pose in the chain frame, off-chain joint or None, joint pose)
+    attached = []
     for fi, ln in enumerate(chain_links):
         stack = [(ln, np.eye(4), None, np.eye(4))]
         while stack:
@@ -470,7 +495,13 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
                                      "the geometry behind it cannot be bounded (choose another tip link)")
                 # the subtree's poses are taken relative to this joint's frame; the sweep is bounded later
                 stack.append((j.child, np.eye(4), _OffChain(path, el, j), T @ To))
+    return attached
 
+
+def _collision_shapes(path: Path, attached: list[tuple], links: dict, els: dict, tip_link: str,
+                      capsule_keys) -> tuple[list, list[str], Tool]:
+    """The capsules bounding every attached link's collision geometry (with where each comes from),
+    and the tool when the tip link is marked as one (nmrf:tool)."""
     tip_el = els["links"][tip_link]
     is_tool = (tip_el.get(f"{{{NMRF_NS}}}tool") or "").strip().lower() in ("true", "1")
     shapes, sources, tool = [], [], Tool()
@@ -492,11 +523,7 @@ def load_urdf(path, tip_link: str | None = None, default_qdd_max: float = DEFAUL
                 src = f"{src} swept over joint {sj.name}"
             shapes.append(Capsule(ln, fi, _xyz(p1), _xyz(p2), float(r)))
             sources.append(src)
-    kept, kept_sources = _drop_contained(shapes, sources)
-    arm = UrdfArm(robot.name, str(path), tuple(chain_links), tuple(chain), tuple(names), tuple(types),
-                  np.array(lo), np.array(hi), np.array(vel), np.array(acc), kept, kept_sources, tool)
-    arm.qdd_source = tuple(acc_src)
-    return arm
+    return shapes, sources, tool
 
 
 def _xyz(p) -> tuple[float, float, float]:
