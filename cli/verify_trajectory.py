@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -105,10 +105,7 @@ def verify_trajectory(
     unknown joint names or ends in motion are refused."""
     import pandas as pd
 
-    from ..models import modelfile
-    from ..models.iso import body_region as region_of
-    from ..pipeline.recordings.mcapscan import scan
-    from ..pipeline.recordings.trajectory import read_hand, read_trajectory
+    from ..models.iso import pfl_speed_for
     from ..pipeline.reporting import verify_report
     from ..pipeline.verification.loop import run
     from ..pipeline.verification.path import PathKinematics
@@ -116,6 +113,65 @@ def verify_trajectory(
     from ..pipeline.verification.settings import VerifySettings
     from ..pipeline.verification.verifier import Verifier
 
+    o = _resolve(traj, out, model, human, v_hand_max, joint_topic, hand_topic, wrench_topic, acc_limit, joint_map,
+                 robot, tip_link, tool, tracking_error, hand_impact_speed, body_region, f_tra_lim, f_qs_lim)
+    arm = o.base_arm.with_tool(*o.tool)
+    sc, trajectory, hand = _read_inputs(traj, human, arm, joint_topic, hand_topic, hand_frame, o.joint_map, no_tracking)
+    settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=hand is not None, e_pos=o.tracking_error[0],
+                              e_vel=o.tracking_error[1], f_tra_lim=o.f_tra_lim, f_qs_lim=o.f_qs_lim,
+                              limit_speed=limit_speed, v_hand_impact=o.v_impact, hand_latency_s=hand_latency)
+    path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj), qd=trajectory.qd)
+    verifier = Verifier(path, o.model_file, settings, hand, model_name=str(model))
+    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
+        result = run(path, verifier, settings, progress=lambda f: update(100.0 * f))
+    df = pd.DataFrame(result.rows, columns=COLUMNS)
+    # the ISO speed with the run's limits and the arm's mass
+    iso = pfl_speed_for(dataclasses.replace(o.region, f_tra_lim=o.f_tra_lim, f_qs_lim=o.f_qs_lim), o.base_arm)
+    collisions, measured, coll_note = _collisions(traj, sc, wrench_topic, limit_speed, df, float(trajectory.t[0]))
+    report = VerificationReport.from_run(
+        result, path=path, settings=settings, verifier=verifier, arm=arm, model_file=o.model_file, model=str(model),
+        trajectory=trajectory.source, hand_track=hand.source if hand else None, region=o.region,
+        impact_asked=o.impact_asked, tool=o.tool, robot_source=robot, iso=iso, collisions=collisions,
+        collisions_note=coll_note)
+    summary = report.summary
+    summary["assumptions"]["joint_velocities"] = path.velocity_source
+    summary["inputs"] = _inputs_record(traj, human, model, robot, tip_link, acc_limit, joint_topic, hand_topic,
+                                       hand_frame, o.joint_map)
+    with atomic_directory(out) as tmp:
+        report.write(tmp)
+        verify_report.write_outputs(tmp, report.table(), summary, measured=measured, t0_s=float(trajectory.t[0]),
+                                    name=out)
+    for text in verify_report.caveat_lines(summary):     # at most three short lines; the rest is in summary.json
+        current().say(text)
+    current().line(verify_report.summary_line(report.table(), summary, out))
+    current().result({"command": "verify-trajectory", "verified": report.verdict, "out": out, **summary})
+    if not report.verdict:
+        raise typer.Exit(1)
+
+
+@dataclasses.dataclass
+class _Resolved:
+    """What the options name, checked before any recording is read."""
+
+    joint_map: dict | None
+    base_arm: Any
+    tool: tuple[float, float]            # length, radius [m]
+    tracking_error: tuple[float, float]  # position [m], velocity [m/s]
+    impact_asked: tuple[float, float]    # hand speeds at the impact asked [m/s]
+    v_impact: float                      # half-width of the symmetric interval the bound uses [m/s]
+    region: Any
+    f_tra_lim: float
+    f_qs_lim: float
+    model_file: Any
+
+
+def _resolve(traj: Path, out: Path, model: str, human: Path | None, v_hand_max: float, joint_topic: str,
+             hand_topic: str, wrench_topic: str, acc_limit: float, joint_map: str | None, robot: str,
+             tip_link: str | None, tool: str | None, tracking_error: str, hand_impact_speed: str | None,
+             body_region: str, f_tra_lim: float | None, f_qs_lim: float | None) -> _Resolved:
+    """Every option checked, in the order a user reads them, then the input files and --out."""
+    from ..models import modelfile
+    from ..models.iso import body_region as region_of
     if not (math.isfinite(v_hand_max) and 0 < v_hand_max <= MAX_SPEED_MPS):
         raise InputError(f"--v-hand-max: must be a positive speed of at most {MAX_SPEED_MPS:g} m/s, got {v_hand_max:g}")
     for option, topic in (("--joint-topic", joint_topic), ("--hand-topic", hand_topic), ("--wrench-topic", wrench_topic)):
@@ -128,8 +184,8 @@ def verify_trajectory(
         raise InputError(f"--acc-limit: must be a positive acceleration, got {acc_limit:g}")
     names = parse_joint_map(joint_map, "--joint-map")
     base_arm = resolve_robot(robot, tip_link, acc_limit)
-    tool_l, tool_r = parse_tool(tool) if tool is not None else default_tool(base_arm)
-    e_pos, e_vel = _pair(tracking_error, "--tracking-error")
+    tool_lr = parse_tool(tool) if tool is not None else default_tool(base_arm)
+    errors = _pair(tracking_error, "--tracking-error")
     impact_asked, v_impact = _hand_impact(hand_impact_speed, v_hand_max)
     region = region_of(body_region)
     lim_tra = region.f_tra_lim if f_tra_lim is None else f_tra_lim
@@ -141,9 +197,15 @@ def verify_trajectory(
         if named is not None and not named.is_file():
             raise InputError(f"{what}{named}: " + ("not a regular file" if named.exists() else "no such file"))
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
+    return _Resolved(names, base_arm, tuple(tool_lr), errors, impact_asked, v_impact, region, lim_tra, lim_qs, mf)
 
+
+def _read_inputs(traj: Path, human: Path | None, arm, joint_topic: str, hand_topic: str, hand_frame: str | None,
+                 names, no_tracking: bool):
+    """(the MCAP's scan or None for a CSV, the trajectory, the hand track or None)."""
+    from ..pipeline.recordings.mcapscan import scan
+    from ..pipeline.recordings.trajectory import read_hand, read_trajectory
     sc = scan(traj) if traj.suffix.lower() != ".csv" else None
-    arm = base_arm.with_tool(tool_l, tool_r)
     trajectory = read_trajectory(traj, joint_topic, arm=arm, sc=sc, joint_map=names)
     hand = None
     if not no_tracking:
@@ -151,41 +213,17 @@ def verify_trajectory(
             hand = read_hand(human, hand_topic, frame=hand_frame)
         elif sc is not None:
             hand = read_hand(traj, hand_topic, sc=sc, required=False, frame=hand_frame)
-    tracking = hand is not None
-    settings = VerifySettings(cycle_s=cycle, v_hand_max=v_hand_max, tracking=tracking, e_pos=e_pos, e_vel=e_vel,
-                              f_tra_lim=lim_tra, f_qs_lim=lim_qs, limit_speed=limit_speed, v_hand_impact=v_impact,
-                              hand_latency_s=hand_latency)
-    path = PathKinematics(trajectory.t, trajectory.q, arm, str(traj), qd=trajectory.qd)
-    verifier = Verifier(path, mf, settings, hand, model_name=str(model))
-    with current().progress("verifying cycles: path done", total=100.0, unit="%") as update:
-        result = run(path, verifier, settings, progress=lambda f: update(100.0 * f))
-    df = pd.DataFrame(result.rows, columns=COLUMNS)
-    from ..models.iso import pfl_speed_for
-    iso = pfl_speed_for(dataclasses.replace(region, f_tra_lim=lim_tra, f_qs_lim=lim_qs), base_arm)   # the run's limits, the arm's mass
-    collisions, measured, coll_note = _collisions(traj, sc, wrench_topic, limit_speed, df, float(trajectory.t[0]))
-    report = VerificationReport.from_run(
-        result, path=path, settings=settings, verifier=verifier, arm=arm, model_file=mf, model=str(model),
-        trajectory=trajectory.source, hand_track=hand.source if hand else None, region=region,
-        impact_asked=impact_asked, tool=(tool_l, tool_r), robot_source=robot, iso=iso, collisions=collisions,
-        collisions_note=coll_note)
-    summary = report.summary
-    summary["assumptions"]["joint_velocities"] = path.velocity_source
-    # what `nmrf explain` needs to rebuild this verifier (absolute paths: it may run elsewhere)
-    summary["inputs"] = {"trajectory": str(traj.resolve()), "human": str(human.resolve()) if human else None,
-                         "model": str(Path(model).resolve()) if Path(model).is_file() else str(model),
-                         "robot": str(Path(robot).resolve()) if Path(robot).is_file() else robot,
-                         "tip_link": tip_link, "acc_limit": acc_limit, "joint_topic": joint_topic,
-                         "hand_topic": hand_topic, "hand_frame": hand_frame, "joint_map": names}
-    with atomic_directory(out) as tmp:
-        report.write(tmp)
-        verify_report.write_outputs(tmp, report.table(), summary, measured=measured, t0_s=float(trajectory.t[0]),
-                                    name=out)
-    for text in verify_report.caveat_lines(summary):     # at most three short lines; the rest is in summary.json
-        current().say(text)
-    current().line(verify_report.summary_line(report.table(), summary, out))
-    current().result({"command": "verify-trajectory", "verified": report.verdict, "out": out, **summary})
-    if not report.verdict:
-        raise typer.Exit(1)
+    return sc, trajectory, hand
+
+
+def _inputs_record(traj: Path, human: Path | None, model: str, robot: str, tip_link: str | None, acc_limit: float,
+                   joint_topic: str, hand_topic: str, hand_frame: str | None, names) -> dict:
+    """What ``nmrf explain`` needs to rebuild this verifier (absolute paths: it may run elsewhere)."""
+    return {"trajectory": str(traj.resolve()), "human": str(human.resolve()) if human else None,
+            "model": str(Path(model).resolve()) if Path(model).is_file() else str(model),
+            "robot": str(Path(robot).resolve()) if Path(robot).is_file() else robot,
+            "tip_link": tip_link, "acc_limit": acc_limit, "joint_topic": joint_topic,
+            "hand_topic": hand_topic, "hand_frame": hand_frame, "joint_map": names}
 
 
 def _collisions(traj: Path, sc, topic: str, limit_speed: bool, df: pd.DataFrame, t0_s: float):
