@@ -19,10 +19,10 @@ RUNS = SAMPLE / "lwa4p_runs.mcap"
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    """The paper model's check of the sample runs at 220/140 N (not every cycle is verified)."""
-    out = tmp_path_factory.mktemp("ex") / "v"
-    r = nmrf("verify-trajectory", RUNS, "--out", out, "--f-tra-lim", "220", "--f-qs-lim", "140")
+def run_dir(sample_check):
+    """The paper model's check of the sample runs at 220/140 N (not every cycle is verified): the
+    session's one run of it (conftest.sample_check); explain only reads the directory."""
+    r, out, _ = sample_check
     assert r.returncode == 1, r.stderr
     return out
 

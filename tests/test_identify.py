@@ -131,7 +131,8 @@ def test_recovers_parameters_of_data_from_the_model():
 def test_cross_validation_and_scenario_figures():
     truth = {"d_h": 400.0, "k_h": 20000.0}
     cases = synthetic_cases("constrained", 10, 0.05, seed=8, params=truth, noise=1.0)
-    est = ConformantIdentification("constrained", folds=5, popsize=5, maxiter=10, local_maxfev=40).fit(cases)
+    # a short search: what is checked is the record and its ranges, not how close the search gets
+    est = ConformantIdentification("constrained", folds=5, popsize=5, maxiter=4, local_maxfev=20).fit(cases)
     assert 0.0 <= est.cv_conformant_share_ <= 1.0
     assert est.cv_worst_violation_N_ >= 0.0
     assert est.scenario_epsilon_ == pytest.approx(scenario_epsilon(10, 6, 1e-3))

@@ -372,7 +372,7 @@ def test_model_sets_report_of_a_file_with_one_section():
         rep = model_sets_report(mf)
         assert list(rep) == [kind] and rep[kind]["guaranteed_coverage"] == 0.9
         line = model_sets_line(rep)
-        assert f"{kind} calibrated, P(new collision conforms) >= 0.900" in line and other not in line.replace(kind, "")
+        assert line == f"model sets: {kind} calibrated, P(new collision conforms) >= 0.900"      # that kind alone
 
 
 def test_model_sets_report_states_the_guarantee_and_the_speed_term():

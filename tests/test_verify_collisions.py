@@ -263,8 +263,20 @@ def test_sample_collisions_are_within_the_paper_models_bounds(sample_check):
 
 
 def test_absent_wrench_topic_lists_no_collisions_and_says_so(tmp_path):
+    """An MCAP without the wrench topic asked for (here: joint states of one move of the sample's
+    path): no collisions, and the note names the topic."""
+    from nmrf.models.lwa4p import JOINT_NAMES
+    from tests.test_verify import _joint_mcap
+    from types import SimpleNamespace
+    arm = LWA4P()
+    T, f = trapezoid(Q1, Q2, SimpleNamespace(qd_max=0.8 * arm.qd_max, qdd_max=0.8 * arm.qdd_max))
+    t = np.arange(0, T + 0.6, 0.01)
+    _joint_mcap(tmp_path / "j.mcap", t, f(t - 0.3)[0], JOINT_NAMES)
+    hand = tmp_path / "hand.csv"                       # far away: the cycles need no force bound
+    pd.DataFrame({"t": np.arange(0.0, T + 5.0, 0.005), "x": 2.0, "y": 2.0, "z": 2.0}).to_csv(hand, index=False)
     out = tmp_path / "v"
-    r = nmrf("verify-trajectory", RUNS, "--out", out, "--wrench-topic", "/nope", "--hand-impact-speed=-0.5:0.25")
+    r = nmrf("verify-trajectory", tmp_path / "j.mcap", "--out", out, "--human", hand, "--wrench-topic", "/nope",
+             "--hand-impact-speed=-0.5:0.25")
     assert r.returncode in (0, 1), r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["collisions"] == [] and "/nope" in s["collisions_note"]

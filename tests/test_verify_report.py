@@ -22,9 +22,10 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 @pytest.fixture(scope="module")
-def check_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("vr") / "v"
-    r = nmrf("verify-trajectory", RUNS, "--out", out, "--f-tra-lim", "220", "--f-qs-lim", "140")
+def check_run(sample_check):
+    """The session's check of the sample runs at 220/140 N (conftest.sample_check), with its table;
+    the summary is this module's own copy (tests edit what they pass on, never the run's files)."""
+    r, out, _ = sample_check
     assert r.returncode == 1, r.stderr
     return r, out, pd.read_csv(out / "verification.csv"), json.loads((out / "summary.json").read_text())
 
