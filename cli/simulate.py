@@ -11,7 +11,7 @@ import typer
 
 from nmrf.conventions import SESSION_PACES
 from nmrf.errors import InputError
-from nmrf.limits import SEED_MAX
+from nmrf.limits import SEED_MAX, ZSTD_LEVELS
 
 from .options import (
     Recording,
@@ -41,9 +41,10 @@ def simulate(
     storage: Annotated[Storage, typer.Option("--storage", metavar="S", help="mcap or sqlite3 (rosbag2 storage of the bags; sqlite3 makes --out a bag directory).")] = Storage["mcap"],
     clock: Annotated[StampClock, typer.Option("--clock", metavar="C", help="Header-stamp clock against the recorder's: synced, boot (sensor time since boot) or skewed (2.5 s ahead).")] = StampClock["synced"],
     resting_hands: Annotated[float, typer.Option("--resting-hands", metavar="FRACTION", min=0.0, max=1.0, help="Share of free-hand collisions after which the hand rests on the impactor (0..1).")] = 0.0,
-    pace: Annotated[Pace, typer.Option("--pace", metavar="P", help="Contact-free time around trials: lab (1.5 s at the start, 1.0-1.8 s between trials) or brisk (0.5 s, 0.3-0.6 s; what the bodies need to settle and ingest needs before an onset); re-orienting the tool always gets its time.")] = Pace["lab"],
+    pace: Annotated[Pace, typer.Option("--pace", metavar="P", help="Contact-free time around trials: lab (1.5 s at the start, 1.0-1.8 s between trials) or brisk (0.5 s, 0.15-0.3 s; what the bodies need to settle and ingest needs before an onset); re-orienting the tool always gets its time.")] = Pace["lab"],
     wrench_rate: Annotated[int, typer.Option("--wrench-rate", metavar="HZ", min=100, max=1000, help="Rate of /ft_sensor/wrench [Hz], a divisor of 1000 (the simulated sensor and controller are unchanged; fewer readings are logged).")] = 1000,
     desired_rate: Annotated[int, typer.Option("--desired-rate", metavar="HZ", min=50, max=1000, help="Rate of /impedance_controller/desired_pose [Hz], a divisor of 1000.")] = 500,
+    zstd_level: Annotated[int | None, typer.Option("--zstd-level", metavar="L", min=ZSTD_LEVELS[0], max=ZSTD_LEVELS[1], help="zstd level of the MCAP log's chunks; default: mcap's own (3). The sample files use 19: the same messages in a file about 10 % smaller, ten times slower to write. Not for rosbag2 bags (--storage sqlite3, --recording per-trial).")] = None,
     robot: Annotated[str | None, typer.Option("--robot", metavar="NAME|URDF", help="--kind trajectory or closed-loop: the robot that moves (built in lwa4p, or a URDF file); default lwa4p.")] = None,
     tip_link: Annotated[str | None, typer.Option("--tip-link", metavar="LINK", help="URDF: the chain's last link (default: the one leaf link).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", metavar="N", min=1, max=100000, help="--kind closed-loop: number of episodes (each one pick-and-place path under the online verification with a person beside the arm).")] = None,
@@ -69,7 +70,7 @@ def simulate(
               "--scheduler": scheduler, "--no-tracking": no_tracking or None, "--hand-impact-speed": hand_impact_speed}
     if kind == "closed-loop":
         from .closed_loop import closed_loop
-        for name, val in (("--cases", cases), ("--truth", truth), ("--plot", plot)):
+        for name, val in (("--cases", cases), ("--truth", truth), ("--plot", plot), ("--zstd-level", zstd_level)):
             if val is not None:
                 raise InputError(f"{name}: not for --kind closed-loop (it writes its own tables, recordings and plots into --out)")
         return closed_loop(episodes=episodes, seed=seed, out=out, robot=robot, tip_link=tip_link, model=model,
@@ -79,7 +80,7 @@ def simulate(
     if given:
         raise InputError(f"{', '.join(given)}: only for --kind closed-loop")
     if kind == "trajectory":
-        return _trajectory(seed, out, truth, robot, tip_link, plot, cases, poses, poses_on_tf)
+        return _trajectory(seed, out, truth, robot, tip_link, plot, cases, poses, poses_on_tf, zstd_level)
     if robot is not None or tip_link is not None or poses is not None:
         raise InputError("--robot, --tip-link, --poses: only for --kind trajectory")
     if cases is None:
@@ -90,6 +91,8 @@ def simulate(
         if 1000 % rate:
             raise InputError(f"{opt}: must divide 1000 Hz evenly (a whole number of ms per message), got {rate}")
     as_dir = recording == "per-trial" or storage == "sqlite3"
+    if as_dir and zstd_level is not None:
+        raise InputError("--zstd-level: only for the one MCAP log nmrf writes itself, not for rosbag2 bags")
     if as_dir:
         check_output_dir(out, {f"trial_{i:03d}" for i in range(cases)} | {"metadata.yaml", f"{out.name}_0.db3",
                                                                          f"{out.name}_0.mcap"}, "nmrf simulate")
@@ -123,7 +126,7 @@ def simulate(
                         write_bag(tmp_dir / rec.name, rec.streams, session.metadata, storage)
                         _rename_storage(tmp_dir / rec.name, rec.name)
         else:
-            write_streams(tmp_mcap, session.recordings[0].streams, session.metadata)
+            write_streams(tmp_mcap, session.recordings[0].streams, session.metadata, zstd_level=zstd_level)
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(session.truth, indent=1) + "\n")
         if tmp_plot is not None:
@@ -152,7 +155,7 @@ def _rename_storage(bag: Path, name: str) -> None:
 
 
 def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None, plot=None, cases=None, poses=None,
-                poses_on_tf: bool = False) -> None:
+                poses_on_tf: bool = False, zstd_level: int | None = None) -> None:
     from ..pipeline.recordings.mcaplog import write_streams
     from ..pipeline.simulation.trajectories import MAX_STRIKES, read_poses, simulate_trajectory
     strikes = MAX_STRIKES if cases is None else cases
@@ -178,7 +181,7 @@ def _trajectory(seed: int, out: Path, truth, robot=None, tip_link=None, plot=Non
         if poses_on_tf:
             from ..pipeline.simulation.variants import poses_on_tf as to_tf
             streams = to_tf(streams)
-        write_streams(tmp, streams, ses.metadata, metadata_name="nmrf.trajectory")
+        write_streams(tmp, streams, ses.metadata, metadata_name="nmrf.trajectory", zstd_level=zstd_level)
         if tmp_truth is not None:
             tmp_truth.write_text(json.dumps(ses.truth, indent=1) + "\n")
         if tmp_plot is not None:

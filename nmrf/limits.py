@@ -75,6 +75,8 @@ MAX_JOINT_ACC = 1e5
 MAX_TRACKING_ERROR_M = 1.0
 #: seeds of the random generators (simulate, identify): what every generator accepts
 SEED_MAX = 2**32 - 1
+#: zstd's compression levels, for the chunks of the MCAP logs nmrf writes (simulate --zstd-level)
+ZSTD_LEVELS = (1, 22)
 
 
 def check_parameter(name: str, value: float, where: str = "") -> float:

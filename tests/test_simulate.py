@@ -337,3 +337,27 @@ def test_committed_paused_sample_is_what_its_command_makes(tmp_path):
     sample = ROOT / "datasets" / "sample"
     assert truth.read_bytes() == (sample / "paused_retared.truth.json").read_bytes()
     assert _records(out) == _records(sample / "paused_retared.mcap")
+
+
+def test_zstd_level_packs_the_same_messages_in_fewer_bytes(tmp_path):
+    """--zstd-level (the samples use 19) changes how the chunks are compressed, not what they hold;
+    it is refused where nmrf does not write the MCAP log itself."""
+    args = ("simulate", "--kind", "constrained", "--cases", "1", "--seed", "5", "--pace", "brisk")
+
+    def messages(path):
+        with open(path, "rb") as fh:
+            return [(c.topic, m.log_time, m.sequence, bytes(m.data))
+                    for _, c, m in make_reader(fh).iter_messages(log_time_order=False)]
+
+    for level in (None, "19"):
+        r = nmrf(*args, *(("--zstd-level", level) if level else ()), "--out", tmp_path / f"{level}.mcap")
+        assert r.returncode == 0, r.stderr
+    plain, packed = tmp_path / "None.mcap", tmp_path / "19.mcap"
+    assert messages(packed) == messages(plain)
+    assert packed.stat().st_size < 0.95 * plain.stat().st_size
+    one_line_error(nmrf(*args, "--zstd-level", "19", "--recording", "per-trial", "--out", tmp_path / "bags"),
+                   "--zstd-level")
+    one_line_error(nmrf("simulate", "--kind", "closed-loop", "--episodes", "1", "--zstd-level", "19",
+                        "--out", tmp_path / "cl"), "--zstd-level")
+    one_line_error(nmrf(*args, "--zstd-level", "23", "--out", tmp_path / "x.mcap"), "--zstd-level")
+    assert not (tmp_path / "bags").exists() and not (tmp_path / "cl").exists() and not (tmp_path / "x.mcap").exists()

@@ -6,27 +6,60 @@ them), so header stamps within a topic may be out of order in the file, as in re
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
+import mcap.writer
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from nmrf import __version__
 from nmrf.conventions import EXPERIMENT_METADATA
+from nmrf.limits import ZSTD_LEVELS
 
 from .ros2msg import SCHEMAS, FixedLayout
 
 LIBRARY = f"nmrf {__version__}"
 
 
-def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: str = EXPERIMENT_METADATA) -> None:
+class _ZstdAt:
+    """What mcap's writer calls to compress a chunk (``zstandard.compress(data)``, zstd's default
+    level 3), at another level. The writer has no setting for the level, so ``_chunk_level``
+    puts this object in the place of its ``zstandard`` module while a log is written."""
+
+    def __init__(self, level: int):
+        import zstandard
+        self._compressor = zstandard.ZstdCompressor(level=level)
+
+    def compress(self, data: bytes) -> bytes:
+        return self._compressor.compress(data)
+
+
+@contextlib.contextmanager
+def _chunk_level(level: int | None):
+    if level is None:
+        yield
+        return
+    saved = mcap.writer.zstandard
+    mcap.writer.zstandard = _ZstdAt(level)  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        mcap.writer.zstandard = saved
+
+
+def write_streams(path: Path, streams, metadata: dict[str, str], metadata_name: str = EXPERIMENT_METADATA,
+                  zstd_level: int | None = None) -> None:
     """Write streams (objects with topic, datatype, frame_id, child_frame_id, stamp_ns, values,
     log_ns) to ``path``. Deterministic: the same streams give the same bytes.
 
-    Chunks are zstd-compressed at mcap's own level (its writer has no setting for it; a stronger
-    level would make the logs about 10 % smaller)."""
+    Chunks are zstd-compressed, at mcap's own level (3) unless ``zstd_level`` (``ZSTD_LEVELS``)
+    is given: 19 makes a session's log about 10 % smaller (the messages themselves are the
+    same bytes) and takes about 0.7 s of CPU per MB of messages, ten times level 3's."""
+    if zstd_level is not None and not ZSTD_LEVELS[0] <= zstd_level <= ZSTD_LEVELS[1]:
+        raise ValueError(f"zstd level {zstd_level} outside {ZSTD_LEVELS}")
     blobs, logs, chans, seqs = [], [], [], []
-    with open(path, "wb") as fh:
+    with open(path, "wb") as fh, _chunk_level(zstd_level):
         w = Writer(fh, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library=LIBRARY)
         schema_ids: dict[str, int] = {}

@@ -618,7 +618,7 @@ class Pace:
 
 
 LAB = Pace()
-BRISK = Pace(first_ms=500, rest_ms=(300, 600), settle_ms=100, ready_ms=200, last_ms=300)
+BRISK = Pace(first_ms=500, rest_ms=(150, 300), settle_ms=50, ready_ms=100, last_ms=300)
 #: the paces by name, one per name in conventions.SESSION_PACES
 PACES = {"lab": LAB, "brisk": BRISK}
 
