@@ -184,7 +184,7 @@ def _resolve(traj: Path, out: Path, model: str, human: Path | None, v_hand_max: 
         raise InputError(f"--acc-limit: must be a positive acceleration, got {acc_limit:g}")
     names = parse_joint_map(joint_map, "--joint-map")
     base_arm = resolve_robot(robot, tip_link, acc_limit)
-    tool_lr = parse_tool(tool) if tool is not None else default_tool(base_arm)
+    tool_l, tool_r = parse_tool(tool) if tool is not None else default_tool(base_arm)
     errors = _pair(tracking_error, "--tracking-error")
     impact_asked, v_impact = _hand_impact(hand_impact_speed, v_hand_max)
     region = region_of(body_region)
@@ -197,7 +197,7 @@ def _resolve(traj: Path, out: Path, model: str, human: Path | None, v_hand_max: 
         if named is not None and not named.is_file():
             raise InputError(f"{what}{named}: " + ("not a regular file" if named.exists() else "no such file"))
     check_output_dir(out, OUR_FILES, "verify-trajectory", inputs=[traj, human, model])
-    return _Resolved(names, base_arm, tuple(tool_lr), errors, impact_asked, v_impact, region, lim_tra, lim_qs, mf)
+    return _Resolved(names, base_arm, (tool_l, tool_r), errors, impact_asked, v_impact, region, lim_tra, lim_qs, mf)
 
 
 def _read_inputs(traj: Path, human: Path | None, arm, joint_topic: str, hand_topic: str, hand_frame: str | None,

@@ -477,7 +477,7 @@ def _attached(path: Path, chain_links: list[str], children: dict, els: dict, bas
     on_chain = set(chain_links)
     attached = []
     for fi, ln in enumerate(chain_links):
-        stack = [(ln, np.eye(4), None, np.eye(4))]
+        stack: list[tuple[str, np.ndarray, _OffChain | None, np.ndarray]] = [(ln, np.eye(4), None, np.eye(4))]
         while stack:
             cur, T, sj, Mj = stack.pop()
             attached.append((cur, fi, T, sj, Mj))
