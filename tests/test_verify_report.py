@@ -44,8 +44,32 @@ def test_default_output_is_one_line_and_at_most_three_caveats(check_run, tmp_pat
     assert f"reasons: {lead} {100 * counts[lead] / len(df):.0f} %" in last        # the leading reason is named
     assert "f_tra_over_limit" in last and "(mostly " in last
     assert "measured collisions:" in r.stdout                        # a caveat: they were measured here
-    q = nmrf("verify-trajectory", RUNS, "--out", tmp_path / "q", "--f-tra-lim", "220", "--f-qs-lim", "140", "--quiet")
-    assert q.returncode == 1 and q.stdout.strip().splitlines() == [verify_report.summary_line(df, s, tmp_path / "q")]
+
+
+def test_quiet_prints_the_summary_line_alone(tmp_path):
+    """--quiet: the run's summary line and nothing else (a 3 s path, a hand far away: every run
+    prints the model caveat, which --quiet drops)."""
+    from types import SimpleNamespace
+
+    from nmrf.models.lwa4p import LWA4P
+    from nmrf.pipeline.simulation.trajectories import Q1, Q2, trapezoid
+    arm = LWA4P()
+    T, f = trapezoid(Q1, Q2, SimpleNamespace(qd_max=0.8 * arm.qd_max, qdd_max=0.8 * arm.qdd_max))
+    t = np.arange(0, T + 0.6, 0.01)
+    pd.DataFrame(np.column_stack([t, f(t - 0.3)[0]]), columns=["t", "q1", "q2", "q3", "q4", "q5", "q6"]).to_csv(
+        tmp_path / "traj.csv", index=False)
+    pd.DataFrame({"t": np.arange(0.0, T + 5.0, 0.005), "x": 2.0, "y": 2.0, "z": 2.0}).to_csv(tmp_path / "hand.csv",
+                                                                                         index=False)
+    args = ("verify-trajectory", tmp_path / "traj.csv", "--human", tmp_path / "hand.csv", "--f-tra-lim", "220",
+            "--f-qs-lim", "140")
+    loud = nmrf(*args, "--out", tmp_path / "v")
+    q = nmrf(*args, "--out", tmp_path / "q", "--quiet")
+    assert loud.returncode == q.returncode == 0, q.stderr
+    df = pd.read_csv(tmp_path / "q" / "verification.csv")
+    s = json.loads((tmp_path / "q" / "summary.json").read_text())
+    assert q.stdout.strip().splitlines() == [verify_report.summary_line(df, s, tmp_path / "q")]
+    lines = loud.stdout.strip().splitlines()
+    assert len(lines) >= 2 and lines[-1] == q.stdout.strip().replace(str(tmp_path / "q"), str(tmp_path / "v"))
 
 
 def test_caveats_are_short_and_capped():
