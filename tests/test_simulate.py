@@ -332,7 +332,7 @@ def test_committed_paused_sample_is_what_its_command_makes(tmp_path):
     out, truth = tmp_path / "p.mcap", tmp_path / "p.truth.json"
     r = nmrf("simulate", "--kind", "unconstrained", "--cases", "24", "--seed", "4", "--recording", "paused",
              "--retare", "--resting-hands", "0.25", "--clock", "boot", "--pace", "brisk", "--wrench-rate", "500",
-             "--desired-rate", "100", "--out", out, "--truth", truth, "--quiet")
+             "--desired-rate", "100", "--zstd-level", "19", "--out", out, "--truth", truth, "--quiet")
     assert r.returncode == 0, r.stderr
     sample = ROOT / "datasets" / "sample"
     assert truth.read_bytes() == (sample / "paused_retared.truth.json").read_bytes()
