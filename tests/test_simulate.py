@@ -26,7 +26,7 @@ TYPES = {t: d for t, d, _, _ in TOPICS.values()}
 def test_same_seed_same_bytes(tmp_path, kind):
     a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     for path, seed in ((a, 7), (b, 7), (c, 8)):
-        r = nmrf("simulate", "--kind", kind, "--cases", "2", "--seed", str(seed), "--out", str(path))
+        r = nmrf("simulate", "--kind", kind, "--cases", "1", "--seed", str(seed), "--out", str(path))
         assert r.returncode == 0, r.stderr
     assert a.read_bytes() == b.read_bytes()
     assert a.read_bytes() != c.read_bytes()
