@@ -182,6 +182,7 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
     assert fit["sets_in_force"] == "calibrated" and fit["guaranteed_coverage"] == pytest.approx(0.5)
     assert doc["constrained"]["V"] == {"lo": fit["calibrated"]["V"]["lo"], "hi": fit["calibrated"]["V"]["hi"]}
     assert doc["constrained"]["validity"]["n_cases"] == 4
+    assert fit["folds"] == 2 and 0.0 <= fit["cv_conformant_share"] <= 1.0 and fit["cv_worst_violation_N"] >= 0.0
     assert [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")] == [
         "warning: constrained: guarantee 0.500 is below the target 95 %; 1 calibration cases allow at most 0.500, record more"]
     from nmrf.models import modelfile
