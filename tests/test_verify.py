@@ -320,6 +320,57 @@ def test_tail_bound_encloses_what_the_force_gains_after_the_horizon(kind):
         assert v_true <= row[col] <= 4.0 * v_true + 1e-9          # Cauchy–Schwarz: 2.7x on the free hand's v_r
 
 
+def _w_response_extremes(A, C, W, dt, T_end):
+    """Per grid time t_j = j·dt: the largest and smallest force that a disturbance w(t) in the box W,
+    held constant over each step and chosen at every step for that end time (bang-bang), causes from
+    z(0) = 0 (the exact step response of the zero-order hold, independent of the Gramian bounds)."""
+    import scipy.linalg
+    n = A.shape[0]
+    M = scipy.linalg.expm(np.block([[A, np.eye(n)], [np.zeros((n, 2 * n))]]) * dt)
+    Phi, Gam = M[:n, :n], M[:n, n:]
+    K = int(round(T_end / dt))
+    q = np.empty((K, n))
+    left = C.copy()
+    for m in range(K):           # q_m = C Φ^m Γ: the effect of w held in the step m steps before the end
+        q[m] = left @ Gam
+        left = left @ Phi
+    c, r = W.center, W.radius
+    hi = np.concatenate([[0.0], np.cumsum(q @ c + np.abs(q) @ r)])
+    lo = np.concatenate([[0.0], np.cumsum(q @ c - np.abs(q) @ r)])
+    return hi, lo
+
+
+@pytest.mark.parametrize("contact", ["kelvin", "zener"])
+def test_tail_of_a_w_whose_entries_cancel_encloses_the_force_after_the_horizon(contact):
+    """``_tail_row``'s W term on a point-like W whose entries push the force in opposite directions (what
+    identification finds on the sample cases: offsets of -2450 m/s² on the robot and -112 000 N/s on
+    the Zener branch): sup over t >= T of the force any disturbance in W causes stays within the bound
+    at the horizon's end plus the tail, checked against exact zero-order-hold responses with a
+    bang-bang disturbance for every end time out to 3 s; and the centre taken whole is far tighter than
+    entry by entry."""
+    from nmrf.models.collision import RobotImpedance, UnconstrainedCollision, UnconstrainedZener
+    from nmrf.pipeline.verification.bounds import _l1_tail, _tail_row
+    robot = RobotImpedance(5.0, 50.0, 150.0)
+    if contact == "zener":
+        c = np.array([0.0, -2449.6, -132.2, -561.1, -112366.8])
+        m = UnconstrainedZener(robot, 0.054, 49.96, 886.1, 15839.4, Box(c - 0.05 * np.abs(c), c + 0.05 * np.abs(c)))
+    else:
+        c = np.array([0.0, 114.9, -0.33, -18.9])
+        m = UnconstrainedCollision(robot, 0.09, 12.8, 15657.0, Box(c - 0.05 * np.abs(c), c + 0.05 * np.abs(c)))
+    S, T, dt = m.system(), m.horizon_s, 1e-4
+    row = _tail_row(m, T, m.uncertain)
+    hi, lo = _w_response_extremes(S.A, S.C, m.W, dt, 3.0)
+    k_T = int(round(T / dt))
+    at_T = max(abs(hi[k_T]), abs(lo[k_T]))
+    after = max(np.abs(hi[k_T:]).max(), np.abs(lo[k_T:]).max())
+    assert after <= at_T + row[0] + 1e-9 * (1.0 + after)
+    import scipy.linalg
+    y = scipy.linalg.expm(S.A * T).T @ S.C
+    per_entry = sum(max(abs(m.W.lo[j]), abs(m.W.hi[j])) * _l1_tail(S.A, y, np.eye(len(c))[j]) for j in range(len(c)))
+    if contact == "zener":       # there the force does grow after the horizon (51 of the 83 N allowed)
+        assert after > at_T + 0.4 * row[0] and row[0] < 0.6 * per_entry
+
+
 def test_short_horizons_give_conservative_bounds_not_unsafe_ones(path):
     """The paper model cut to 2 ms: at rest under u = 20 m/s² its constrained bound over the horizon
     reads f_qs = 114 N where the model settles at 186 N, so a verdict on that file would pass

@@ -68,17 +68,26 @@ def _l1_tail(A: np.ndarray, y: np.ndarray, b: np.ndarray) -> float:
 
 def _tail_row(section, horizon: float, uncertain: tuple) -> np.ndarray:
     """Coefficients [1, a_1.., u_bar] of how much the force bound can still grow after ``horizon``:
-    W's terms by ∫_T^∞ |g_j| |w_j|, the initial-velocity terms by ∫_T^∞ |g_i'| (so
-    sup_{t>=T} |g_i(t)| <= |g_i(T)| + that), the input term by ∫_T^∞ |C e^{As} B|. Added to the bound
-    at the horizon's end, it bounds the force at every later instant (every row coefficient is >= 0)."""
+    W's term by ∫_T^∞ |C e^{As} c| + Σ_j r_j ∫_T^∞ |g_j| (W = c ± r: for w(s) = c + ξ(s), |ξ_j| <= r_j,
+    the triangle inequality after the centre's own signed response), the initial-velocity terms by
+    ∫_T^∞ |g_i'| (so sup_{t>=T} |g_i(t)| <= |g_i(T)| + that), the input term by ∫_T^∞ |C e^{As} B|.
+    Added to the bound at the horizon's end, it bounds the force at every later instant (every row
+    coefficient is >= 0).
+
+    Why the centre is taken whole: identified W are often points whose entries push the force in
+    opposite directions (a constant offset on the robot's acceleration balanced by one on the hand's
+    or on the Zener branch force), so that their sum shapes the set's centre over the horizon. Bounded
+    entry by entry, Σ_j |c_j| ∫|g_j|, those offsets add up instead of cancelling: on the sample cases'
+    Zener fit 173 N of tail against 75 N for the centre taken whole (a dense evaluation of the model:
+    45 N), which alone put the standstill bound over 220 N."""
     S = section.system()
     A, B, C = S.A, S.B, S.C
     n = A.shape[0]
     E = scipy.linalg.expm(A * horizon)
     y, yA = E.T @ C, E.T @ (A.T @ C)          # C e^{AT}, C A e^{AT}
-    w = np.maximum(np.abs(section.W.lo), np.abs(section.W.hi))
+    c, r = section.W.center, section.W.radius
     eye = np.eye(n)
-    base = sum(w[j] * _l1_tail(A, y, eye[j]) for j in range(n) if w[j] > 0)
+    base = (_l1_tail(A, y, c) if np.any(c != 0.0) else 0.0) + sum(r[j] * _l1_tail(A, y, eye[j]) for j in range(n) if r[j] > 0)
     return np.array([base, *(_l1_tail(A, yA, eye[i]) for i in uncertain), _l1_tail(A, y, B)])
 
 
