@@ -15,6 +15,10 @@ Figures, per class:
 - the ``--limit-speed`` completion time [s] of the LWA 4P sample runs at 220 / 140 N, with and without
   hand tracking, at the default hand impact speed (2 m/s) and at 0.5 m/s (what the demo uses for
   identified models: their hand-speed range is the training domain's, well under 2 m/s).
+- the simulator's own truth at the constrained question (``test_true_tissue_peak_...``): the peak contact
+  force of its clamped Hunt–Crossley tissue when its arm hits the hand at v + e_vel with x_d e_pos
+  ahead and moving on at v, over tissue and arm draws from the simulator's ranges. No model whose set
+  encloses those collisions can have a smaller f_tra than their peaks, whatever its contact class.
 ``NMRF_BENCH_OUT=FILE.json`` writes them to a file.
 """
 
@@ -29,6 +33,7 @@ import pytest
 from nmrf.models import modelfile
 from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
 from nmrf.pipeline.recordings.trajectory import read_hand, read_trajectory
+from nmrf.pipeline.simulation import sessions
 from nmrf.pipeline.stages import conformance
 from nmrf.pipeline.stages.identify import ConformantIdentification, width_cost
 from nmrf.pipeline.verification.bounds import _force_bound
@@ -37,7 +42,7 @@ from nmrf.pipeline.verification.path import PathKinematics
 from nmrf.pipeline.verification.settings import VerifySettings
 from nmrf.pipeline.verification.verifier import Verifier
 
-from nmrf.conventions import STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
+from nmrf.conventions import IMPACTOR_RADIUS_M, STEP_S, TRACKING_ERROR_DEFAULT, V_HAND_MAX_MPS_DEFAULT
 from tests.benchmarks.test_bench_identify_unseen import (
     SESSION_CASES,
     TRAIN_CASES,
@@ -163,3 +168,47 @@ def test_limit_speed_completion_of_the_lwa4p_runs(benchmark, tmp_path_factory):
     for contact in CONTACTS:
         for mode, r in res[contact].items():
             assert r["top_speed_mps"] is not None, (contact, mode)
+
+
+TRUTH_DRAWS = 300
+TRUTH_WINDOW_S = 0.12      # the peaks come at 5-13 ms (measured), the window is ten times that
+
+
+def _true_clamp_peak(v: float, arm: dict, tissue: dict) -> float:
+    """Peak contact force [N] of the simulator's clamped tissue (its own integrator and controller) when the
+    arm reaches the hand at v + e_vel with x_d e_pos ahead and moving on at v: the verifier's constrained
+    question at robot speed v, with the input at u_bar = (d_r/m_r) v + (k_r/m_r) e_pos at the onset."""
+    e_pos, e_vel = TRACKING_ERROR_DEFAULT
+    K = int(round(TRUTH_WINDOW_S / sessions.H)) + 1
+    normal = np.array([0.0, 0.0, -1.0])                     # robot -> hand
+    xr0 = np.array([0.0, 0.0, IMPACTOR_RADIUS_M])           # touching the surface point at the origin
+    t = np.arange(K) * sessions.H
+    xd = xr0 + np.outer(e_pos + v * t, normal)
+    res = sessions._integrate("constrained", K, xr0, xd, np.outer(np.full(K, v), normal), np.zeros((K, 3)), arm,
+                              tissue, {}, np.zeros(3), np.zeros(3), normal, vr0=tuple((v + e_vel) * normal))
+    return float(np.linalg.norm(res[5], axis=1).max())
+
+
+def test_true_tissue_peak_at_the_verifiers_constrained_question(benchmark, tmp_path_factory):
+    """The lower end of any sound constrained f_tra: the simulator's own collisions at that question."""
+    folder = _folder(tmp_path_factory)
+
+    def peaks():
+        out = {}
+        for v in SPEEDS_MPS:
+            rng = np.random.default_rng(2025)
+            f = np.array([_true_clamp_peak(v, sessions._arm_params(rng), sessions._tissue_params(rng, "constrained"))
+                          for _ in range(TRUTH_DRAWS)])
+            out[f"{v:g}"] = {"median_N": float(np.median(f)), "p95_N": float(np.quantile(f, 0.95)), "max_N": float(f.max())}
+        return out
+    res = benchmark.pedantic(peaks, rounds=1, iterations=1)
+    kelvin = _fit("constrained", "kelvin", folder)[0]
+    zener = _fit("constrained", "zener", folder)[0]
+    summary = {"draws": TRUTH_DRAWS, "true_peak": res,
+               "f_tra_N": {c: {f"{v:g}": _f_tra(m, v) for v in SPEEDS_MPS} for c, m in (("kelvin", kelvin), ("zener", zener))}}
+    summary["true_over_kelvin_bound"] = {k: {q: x / summary["f_tra_N"]["kelvin"][k] for q, x in r.items()}
+                                         for k, r in res.items() if float(k) > 0}
+    benchmark.extra_info.update(json.loads(json.dumps(summary)))
+    print(json.dumps(summary, indent=1))
+    _write("true_tissue", summary)
+    assert all(r["median_N"] > 0 for r in res.values())
