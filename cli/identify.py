@@ -21,12 +21,15 @@ DEFAULT_COVERAGE = 0.95
 #: default --speed-term: fit V's growth with the closing speed (models/collision.py); measured narrower
 #: sets and fewer misses on unseen collisions of both kinds (README, "Models that hold ...")
 DEFAULT_SPEED_TERM = True
-#: default --contact: the paper's class (Kelvin-Voigt). The Zener class verified the LWA 4P runs faster
-#: on one benchmark draw (1.7x untracked, 1.2x tracked at hand impact 0.5 m/s, docs/results.md), but on
-#: the sample cases its calibrated model exceeds 220 N at standstill for a 0.5 m/s hand (252.6 N), where
-#: the paper's class completes the tracked run in 28.8 s; it also identifies 2.6x slower. Evidence that
-#: mixed keeps the paper's class the default; --contact zener is one option away.
-DEFAULT_CONTACT = Contact("kelvin")
+#: default --contact: the Zener class (standard linear solid). Identified from the same cases at the same
+#: calibration it verified the LWA 4P runs faster in every measurement (docs/results.md, "A contact force
+#: that starts at zero"): two benchmark training draws, 1.13x / 1.02x tracked and 1.49x / 1.08x untracked at
+#: hand impact 0.5 m/s, unseen coverage 100 / 99.2 % against 98.3 / 92.5 % (constrained), 98.3 / 98.3 %
+#: against 97.4 / 99.1 % (unconstrained); on the sample cases 22.8 s against 28.8 s tracked, 40.6 s against
+#: 80.1 s untracked at the same guarantee. Its constrained transient bound at speed is the paper class's
+#: within 2 %: the robot's momentum into the tissue spring binds there, not the onset jump. --contact
+#: kelvin is the paper's class.
+DEFAULT_CONTACT = Contact("zener")
 #: the share below which identify warns when neither --coverage nor --require-coverage is given
 DEFAULT_TARGET = 0.95
 #: default --calibration: split conformal, the one of the two whose guarantee holds for the sets it

@@ -171,9 +171,9 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
     p, out, r = identified.cases, identified.model, identified.run
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
-    # the default contact class is the paper's (cli/identify.py): no k_s, a W over 2 states, tagged /2
-    # (the speed term); --contact zener writes /3 (tests/test_zener.py)
-    assert doc["format"] == "nmrf-model/2" and "k_s" not in doc["constrained"] and len(doc["constrained"]["W"]["lo"]) == 2
+    # the default contact class is the Zener (cli/identify.py): k_s and a W over 3 states, tagged /3;
+    # --contact kelvin writes the paper's class
+    assert doc["format"] == "nmrf-model/3" and doc["constrained"]["k_s"] > 0 and len(doc["constrained"]["W"]["lo"]) == 3
     assert "unconstrained" not in doc
     assert doc["fit"]["constrained"]["n_cases"] == 4
     # the default is calibrated: 4 cases leave 1 to calibrate on, guarantee 1/2, said in one warning line

@@ -131,7 +131,7 @@ def test_simulate_and_conform_check_json(tmp_path, identified):
     assert r.returncode == 0 and doc["all_conform"] and doc["kinds"]["constrained"] == {
         "cases": 4, "conformant": 4, "worst_miss_N": None, "worst_case": None,
         "training": {"status": "training", "checked": 4, "trained_on": 4, "training_cases_checked": 4},
-        "contact": "kelvin"}
+        "contact": "zener"}
     assert "exactly the model&#x27;s training cases" in (tmp_path / "rep" / "report.html").read_text()
     # the report: verdict, then the summary figure, then the table whose every row links to its plot
     page = (tmp_path / "rep" / "report.html").read_text()
