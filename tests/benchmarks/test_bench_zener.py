@@ -3,7 +3,8 @@ same cases at the same calibration (run with ``./dev bench``; issue 25, README q
 
 Cases: the training and unseen simulator sessions of ``test_bench_identify_unseen`` (other
 sessions, sensor chains and tissue than the samples; ``NMRF_BENCH_UNSEEN_SESSIONS``, default 3
-here, 40 collisions each; ``NMRF_BENCH_CACHE=DIR`` keeps them and the fitted models between runs).
+here, 40 collisions each; ``NMRF_BENCH_CACHE=DIR`` keeps them and the fitted models between runs;
+``NMRF_BENCH_DRAW=d``, default 0, trains on the session with seed + 10·d, as that benchmark's draws).
 Both classes are fitted as ``nmrf identify`` does by default (split conformal to 95 %, the speed
 term), with the same seed and so the same fit/calibration split; only ``contact`` differs.
 
@@ -70,8 +71,9 @@ def _fit(kind: str, contact: str, folder: Path):
     key = (kind, contact)
     if key in _FITS:
         return _FITS[key]
-    train = _session_cases(kind, TRAIN_CASES, TRAIN_SEED[kind], folder)
-    cached = folder / f"model_{kind}_{contact}.json"
+    draw = int(os.environ.get("NMRF_BENCH_DRAW", "0"))
+    train = _session_cases(kind, TRAIN_CASES, TRAIN_SEED[kind] + 10 * draw, folder)
+    cached = folder / (f"model_{kind}_{contact}.json" if draw == 0 else f"model_{kind}_{contact}_draw{draw}.json")
     if cached.exists():
         mf = modelfile.load(cached)
         doc = json.loads(cached.read_text())
