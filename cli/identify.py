@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from nmrf.conventions import FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT
+from nmrf.conventions import CONTACT_DEFAULT, FOLDS_DEFAULT, SCENARIO_BETA_DEFAULT
 from nmrf.errors import InputError, VerificationError
 from nmrf.limits import SEED_MAX
 from nmrf.outward import fmt_lower, fmt_upper
@@ -29,7 +29,7 @@ DEFAULT_SPEED_TERM = True
 #: 80.1 s untracked at the same guarantee. Its constrained transient bound at speed is the paper class's
 #: within 2 %: the robot's momentum into the tissue spring binds there, not the onset jump. --contact
 #: kelvin is the paper's class.
-DEFAULT_CONTACT = Contact("zener")
+DEFAULT_CONTACT = Contact(CONTACT_DEFAULT)
 #: the share below which identify warns when neither --coverage nor --require-coverage is given
 DEFAULT_TARGET = 0.95
 #: default --calibration: split conformal, the one of the two whose guarantee holds for the sets it

@@ -139,7 +139,7 @@ def _reach(model: Any, collision: str, robot_speed: tuple[float, float], input_m
 
 
 def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.95, speed_term: bool = True,
-             folds: int = 5, seed: int = 0):
+             folds: int = 5, seed: int = 0, contact: str | None = None):
     """Reachset-conformant identification of m_h, d_h, k_h, W and V (paper eq. 12; ``nmrf identify``).
 
     Parameters
@@ -153,6 +153,9 @@ def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.
         conformal); None or 0: the paper's plain fit.
     speed_term : bool
         Let V grow with the closing speed at contact.
+    contact : str, optional
+        ``"zener"`` (standard linear solid, the force starts at 0) or ``"kelvin"`` (the paper's
+        spring ‖ damper); default ``nmrf.conventions.CONTACT_DEFAULT``, as ``nmrf identify``.
     folds, seed : int
         Cross-validation folds (0: none) and the random seed.
 
@@ -165,13 +168,14 @@ def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.
 
     from .models.modelfile import ModelFile
     from .pipeline.stages.cases import read_cases
+    from .conventions import CONTACT_DEFAULT
     from .pipeline.stages.identify import ConformantIdentification
     paths = [Path(cases)] if isinstance(cases, (str, Path)) else [Path(p) for p in cases]
     sets = read_cases(paths, kind)
     fitted = {}
     for k, cs in sets.items():
         est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, coverage=coverage or None,
-                                       speed_term=speed_term)
+                                       speed_term=speed_term, contact=contact or CONTACT_DEFAULT)
         fitted[k] = (est.fit(cs), cs)
     robot = next(iter(sets.values())).robot
     return ModelFile(robot, fitted["unconstrained"][0].model_ if "unconstrained" in fitted else None,

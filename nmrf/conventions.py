@@ -15,6 +15,9 @@ STATE_DIM = {"unconstrained": 4, "constrained": 2}
 #: contact classes of the collision models (models/collision.py): the paper's Kelvin–Voigt
 #: (spring ‖ damper) and the standard linear solid (Zener: spring ‖ (spring + damper in series))
 CONTACTS = ("kelvin", "zener")
+#: the class that ``nmrf identify`` and ``nmrf.identify`` fit unless told otherwise: the Zener, measured to
+#: verify faster at as good coverage (cli/identify.py, docs/results.md); the estimator keeps the paper's
+CONTACT_DEFAULT = "zener"
 
 #: default case length / reachability horizon after the contact onset [s] (paper Sec. V-A)
 HORIZON_DEFAULT_S = {"unconstrained": 0.06, "constrained": 0.5}

@@ -528,3 +528,17 @@ def test_folds_0_warning_says_what_is_missing(tmp_path):
     warn = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert len(warn) == 1 and "is not measured" not in warn[0]
     assert warn[0].startswith("warning: constrained: no estimate of how the model does on new collisions")
+
+
+@pytest.mark.slow     # two identifications
+def test_library_identify_fits_the_default_contact_class_and_the_papers_on_request(identified):
+    """``nmrf.identify`` fits what ``nmrf identify`` fits by default (``CONTACT_DEFAULT``, the Zener class:
+    a branch stiffness and a W over 3 states), and the paper's class when asked."""
+    import nmrf as api
+    from nmrf.conventions import CONTACT_DEFAULT
+    default = api.identify(identified.cases, coverage=None, folds=0).section("constrained")
+    paper = api.identify(identified.cases, coverage=None, folds=0, contact="kelvin").section("constrained")
+    assert CONTACT_DEFAULT == "zener" == default.contact and default.k_s > 0 and default.W.dim == 3
+    assert paper.contact == "kelvin" and paper.W.dim == 2 and not hasattr(paper, "k_s")
+    with pytest.raises(InputError, match="contact"):
+        api.identify(identified.cases, coverage=None, folds=0, contact="maxwell")
