@@ -172,9 +172,9 @@ def test_cli_writes_a_model_that_conform_check_semantics_accept(identified):
     p, out, r = identified.cases, identified.model, identified.run
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
-    # the default contact class is the paper's (cli/identify.py): no k_s, a W over 2 states, tagged /2
-    # (the speed term); --contact zener writes /3 (tests/test_zener.py)
-    assert doc["format"] == "nmrf-model/2" and "k_s" not in doc["constrained"] and len(doc["constrained"]["W"]["lo"]) == 2
+    # the default contact class is the Zener (cli/identify.py): k_s and a W over 3 states, tagged /3;
+    # --contact kelvin writes the paper's class
+    assert doc["format"] == "nmrf-model/3" and doc["constrained"]["k_s"] > 0 and len(doc["constrained"]["W"]["lo"]) == 3
     assert "unconstrained" not in doc
     assert doc["fit"]["constrained"]["n_cases"] == 4
     # the default is calibrated: 4 cases leave 1 to calibrate on, guarantee 1/2, said in one warning line
@@ -530,3 +530,17 @@ def test_folds_0_warning_says_what_is_missing(tmp_path):
     warn = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert len(warn) == 1 and "is not measured" not in warn[0]
     assert warn[0].startswith("warning: constrained: no estimate of how the model does on new collisions")
+
+
+@pytest.mark.slow     # two identifications
+def test_library_identify_fits_the_default_contact_class_and_the_papers_on_request(identified):
+    """``nmrf.identify`` fits what ``nmrf identify`` fits by default (``CONTACT_DEFAULT``, the Zener class:
+    a branch stiffness and a W over 3 states), and the paper's class when asked."""
+    import nmrf as api
+    from nmrf.conventions import CONTACT_DEFAULT
+    default = api.identify(identified.cases, coverage=None, folds=0).section("constrained")
+    paper = api.identify(identified.cases, coverage=None, folds=0, contact="kelvin").section("constrained")
+    assert CONTACT_DEFAULT == "zener" == default.contact and default.k_s > 0 and default.W.dim == 3
+    assert paper.contact == "kelvin" and paper.W.dim == 2 and not hasattr(paper, "k_s")
+    with pytest.raises(InputError, match="contact"):
+        api.identify(identified.cases, coverage=None, folds=0, contact="maxwell")
