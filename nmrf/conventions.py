@@ -19,9 +19,11 @@ CONTACTS = ("kelvin", "zener")
 #: verify faster at as good coverage (cli/identify.py, docs/results.md); the estimator keeps the paper's
 CONTACT_DEFAULT = "zener"
 #: how ``nmrf identify`` and ``nmrf.identify`` calibrate unless told otherwise (pipeline/stages/identify.py,
-#: CALIBRATIONS): cross-fit, chosen on development draws (docs/identification.md, "Coverage per training
-#: draw"); the estimator keeps split, the plain split conformal
-CALIBRATION_DEFAULT = "cross-fit"
+#: CALIBRATIONS): split. cross-fit, chosen on development draws, covered more unseen collisions on the
+#: benchmark's fresh draws but with wider sets (+8 % unconstrained, +19 % constrained; +54 % on the
+#: unconstrained sample cases), which the goal did not allow (docs/identification.md, "Coverage per
+#: training draw"); it is one option away
+CALIBRATION_DEFAULT = "split"
 
 #: default case length / reachability horizon after the contact onset [s] (paper Sec. V-A)
 HORIZON_DEFAULT_S = {"unconstrained": 0.06, "constrained": 0.5}

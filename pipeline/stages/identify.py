@@ -98,7 +98,7 @@ a margin at slow approach (the constrained fits put almost all of V into the slo
 the case's own closing speed and the fit's cases only, never on the calibration scores, so the
 guarantees above and below hold as stated; ``scale="constant"`` (σ = 1) is the additive δ.
 
-Cross-fit calibration (``calibration="cross-fit"``, the CLI's default; ``SplitConformal`` with
+Cross-fit calibration (``calibration="cross-fit"``, ``--calibration cross-fit``; ``SplitConformal`` with
 ``split_by="source"``, ``cross_fit=True``): two changes to the split above, both measured on
 development draws (docs/identification.md). (a) The calibration cases are taken recording by
 recording (``CaseSet.sources``, in a seeded order; one recording may be cut to reach n_c): a lab's
