@@ -63,7 +63,20 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                                 help="Print the version and exit.")] = False) -> None:
-    pass
+    _blas_on_one_thread()
+
+
+def _blas_on_one_thread() -> None:
+    """Every matrix nmrf multiplies is small (state dimension ≤ 8, a few hundred rows at most), where a
+    multi-threaded BLAS only spins its threads: on a 2-core machine that cost a third of the test suite's
+    CPU time and two thirds of identify's. A command therefore keeps BLAS on one thread, and the
+    environment says so to the worker processes it starts (the closed loop's Dask cluster), unless the
+    user set a thread count."""
+    from threadpoolctl import threadpool_limits
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+    threads = os.environ["OPENBLAS_NUM_THREADS"]
+    threadpool_limits(limits=int(threads) if threads.isdigit() and int(threads) > 0 else 1, user_api="blas")
 
 
 # with_output gives every command --quiet and --json (nmrf.cli.output)

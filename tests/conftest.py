@@ -19,6 +19,10 @@ SHARED = ROOT.parent / "shared"
 def pytest_configure(config):
     import matplotlib
     matplotlib.use("Agg")
+    # as every nmrf command does (cli.main): small matrices, so BLAS on one thread, here and in the
+    # processes the tests start
+    from cli.main import _blas_on_one_thread
+    _blas_on_one_thread()
 
 
 @pytest.fixture

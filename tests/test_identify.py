@@ -554,11 +554,13 @@ def test_identification_runs_blas_on_one_thread_and_restores_it():
     def blas_threads():
         return sorted(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
 
-    before = blas_threads()
-    assert before, "numpy's BLAS not found by threadpoolctl"
-    seen: list[list[int]] = []
-    cases = _offset_cases(6, seed=2)
-    ConformantIdentification("constrained", folds=0, popsize=3, maxiter=2, local_maxfev=10).fit(
-        cases, progress=lambda n, stage: seen.append(blas_threads()))
-    assert seen and all(t == [1] * len(before) for t in seen), seen[:3]
-    assert blas_threads() == before
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=2, user_api="blas"):     # a caller with more than one thread
+        before = blas_threads()
+        assert before and set(before) == {2}, f"numpy's BLAS not found by threadpoolctl: {before}"
+        seen: list[list[int]] = []
+        cases = _offset_cases(6, seed=2)
+        ConformantIdentification("constrained", folds=0, popsize=3, maxiter=2, local_maxfev=10).fit(
+            cases, progress=lambda n, stage: seen.append(blas_threads()))
+        assert seen and all(t == [1] * len(before) for t in seen), seen[:3]
+        assert blas_threads() == before
