@@ -557,7 +557,8 @@ def test_identification_runs_blas_on_one_thread_and_restores_it():
     from threadpoolctl import threadpool_limits
     with threadpool_limits(limits=2, user_api="blas"):     # a caller with more than one thread
         before = blas_threads()
-        assert before and set(before) == {2}, f"numpy's BLAS not found by threadpoolctl: {before}"
+        # (a library that runs single-threaded, as a second OpenBLAS build may, stays at 1)
+        assert before and max(before) == 2, f"numpy's BLAS not found by threadpoolctl: {before}"
         seen: list[list[int]] = []
         cases = _offset_cases(6, seed=2)
         ConformantIdentification("constrained", folds=0, popsize=3, maxiter=2, local_maxfev=10).fit(
