@@ -1,10 +1,19 @@
-"""The scalar fast paths of ``Maneuver`` (``at``, ``sig_samples``) describe the same motion as
-``state``, the one the verifier's bounds are proven for: a mismatch would command a motion other
-than the verified one (a coast's final stop was once missing from the fast paths)."""
+"""The fast paths of a control cycle give what the plain computations they replace give.
+
+``Maneuver``'s scalar paths (``at``, ``sig_samples``) describe the same motion as ``state``, the one
+the verifier's bounds are proven for: a mismatch would command a motion other than the verified one
+(a coast's final stop was once missing from the fast paths). The others (``JointPath.at_lists``,
+``Verifier._first_touch``, the sample times, ``PathKinematics._coast_bound``) are equal to, or in
+the case of the coarse joint bound never below, their reference computations."""
+
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from nmrf.pipeline.verification.maneuver import Maneuver
+
+RUNS = Path(__file__).resolve().parents[1] / "datasets" / "sample" / "lwa4p_runs.mcap"
 
 
 def test_fast_paths_follow_state_for_brakes_and_coasts():
@@ -23,3 +32,109 @@ def test_fast_paths_follow_state_for_brakes_and_coasts():
         np.testing.assert_allclose(fast[:, 1], sd, rtol=0, atol=1e-12)
         np.testing.assert_allclose(man.sig_samples(tau), sig, rtol=0, atol=1e-12)
     assert coasts > 300            # both shapes were exercised
+
+
+def test_fast_paths_give_the_same_numbers_as_state():
+    """Not only close: ``stop_phase`` and ``joint_ratio`` read σ through ``at``, so the fast path must
+    give the very numbers of ``state`` (else a cell boundary could fall the other way)."""
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        sd0, sd1 = rng.uniform(0.0, 1.0, 2)
+        man = Maneuver(0.0, rng.uniform(0.0, 5.0), sd0, sd1, rng.choice([0.001, 0.01, 0.1]),
+                       rng.uniform(0.05, 50.0), rng.uniform(0.0, 5.3))
+        tau = np.sort(np.concatenate([[0.0, man.cycle, man.cycle + man._t_coast, man.duration],
+                                      rng.uniform(0.0, 1.2 * man.duration, 40)]))
+        sig, sd, _ = man.state(tau)
+        fast = np.array([man.at(float(x)) for x in tau])
+        np.testing.assert_array_equal(fast[:, 0], sig)
+        np.testing.assert_array_equal(fast[:, 1], sd)
+        np.testing.assert_array_equal(man.sig_samples(tau), sig)
+        if man._coast:
+            a, b, _k = man.stop_phase()
+            assert (a, b) == (float(man.state(man.cycle + man._t_coast)[0]), float(man.state(man.duration)[0]))
+
+
+def test_sample_times_are_linspace():
+    from nmrf.pipeline.verification.verifier import _sample_times
+    rng = np.random.default_rng(3)
+    for n in [2, 3, 17, 300, 5000, 9000]:
+        dur = float(rng.uniform(0.001, 40.0))
+        np.testing.assert_array_equal(_sample_times(dur, n), np.linspace(0.0, dur, n))
+
+
+@pytest.fixture(scope="module")
+def sample_verifier():
+    from nmrf.models import modelfile
+    from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
+    from nmrf.pipeline.recordings.trajectory import read_trajectory
+    from nmrf.pipeline.verification.path import PathKinematics
+    from nmrf.pipeline.verification.settings import VerifySettings
+    from nmrf.pipeline.verification.verifier import Verifier
+    tr = read_trajectory(RUNS)
+    path = PathKinematics(tr.t, tr.q, LWA4P().with_tool(*DEFAULT_TOOL_M))
+    return Verifier(path, modelfile.load("paper"), VerifySettings(limit_speed=True))
+
+
+def test_joint_path_lists_are_at(sample_verifier):
+    sp = sample_verifier.path.spline
+    rng = np.random.default_rng(5)
+    xs = np.concatenate([sp.x[:50], rng.uniform(sp.x[0] - 1.0, sp.x[-1] + 1.0, 3000), [sp.x[0], sp.x[-1]]])
+    for x in xs:
+        q, dq = sp.at(float(x))
+        ql, dql = sp.at_lists(float(x))
+        assert ql == q.tolist() and dql == dq.tolist()
+
+
+def test_lazy_first_touch_is_the_reference(sample_verifier):
+    """``Verifier._first_touch`` (capsule distances only where the ball bound does not clear the
+    reach, in batches, stopping at the first touch) answers what the plain computation over every
+    grid point answers: the same interval, the same hand distance, for hands near and far and for
+    long coasts (thousands of cells) as well as short brakes."""
+    from nmrf.pipeline.verification.maneuver import _candidate
+    v = sample_verifier
+    path, s = v.path, v.s
+    rng = np.random.default_rng(17)
+    lazy_used = hits = misses = 0
+    for _ in range(400):
+        sig = float(rng.uniform(0.0, path.T - 0.2))
+        sd = float(rng.uniform(0.05, 1.0))
+        man = _candidate(path, 0.0, sig, sd, sd, 0.01)
+        if rng.random() < 0.3:        # a long coast to the path's next rest, or to its end
+            man = Maneuver(0.0, sig, sd, sd, 0.01, 1e-3, float(rng.uniform(sig, path.T)))
+        dur = man.duration
+        n = max(2, int(np.ceil(dur / 0.005)) + 1)
+        tau = np.linspace(0.0, dur, n)
+        c = np.minimum((man.sig_samples(tau) * path.inv_h).astype(np.intp), path.n_cells - 1)
+        c0, c1 = int(c[0]), int(c[-1])
+        k = int(rng.integers(c0, c1 + 1))
+        centre = 0.5 * (path.cap1[k] + path.cap2[k]).mean(axis=0)
+        p = centre + rng.normal(0.0, rng.choice([0.05, 0.3, 1.0]), 3)
+        age = float(rng.uniform(0.0, 0.2))
+        reach = s.hand_radius + s.hand_meas_error + s.e_pos + s.v_hand_max * (tau[1:] + age)
+        dc = path.ball_c[c0:c1 + 1] - p
+        lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
+        want = v._touch_reference(p, c, reach)
+        got = v._first_touch(p, c, c0, lb, reach)
+        assert got == want
+        lazy_used += c1 - c0 > 64
+        hits += want[0] >= 0
+        misses += want[0] < 0
+    assert lazy_used > 50 and hits > 50 and misses > 20
+
+
+def test_coast_bound_is_at_least_the_interval_bound(sample_verifier):
+    """The coarse bound ``joint_ratio`` returns for a coast when it is within the tolerance is never
+    below the interval bound it replaces."""
+    path = sample_verifier.path
+    rng = np.random.default_rng(23)
+    coasts = 0
+    for _ in range(600):
+        sig = float(rng.uniform(0.0, path.T - 0.1))
+        sd0, sd1 = rng.uniform(0.0, 1.0, 2)
+        man = Maneuver(0.0, sig, float(sd0), float(sd1), 0.01, 1e-3, float(rng.uniform(sig, min(sig + 3.0, path.T + 0.5))))
+        if not man._coast:
+            continue
+        coasts += 1
+        a, b, k = man.stop_phase()
+        assert path._coast_bound(man, a, b, k) >= path.joint_ratio(man, coarse=False)
+    assert coasts > 300

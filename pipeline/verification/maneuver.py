@@ -124,9 +124,9 @@ class Maneuver:
         if not self._coast:
             return 0.0, 0.0, 0.0
         c = self.cycle
-        a = float(self.state(c + self._t_coast)[0])
-        b = float(self.state(self.duration)[0])
-        return a, b, self.sd1 / COAST_STOP_S
+        # ``at`` evaluates the same expressions as ``state`` in plain floats (the same numbers:
+        # tests/test_maneuver.py)
+        return self.at(c + self._t_coast)[0], self.at(self.duration)[0], self.sd1 / COAST_STOP_S
 
 
 

@@ -453,15 +453,14 @@ class OnlineVerifier:
 
     def _decision(self, t_s, t, mode, verified, reason, res, sig, sd, sig1, sd1, dom="", share=math.nan) -> Decision:
         path = self.path
-        q1, qd1 = path.q_and_dq(sig1)
-        qd1 = qd1 * sd1
+        q1, dq1 = path.spline.at_lists(sig1)
         nan = math.nan
         f_tra = res.f_tra if res is not None else nan
         f_qs = res.f_qs if res is not None else nan
         t_c = res.t_c if res is not None else nan
         return Decision(
             t_s=t_s, mode=mode, verified=bool(verified), reason=reason, path_s=path.t0 + sig1, path_speed=sd1,
-            q=tuple(q1.tolist()), qd=tuple(qd1.tolist()), f_tra_N=f_tra, f_qs_N=f_qs,
+            q=tuple(q1), qd=tuple([float(v * sd1) for v in dq1]), f_tra_N=f_tra, f_qs_N=f_qs,
             t_c_s=(self.t_run0 or 0.0) + t_c if math.isfinite(t_c) else nan,
             hand_fault=res.hand_fault if res is not None else None,
             hand_distance_m=res.hand_distance if res is not None else nan,

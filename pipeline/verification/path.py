@@ -104,6 +104,7 @@ class JointPath:
         self.tau = xi * h                                         # knot offset from t_i [s]
         self.v_knot = d[:-1] + self.a1 * self.tau                 # q' at the knot
         self.q_knot = q[:-1] + d[:-1] * self.tau + 0.5 * self.a1 * self.tau ** 2
+        self._rows: dict[int, tuple] = {}          # ``at_lists``: the intervals' rows as lists
 
     def __call__(self, x, nu: int = 0) -> np.ndarray:
         xa = np.asarray(x, dtype=float)
@@ -143,6 +144,34 @@ class JointPath:
         q = np.where(first, self.c0[i] + self.d[i] * s + 0.5 * self.a1[i] * s * s,
                      self.q_knot[i] + self.v_knot[i] * u + 0.5 * self.a2[i] * u * u)
         dq = np.where(first, self.d[i] + self.a1[i] * s, self.v_knot[i] + self.a2[i] * u)
+        return q, dq
+
+    def at_lists(self, x: float) -> tuple[list[float], list[float]]:
+        """``at`` in plain Python floats, one joint at a time: the same expressions in the same
+        order, so the same numbers (tests/test_maneuver.py), without numpy's per-call cost on
+        arrays of a few joints (the setpoint of every control cycle)."""
+        xs = self.x
+        if not (x > xs[0] and x < xs[-1]):
+            q, dq = self.at(x)
+            return q.tolist(), dq.tolist()
+        i = min(max(int(np.searchsorted(xs, x, side="right")) - 1, 0), xs.size - 2)
+        s = float(x - xs[i])
+        rows = self._rows.get(i)
+        if rows is None:
+            rows = tuple(a[i].tolist() for a in (self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2))
+            if len(self._rows) > 64:
+                self._rows.clear()
+            self._rows[i] = rows
+        c0, d, a1, tau, qk, vk, a2 = rows
+        q, dq = [], []
+        for j in range(len(c0)):
+            if s < tau[j]:
+                q.append(c0[j] + d[j] * s + 0.5 * a1[j] * s * s)
+                dq.append(d[j] + a1[j] * s)
+            else:
+                u = s - tau[j]
+                q.append(qk[j] + vk[j] * u + 0.5 * a2[j] * u * u)
+                dq.append(vk[j] + a2[j] * u)
         return q, dq
 
     def cell_bounds(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -524,33 +553,37 @@ class PathKinematics:
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
 
-    def joint_ratio(self, man: Maneuver) -> float:
+    def joint_ratio(self, man: Maneuver, coarse: bool = True) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
         limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or, when a coarser bound of it is
         already within ``JOINT_TOL``, that bound: callers only compare it with the tolerance). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
         running past the recording's end holds still there (the interpolant ends at rest, and
-        the recorded end's deceleration is checked by ``_check_ends``)."""
+        the recorded end's deceleration is checked by ``_check_ends``). ``coarse=False``: the
+        interval bound itself, never a coarser one (tests)."""
         parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         proven = man.brake_proven and not man._coast
-        if not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
+        if coarse and not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
             # the ramp alone: |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², per joint, maximised over
             # the cells separately -- larger than the interval bound below, so if it is within the
             # tolerance, so is that; otherwise the interval bound decides
             i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
             i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
             s2 = max(man.sd0, man.sd1) ** 2
-            coarse = max(abs(man._acc) * float(self.need_acc1[i0:i1].max()) + s2 * float(self.need_acc2[i0:i1].max()),
-                         math.sqrt(s2) * float(self.need_vel[i0:i1].max()))
-            if coarse <= JOINT_TOL:
-                return coarse
+            rough = max(abs(man._acc) * float(self.need_acc1[i0:i1].max()) + s2 * float(self.need_acc2[i0:i1].max()),
+                        math.sqrt(s2) * float(self.need_vel[i0:i1].max()))
+            if rough <= JOINT_TOL:
+                return rough
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
             a, b, k = man.stop_phase()
+            bound = self._coast_bound(man, a, b, k) if coarse else math.inf
+            if bound <= JOINT_TOL:
+                return bound
             parts.append((man._sig_c, a, man.sd1 ** 2, man.sd1 ** 2, 0.0))
             parts.append((a, b, man.sd1 ** 2, 0.0, -k))
         elif man._t_stop > 0 and not proven:   # a proven brake needs no second look
-            sig_end = float(man.state(man.duration)[0])
+            sig_end = man.at(man.duration)[0]             # = state(duration)[0] (tests/test_maneuver.py)
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, 0.0, -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
@@ -574,6 +607,35 @@ class PathKinematics:
             vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / self.qd_max
             worst = max(worst, float(acc.max()), float(vel.max()))
         return worst
+
+    def cell(self, sig: float) -> int:
+        """``cells`` of one σ, in plain ints (the same arithmetic)."""
+        i = int(sig * (1.0 / self.h))
+        top = self.sg.size - 2
+        return 0 if i < 0 else (top if i > top else i)
+
+    def _coast_bound(self, man: Maneuver, a: float, b: float, k: float) -> float:
+        """A bound of ``joint_ratio``'s interval bound for a coast (ramp, coast at sd1 from σ_c to a,
+        stop at σ'' = -k from a to b), from the per-cell needs per unit of |σ''|, σ'² and σ'
+        (``need_acc1``, ``need_acc2``, ``need_vel``) over the same cells: on every cell and joint
+        |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², and a sum of maxima over joints bounds the
+        maximum of the sums. The factor 1 + 1e-12 covers the different rounding of the two ways."""
+        out = 0.0
+        s2_ramp = max(man.sd0, man.sd1) ** 2
+        s2 = man.sd1 * man.sd1
+        for lo, hi, x, e2, e1 in ((man.sig0, man._sig_c, abs(man._acc), s2_ramp, max(man.sd0, man.sd1)),
+                                  (man._sig_c, a, 0.0, s2, man.sd1), (a, b, k, s2, man.sd1)):
+            if hi <= lo or lo >= self.T:
+                continue
+            i0, i1 = self.cell(lo), self.cell(min(hi, self.T)) + 1
+            need = e1 * float(self.need_vel[i0:i1].max())
+            acc = e2 * float(self.need_acc2[i0:i1].max())
+            if x > 0.0:
+                acc += x * float(self.need_acc1[i0:i1].max())
+            if not (need <= math.inf and acc <= math.inf):      # NaN: no bound
+                return math.inf
+            out = max(out, need, acc)
+        return out * (1.0 + 1e-12)
 
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""

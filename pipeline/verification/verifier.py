@@ -30,6 +30,27 @@ def _segment_distance(p, a, b):
     return np.sqrt(np.einsum("...i,...i->...", diff, diff))
 
 
+_STEPS = np.arange(4096, dtype=float)
+
+
+def _sample_times(dur: float, n: int) -> np.ndarray:
+    """``np.linspace(0, dur, n)`` (n >= 2), the same numbers (k × (dur / (n - 1)), the last one dur)
+    without linspace's per-call overhead: the steps 0, 1, 2, .. are kept."""
+    global _STEPS
+    if n > _STEPS.size:
+        _STEPS = np.arange(2 * n, dtype=float)
+    tau = _STEPS[:n] * (dur / (n - 1))
+    tau[-1] = dur
+    return tau
+
+
+#: maneuvers over more grid cells than this look at the capsules lazily (``Verifier._first_touch``);
+#: shorter ones all at once, which takes fewer numpy calls (the same result either way)
+LAZY_CELLS = 64
+#: an interval is looked at exactly unless its ball bound clears the hand's reach by this [m]
+#: (``Verifier._first_touch``): far above the rounding of the bound (~1e-15 m), far below any gap
+BALL_MARGIN_M = 1e-9
+
 #: the terms of a force bound (``Verifier.terms``): the model's sets (W, V), robot speed, hand speed, input
 TERMS = ("constant", "robot_speed", "hand_speed", "input")
 
@@ -155,11 +176,67 @@ class Verifier:
         except Exception:           # anything numerical going wrong: not verified, never "safe"
             return CycleResult(False, math.nan, math.nan, math.nan, math.nan)
 
+    def _first_touch(self, p_m: np.ndarray, c: np.ndarray, c0: int, lb: np.ndarray,
+                     reach: np.ndarray) -> tuple[int, float]:
+        """(the first sample interval i whose capsules the hand's reach ``reach[i]`` may touch, or -1;
+        the hand's distance [m] to the capsules' surfaces at the maneuver's start).
+
+        Interval i spans the grid cells c[i] .. c[i+1]; it may touch if the smallest lower bound of
+        the capsule gap on its cells is not above its reach (``_touch_reference``, the exact
+        definition). The exact gaps come from the capsule distances at the grid points, which cost
+        most of a cycle on long maneuvers; here they are computed only on the intervals whose ball
+        bound ``lb`` (per cell, <= the exact cell gap: see ``PathKinematics.ball_r``) does not already
+        clear the reach by ``BALL_MARGIN_M``, in batches from the start, stopping at the first touch.
+        The gaps computed are the same numbers as the reference's (the same operations on the same
+        grid points), so the result is the reference's: an interval skipped cannot touch, since its
+        exact gap >= lb > reach + the margin (far above any rounding of lb)."""
+        path = self.path
+        loc = c - c0
+        lb_int = np.minimum(np.minimum.reduceat(lb, loc[:-1]), lb[loc[1:]])
+        cand = np.flatnonzero(~(lb_int - BALL_MARGIN_M > reach))       # NaN reach: a candidate
+        d0 = math.nan
+        pos, size = 0, 8
+        while pos < cand.size:
+            ia = int(cand[pos])
+            ib = int(cand[min(pos + size, cand.size) - 1])
+            ga, gb = int(c[ia]), int(c[ib + 1])                       # cells ga .. gb
+            d = (_segment_distance(p_m, path.cap1[ga:gb + 2], path.cap2[ga:gb + 2]) - path.cap_r).min(axis=1)
+            if ga == c0 and pos == 0:
+                d0 = float(d[0])
+            cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[ga:gb + 1]
+            sub = c[ia:ib + 2] - ga
+            gap = np.minimum(np.minimum.reduceat(cell_gap, sub[:-1]), cell_gap[sub[1:]])
+            hit = np.flatnonzero(~(gap > reach[ia:ib + 1]))
+            if hit.size:
+                i_touch = ia + int(hit[0])
+                break
+            pos += size
+            size *= 4
+        else:
+            i_touch = -1
+        if math.isnan(d0):
+            d0 = float((_segment_distance(p_m, path.cap1[c0:c0 + 1], path.cap2[c0:c0 + 1]) - path.cap_r).min())
+        return i_touch, d0
+
+    def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
+        """``_first_touch`` computed the plain way, on every grid point the maneuver passes (the
+        definition; used for short maneuvers, and by the tests)."""
+        path = self.path
+        c0, c1 = int(c[0]), int(c[-1])
+        g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
+        d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
+        cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[c0:c1 + 1]        # per cell, lower bound
+        loc = c - c0
+        gap = np.minimum.reduceat(cell_gap, loc[:-1])                         # cells c_i .. c_i+1
+        gap = np.minimum(gap, cell_gap[loc[1:]])
+        touch = np.flatnonzero(~(gap > reach))     # a NaN reach may touch: never 'no interaction'
+        return (int(touch[0]) if touch.size else -1), float(d[0])
+
     def _check(self, man: Maneuver, t_abs0: float) -> CycleResult:
         s, path = self.s, self.path
         dur = man.duration
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
-        tau = np.linspace(0.0, dur, n)
+        tau = _sample_times(dur, n)
         sig = man.sig_samples(tau)
         c = np.minimum((sig * path.inv_h).astype(np.intp), path.n_cells - 1)   # grid cell of each sample (σ >= 0)
         c0, c1 = int(c[0]), int(c[-1])
@@ -183,21 +260,18 @@ class Verifier:
                 if infeasible:         # t_c = t_k: NaN would read as "no interaction"
                     return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
-            g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
-            d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
-            hand_dist = float(d[0] - s.hand_radius)
-            cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[c0:c1 + 1]        # per cell, lower bound
-            loc = c - c0
-            gap = np.minimum.reduceat(cell_gap, loc[:-1])                         # cells c_i .. c_i+1
-            gap = np.minimum(gap, cell_gap[loc[1:]])
             reach = (s.hand_radius + s.hand_meas_error + s.e_pos
                      + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
-            touch = np.flatnonzero(~(gap > reach))     # a NaN reach may touch: never 'no interaction'
-            if touch.size == 0:
+            if c1 - c0 <= LAZY_CELLS:           # short: all at once (fewer calls)
+                i_touch, d0 = self._touch_reference(p_m, c, reach)
+            else:
+                i_touch, d0 = self._first_touch(p_m, c, c0, lb, reach)
+            hand_dist = float(d0 - s.hand_radius)
+            if i_touch < 0:
                 if infeasible:         # t_c = t_k: NaN would read as "no interaction"
                     return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
-            i_c = int(touch[0])
+            i_c = i_touch
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
         ca = int(c[i_c])
         v_unit = float(path.speed_sup[ca:c1 + 1].max())          # |dp/dσ| of any body point
@@ -210,8 +284,7 @@ class Verifier:
         # path is at rest to within the rest threshold; without it the stop would be a velocity step
         s_a, s_b, k_stop = man.stop_phase()
         if k_stop > 0.0:
-            cs = path.cells(np.array([max(s_a, float(sig[i_c])), s_b]))
-            acc += float(path.speed_sup[int(cs[0]):int(cs[1]) + 1].max()) * k_stop
+            acc += float(path.speed_sup[path.cell(max(s_a, float(sig[i_c]))):path.cell(s_b) + 1].max()) * k_stop
         left = float(path.cum_len[c1 + 1] - path.cum_len[ca])
         v_r = spd + s.e_vel
         u_bar = acc + r.d_r / r.m_r * spd + r.k_r / r.m_r * (left + s.e_pos)
