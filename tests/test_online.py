@@ -323,3 +323,62 @@ def test_brake_tables_hold_densely_on_the_sample_path():
             assert np.all(np.abs(qd) <= JOINT_TOL * vmax * (1 + 1e-9))
             checked += 1
     assert checked > 300
+
+
+def test_hold_brakes_along_the_verified_fail_safe_and_step_resumes_there(robot, planned):
+    """``hold`` (a collision reaction) runs out the maneuver in force: the setpoints are its
+    fail-safe's, which ends at rest on the path; ``at_rest`` says when; ``step`` then resumes from
+    there and the path is completed; nothing is verified while holding."""
+    t, q = planned
+    v = nmrf.OnlineVerifier(robot, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0)
+    far = (1.5, 1.5, 1.5)
+    t0, dt = float(t[0]), 0.01
+    k = 0
+    while True:                     # run until the robot is well under way at full speed
+        ts = t0 + k * dt
+        v.hand(ts, far)
+        d = v.step(ts)
+        k += 1
+        if d.mode == "intended" and d.path_speed >= 1.0 - 1e-9 and d.path_s > t0 + 0.8:
+            break
+    in_force = v.maneuver_in_force
+    assert in_force is not None
+    man, m0 = in_force
+    assert not v.at_rest(ts + dt)
+    held, sigmas = [], []
+    for _ in range(400):
+        ts = t0 + k * dt
+        v.hand(ts, far)
+        h = v.hold(ts)
+        k += 1
+        held.append(h)
+        sig, sd = man.at(ts + dt - m0)          # the setpoint is the fail-safe's, for the end of the cycle
+        assert h.path_s == pytest.approx(t0 + sig, abs=1e-12) and h.path_speed == pytest.approx(sd, abs=1e-12)
+        sigmas.append(h.path_s)
+        if v.at_rest(ts + dt):
+            break
+    assert v.at_rest(ts + dt) and v.maneuver_in_force == in_force      # holding chose nothing new
+    assert all(h.reason == "hold" and not h.verified and math.isnan(h.f_tra_N) for h in held)
+    assert held[0].mode == "failsafe" and held[-1].mode == "standstill"
+    assert np.all(np.diff(sigmas) >= -1e-12)                            # along the path, never back
+    assert v.failsafe_activations >= 1
+    stop = held[-1]
+    ts = t0 + k * dt
+    v.hand(ts, far)
+    d = v.step(ts)
+    assert abs(d.path_s - stop.path_s) < 0.01 and d.mode in ("recovery", "intended")
+    ds = _run(v, ts + dt, 3000, hand=lambda s: far)
+    assert ds[-1].mode == "done"
+
+
+def test_hold_needs_the_speed_limiting_controller_and_increasing_stamps(robot, planned):
+    t, q = planned
+    v = nmrf.OnlineVerifier(robot, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0, limit_speed=False)
+    with pytest.raises(InputError, match="limit_speed"):
+        v.hold(float(t[0]))
+    v = nmrf.OnlineVerifier(robot, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0)
+    assert v.maneuver_in_force is None and v.at_rest(float(t[0]))
+    d = v.hold(float(t[0]))                 # before the robot ever moved: it stays at rest
+    assert d.mode == "standstill" and d.path_speed == 0.0 and d.q == tuple(np.asarray(q[0], dtype=float))
+    with pytest.raises(InputError, match="increase"):
+        v.hold(float(t[0]))

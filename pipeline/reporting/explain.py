@@ -305,31 +305,17 @@ class Replayed:
 
 
 def replay(rb: Rebuilt, k: int) -> Replayed:
-    """Drive the rebuilt verifier as ``loop.run`` drove it, up to and including cycle ``k``: on the
-    recording's clock shifted to start at 0, every hand frame that had arrived by t_k fed in order,
-    then ``step(t_k)``. (``loop.run`` keeps no state per cycle, so the driver is repeated here;
-    ``tests/test_explain.py`` checks that the replayed rows are the run's.)"""
-    import copy
-
-    from ..verification.hand import arrival_times
-    from ..verification.online import OnlineVerifier
-    path, dt = rb.path, rb.settings.cycle_s
-    rel = copy.copy(path)
-    rel.t0 = 0.0
-    ov = OnlineVerifier.from_parts(rel, rb.verifier, rb.settings)
-    hand = rb.hand if ov.monitor is not None else None
-    ht = hand.t - path.t0 if hand is not None else np.zeros(0)
-    hp = hand.p if hand is not None else np.zeros((0, 3))
-    arrived = arrival_times(ht)
-    i_h = 0
-    d = None
-    for j in range(k + 1):
-        t_s = j * dt
-        while i_h < ht.size and arrived[i_h] <= t_s:
-            ov.hand(ht[i_h], hp[i_h])
-            i_h += 1
-        d = ov.step(t_s)
-    assert d is not None
+    """Drive the rebuilt verifier as ``loop.run`` drove it (``loop.cycles``, the one driver of both)
+    up to and including cycle ``k`` (``tests/test_explain.py`` checks that the replayed rows are the run's)."""
+    from ..verification.loop import cycles
+    dt = rb.settings.cycle_s
+    last = None
+    for j, cycle in enumerate(cycles(rb.path, rb.verifier, rb.settings, k * dt)):
+        last = cycle
+        if j == k:
+            break
+    assert last is not None
+    ov, d, _cpu = last
     # the state the cycle started from (``step`` keeps it until the next cycle)
     return Replayed(ov, d, k * dt, d.t_rel_s, float(ov._sig), float(ov._sd))
 

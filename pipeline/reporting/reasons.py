@@ -33,6 +33,8 @@ REASONS: dict[str, tuple[str, str]] = {
     "numerical": ("#000000", "not verified: a numerical failure in the bound"),
     "standstill": ("#bdbdbd", "not verified: at rest, and no motion along the path starts within the joint limits"),
     "new_path": ("#9e9ac8", "not verified: the fail-safe runs out before the robot changes to a new path"),
+    "hold": ("#6a51a3", "not asked: the controller held the robot (OnlineVerifier.hold, e.g. after a collision); "
+                        "the fail-safe runs out"),
     "done": ("#f7f7f7", "the path is complete"),
 }
 UNKNOWN_COLOUR = "#969696"

@@ -5,13 +5,13 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .hand import arrival_times
-from .online import OnlineVerifier
+from .online import Decision, OnlineVerifier
 from .path import PathKinematics
 from .settings import VerifySettings
 from .verifier import CycleResult, Verifier
@@ -44,31 +44,15 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
     verifiable, and nothing new to learn: no hand track or past its end), or at the time cap
     max(20 × nominal, nominal + 10 s), which only a hand that keeps blocking the path can reach.
     ``cycle_seconds`` holds the thread CPU time of every ``step`` (everything the cycle does)."""
-    dt = settings.cycle_s
     out = Run()
     cap = max(path.T * time_cap_factor, path.T + 10.0)
     out.time_cap_s = cap
-    # the replay runs on the recording's clock shifted to start at 0: stamps of a ROS log (~1.7e9 s)
-    # would otherwise leave only 0.2 µs of resolution in every cycle time
-    rel = copy.copy(path)
-    rel.t0 = 0.0
-    ov = OnlineVerifier.from_parts(rel, verifier, settings)
-    hand = verifier.hand if ov.monitor is not None else None
-    ht = hand.t - path.t0 if hand is not None else np.zeros(0)
-    hp = hand.p if hand is not None else np.zeros((0, 3))
-    arrived = arrival_times(ht)
-    n_h, i_h = ht.size, 0
-    t_end = float(np.nanmax(ht)) if n_h else -math.inf
-    k = 0
-    clock = time.thread_time_ns
-    while k * dt <= cap:
-        t_s = k * dt
-        while i_h < n_h and arrived[i_h] <= t_s:        # every frame that had arrived by t_k, in order
-            ov.hand(ht[i_h], hp[i_h])
-            i_h += 1
-        c0 = clock()
-        d = ov.step(t_s)
-        out.cycle_seconds.append((clock() - c0) * 1e-9)
+    # the hand track the replay feeds (``cycles``), if any, and when it ends
+    hand = verifier.hand if (settings.tracking and verifier.monitor is not None) else None
+    t_end = float(np.nanmax(hand.t - path.t0)) if hand is not None and hand.t.size else -math.inf
+    ov: OnlineVerifier | None = None
+    for ov, d, cpu_s in cycles(path, verifier, settings, cap):
+        out.cycle_seconds.append(cpu_s)
         if d.mode == "done":
             out.completed, out.completion_s = True, d.t_rel_s
             break
@@ -80,13 +64,45 @@ def run(path: PathKinematics, verifier: Verifier, settings: VerifySettings, time
         out.rows.append(d.row())
         if progress is not None:
             progress(min(d.path_s / path.T, 1.0))
-        if ov.refused_at_rest and (hand is None or t_s > t_end + settings.hand_dropout_s):
+        if ov.refused_at_rest and (hand is None or d.t_s > t_end + settings.hand_dropout_s):
             # at rest, nothing verifiable, and every later cycle would ask the same question
             out.stuck = _why_stuck(ov.verifier, settings, res, d.t_rel_s, hand is not None)
             break
-        k += 1
+    assert ov is not None
     out.failsafe_activations = ov.failsafe_activations
     return out
+
+
+def cycles(path: PathKinematics, verifier: Verifier, settings: VerifySettings,
+           t_max: float) -> Iterator[tuple[OnlineVerifier, Decision, float]]:
+    """The one driver of a replay (``run``, ``nmrf explain``): an ``OnlineVerifier`` over ``path``
+    and ``verifier`` (its hand track, if tracking), on the recording's clock shifted to start at 0;
+    before the cycle at t_k = k × cycle_s every hand frame that had arrived by t_k
+    (``hand.arrival_times``) is fed in the track's order, then ``step(t_k)``. Yields
+    (the verifier, the cycle's Decision, the thread CPU time of the step [s]) for every t_k <= t_max;
+    the caller stops when it has what it needs."""
+    dt = settings.cycle_s
+    # stamps of a ROS log (~1.7e9 s) would otherwise leave only 0.2 µs of resolution in every cycle time
+    rel = copy.copy(path)
+    rel.t0 = 0.0
+    ov = OnlineVerifier.from_parts(rel, verifier, settings)
+    hand = verifier.hand if ov.monitor is not None else None
+    ht = hand.t - path.t0 if hand is not None else np.zeros(0)
+    hp = hand.p if hand is not None else np.zeros((0, 3))
+    arrived = arrival_times(ht)
+    n_h, i_h = ht.size, 0
+    k = 0
+    clock = time.thread_time_ns
+    while k * dt <= t_max:
+        t_s = k * dt
+        while i_h < n_h and arrived[i_h] <= t_s:        # every frame that had arrived by t_k, in order
+            ov.hand(ht[i_h], hp[i_h])
+            i_h += 1
+        c0 = clock()
+        d = ov.step(t_s)
+        cpu = (clock() - c0) * 1e-9
+        yield ov, d, cpu
+        k += 1
 
 
 def _why_stuck(verifier: Verifier, s: VerifySettings, res: CycleResult, t: float, had_track: bool) -> str:

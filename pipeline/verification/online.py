@@ -41,6 +41,7 @@ Reasons (``Decision.reason``, the ``reason`` column of verification.csv), a clos
 ``numerical``        refused: a bound could not be computed (NaN, solver failure)
 ``standstill``       refused: at rest, and no motion along the path starts within the joint limits
 ``new_path``         refused: the fail-safe runs out before the robot changes to a new path
+``hold``             not asked: the caller holds the robot (``hold``), the fail-safe runs out
 ``done``             the path is complete; the robot holds its end (nothing is asked)
 
 For force refusals ``dominant_term`` names the term of the bound that contributes most to the
@@ -66,7 +67,7 @@ from .verifier import CycleResult, Verifier
 
 #: the closed set of cycle reasons (module docstring)
 REASONS = ("no_interaction", "forces_within_limits", "f_tra_over_limit", "f_qs_over_limit", "hand_fault",
-           "joint_limits", "numerical", "standstill", "new_path", "done")
+           "joint_limits", "numerical", "standstill", "new_path", "hold", "done")
 #: Decision.mode values; verification.csv writes ``failsafe`` as ``fail-safe``
 MODES = ("intended", "failsafe", "recovery", "standstill", "done")
 _CSV_MODE = {"failsafe": "fail-safe"}
@@ -316,14 +317,58 @@ class OnlineVerifier:
         for a cycle's ``v_r_mps`` and ``u_bar_mps2`` (``Verifier.terms``)."""
         return self.verifier.terms(v_r, u_bar)
 
+    # ---- the maneuver in force, and holding it
+    @property
+    def maneuver_in_force(self) -> tuple[Maneuver, float] | None:
+        """The maneuver the robot is following and the t_s [s] it started at: the last verified
+        candidate (its fail-safe brakes along the path to rest), in check mode the one run; None
+        before the robot first moved (and once the path is done)."""
+        return self._exec
+
+    def at_rest(self, t_s: float) -> bool:
+        """Whether the commanded motion is at rest at t_s [s]: the maneuver in force has come to a
+        stop there (or there is none). With ``hold`` this says when a brake has ended."""
+        ex = self._exec
+        if ex is None:
+            return True
+        man, t0 = ex
+        return man.at(float(t_s) - t0)[1] <= 1e-9
+
+    def hold(self, t_s: float) -> Decision:
+        """One control cycle starting at t_s [s] in which the intended motion is not asked for:
+        the maneuver in force runs on, so its verified fail-safe brakes the robot along the path
+        to rest and keeps it there (``mode`` ``failsafe`` while braking, then ``standstill``;
+        ``reason`` ``hold``; nothing is verified, the bounds are NaN). For a controller's own
+        reasons to stop, e.g. a detected collision: call ``hold`` every cycle until the reason is
+        gone (``at_rest`` says when the brake has ended), then ``step`` again, which resumes from
+        where the brake brought the robot. Needs the speed-limiting controller (check mode runs
+        the path as planned); hand frames may keep arriving (``hand``). Like ``step``: stamps must
+        increase; a path that is done gives a ``done`` decision."""
+        if not self.settings.limit_speed:
+            raise InputError("{option}: holding needs the speed-limiting controller (limit_speed=True); "
+                             "check mode checks one path as planned", option="hold")
+        t = self._advance(t_s)
+        t_s = float(t_s)
+        if self._sig >= self.path.T - 1e-9 and self._pending is None:
+            return self._done(t_s, t)
+        self.last_maneuver = None
+        if self._mode in ("intended", "recovery"):
+            self.failsafe_activations += 1
+        mode = "standstill" if self.at_rest(t_s + self.settings.cycle_s) else "failsafe"
+        self._mode = mode
+        self.refused_at_rest = False
+        res = CycleResult(False, math.nan, math.nan, math.nan, math.nan)
+        return self._finish(t_s, t, mode, False, res, reason="hold")
+
     # ---- one cycle
-    def step(self, t_s: float) -> Decision:
-        """One control cycle starting at t_s [s]: the decision and the joint setpoint for t_s + cycle_s."""
+    def _advance(self, t_s: float) -> float:
+        """Check a cycle's stamp and move the state to it (where the maneuver in force has brought
+        the robot; a pending path taken over at rest); returns t_s since the first cycle [s]."""
         t_s = float(t_s)
         if not math.isfinite(t_s) or (self._t_prev is not None and t_s <= self._t_prev):
             raise InputError(f"{{option}}: step times must be finite and increase, got {t_s!r}"
                              + (f" after {self._t_prev!r}" if self._t_prev is not None else ""), option="t_s")
-        s, dt = self.settings, self.settings.cycle_s
+        s = self.settings
         if self.t_run0 is None:
             self.t_run0 = t_s
         if not s.limit_speed:                     # check mode: the path runs as planned
@@ -334,17 +379,27 @@ class OnlineVerifier:
             self._sig, self._sd = min(sig, self.path.T), sd
         else:
             self._sd = 0.0
-        t = t_s - self.t_run0
         self._t_prev = t_s
         if self._pending is not None and self._sd <= 1e-9:
             self._switch_path()
+        return t_s - self.t_run0
+
+    def _done(self, t_s: float, t: float) -> Decision:
+        sig = self._sig
+        self.last_maneuver = None
+        self.completed, self.completion_s = True, t if not self.completed else self.completion_s
+        self._exec = None
+        self.refused_at_rest = False
+        return self._decision(t_s, t, "done", True, "done", None, sig, 0.0, sig, 0.0)
+
+    def step(self, t_s: float) -> Decision:
+        """One control cycle starting at t_s [s]: the decision and the joint setpoint for t_s + cycle_s."""
+        t = self._advance(t_s)
+        t_s = float(t_s)
+        s, dt = self.settings, self.settings.cycle_s
         path, sig, sd = self.path, self._sig, self._sd
         if sig >= path.T - 1e-9 and self._pending is None:
-            self.last_maneuver = None
-            self.completed, self.completion_s = True, t if not self.completed else self.completion_s
-            self._exec = None
-            self.refused_at_rest = False
-            return self._decision(t_s, t, "done", True, "done", None, sig, 0.0, sig, 0.0)
+            return self._done(t_s, t)
         if not s.limit_speed:
             return self._check_mode(t_s, t)
         if self._pending is not None:             # the fail-safe runs out before the change of path

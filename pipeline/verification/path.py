@@ -152,8 +152,8 @@ class JointPath:
         arrays of a few joints (the setpoint of every control cycle)."""
         xs = self.x
         if not (x > xs[0] and x < xs[-1]):
-            q, dq = self.at(x)
-            return q.tolist(), dq.tolist()
+            q_end, dq_end = self.at(x)
+            return q_end.tolist(), dq_end.tolist()
         i = min(max(int(np.searchsorted(xs, x, side="right")) - 1, 0), xs.size - 2)
         s = float(x - xs[i])
         rows = self._rows.get(i)
@@ -163,7 +163,8 @@ class JointPath:
                 self._rows.clear()
             self._rows[i] = rows
         c0, d, a1, tau, qk, vk, a2 = rows
-        q, dq = [], []
+        q: list[float] = []
+        dq: list[float] = []
         for j in range(len(c0)):
             if s < tau[j]:
                 q.append(c0[j] + d[j] * s + 0.5 * a1[j] * s * s)
