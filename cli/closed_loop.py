@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -55,4 +56,11 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
                    + (f" in {ratio:.2f} x nominal on average" if ratio is not None else "")
                    + f"; {summ['collisions']} collisions, {summ['above_bound_in_verified_cycles']} above the bound "
                    f"of a verified cycle, {summ['above_limit']} above {setup.f_tra_lim:g} N; {wall:.1f} s on {where}")
+    over = summ["episodes_tracking_error_exceeded"]
+    if over:
+        e_pos, e_vel = summ["tracking_error_bound_m_mps"]
+        print(f"warning: {out}: the simulated arm's tracking error exceeded the {e_pos * 1e3:.1f} mm / {e_vel:.3f} m/s "
+              f"the controller assumes in {len(over)} episode(s) ({', '.join(map(str, over[:10]))}"
+              f"{', ...' if len(over) > 10 else ''}): their verdicts rest on a violated assumption (episodes.csv)",
+              file=sys.stderr, flush=True)
     current().result({"command": "simulate", "kind": "closed-loop", "out": out, "seed": seed, **summ})

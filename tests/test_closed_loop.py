@@ -204,3 +204,77 @@ def test_the_cli_writes_the_named_outputs_and_verify_trajectory_rechecks_a_recor
     assert v.returncode in (0, 1), v.stderr            # 1: not every recorded cycle verified (check mode)
     vs = json.loads((tmp_path / "v" / "summary.json").read_text())
     assert vs["tracking"] and vs["collisions"] is not None
+
+
+def test_the_assumed_tracking_error_bounds_what_the_simulated_arm_does(episodes):
+    """The controller's tracking-error bound comes from the simulated impedance (its worst case over
+    the arm truth's ranges), not from the verify default: every episode's measured largest error
+    lies within it, and episodes.csv states both."""
+    s = cl.shared(cl.setup_key(PAPER)).settings[True]
+    assert (s.e_pos, s.e_vel) == pytest.approx(cl.tracking_error_bound(
+        cl.shared(cl.setup_key(PAPER)).impactor, cl.shared(cl.setup_key(PAPER)).path, cl.model_source("paper").robot))
+    rows = pd.DataFrame(episode_rows(episodes, PAPER))
+    assert (rows.assumed_tracking_error_m == s.e_pos).all() and (rows.assumed_tracking_error_mps == s.e_vel).all()
+    assert (rows.max_tracking_error_m > 0).all()
+    assert (rows.max_tracking_error_m <= s.e_pos).all() and (rows.max_tracking_error_mps <= s.e_vel).all()
+    assert not rows.tracking_error_exceeded.any()
+
+
+def test_the_tracking_error_bound_holds_at_the_arm_truths_worst_corner():
+    """A dense check of the bound's derivation: the impedance equations of ``_episode`` (free motion)
+    driven along the path at full speed and braked hard, at the corners of the arm truth's ranges,
+    stay within ``tracking_error_bound``."""
+    sh = cl.shared(cl.setup_key(PAPER))
+    e_pos, e_vel = cl.tracking_error_bound(sh.impactor, sh.path, cl.model_source("paper").robot)
+    rob = cl.model_source("paper").robot
+    path = sh.path
+    tip = sh.impactor.tool_point(path.q)
+    h = 1e-3
+    # σ(t): the path at full speed, braked at 60 % of the way at the brake table's rate, then resumed
+    sig, sd, t_sig = 0.0, 1.0, []
+    brake_at = 0.6 * path.T
+    beta = float(path.brake_tables[0][path.cell(brake_at)]) or 2.0
+    phase = "run"
+    while sig < path.T:
+        t_sig.append(sig)
+        if phase == "run" and sig >= brake_at:
+            phase = "brake"
+        if phase == "brake":
+            sd = max(sd - beta * h, 0.0)
+            if sd == 0.0:
+                phase = "resume"
+        elif phase == "resume":
+            sd = min(sd + beta * h, 1.0)
+        sig += sd * h
+    s_arr = np.array(t_sig)
+    xd = np.stack([np.interp(s_arr / path.h, np.arange(tip.shape[0]), tip[:, i]) for i in range(3)], axis=1)
+    vd = np.gradient(xd, h, axis=0)
+    ad = np.gradient(vd, h, axis=0)
+    worst_e = worst_v = 0.0
+    for mass in (3.5, 8.0):
+        for eps in (-0.1, 0.1):
+            for b in (0.0, 4.0):
+                Mh = mass * (1 + eps)
+                gm = Mh / rob.m_r
+                x, v = xd[0].copy(), np.zeros(3)
+                for k in range(xd.shape[0]):
+                    fc = Mh * ad[k] - gm * (rob.d_r * (v - vd[k]) + rob.k_r * (x - xd[k]))
+                    v = v + (fc - b * v) / mass * h
+                    x = x + v * h
+                    worst_e = max(worst_e, float(np.linalg.norm(x - xd[k])))
+                    worst_v = max(worst_v, float(np.linalg.norm(v - vd[k])))
+    assert worst_e <= e_pos and worst_v <= e_vel
+    assert worst_e > 0.2 * e_pos            # the bound is not vacuous
+
+
+def test_an_episode_above_the_assumed_tracking_error_is_flagged(episodes, tmp_path):
+    """Told a tracking error far below what the arm does, episodes.csv and the summary flag the
+    episode (the CLI turns the summary's list into its warning line)."""
+    from nmrf.pipeline.simulation.montecarlo import summary
+    tight = cl.Setup(model="paper", compare=False, tracking_error=(1e-4, 1e-3))
+    res = run_local(tight, 1, seed=7, record=False)
+    rows = episode_rows(res, tight)
+    assert rows[0]["tracking_error_exceeded"] and rows[0]["assumed_tracking_error_m"] == 1e-4
+    summ = summary(res, tight, 7, "local", 0.0)
+    assert summ["episodes_tracking_error_exceeded"] == [0]
+    assert summ["tracking_error_bound_m_mps"] == [1e-4, 1e-3]

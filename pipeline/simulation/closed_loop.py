@@ -20,9 +20,8 @@ the recorded motion was not the verified one. Here every episode closes the loop
   controller brake along the path until the measured force has stayed below ``RELEASE_N`` for
   ``RELEASE_S``; then the verification resumes from where the arm stopped. The brake is the
   maneuver in force -- the last verified candidate, whose fail-safe stops the arm on the path --
-  run out without asking the verifier for a new one (``_Reaction``; ``OnlineVerifier`` has no
-  public call for it yet, so this reads its maneuver in force), and ``step`` resumes from
-  where that maneuver brought the arm.
+  run out without asking the verifier for a new one (``OnlineVerifier.hold``), and ``step``
+  resumes from where that maneuver brought the arm.
 
 Each collision (one contact, bounces within ``MERGE_S`` included) is compared with the transient
 bound f_tra of the cycle in which it began: ``within_bound`` is true exactly when the true peak
@@ -55,10 +54,11 @@ from ..recordings.ros2msg import encode_joint_state
 from ..verification.hand import HandMonitor
 from ..verification.online import OnlineVerifier
 from ..verification.path import PathKinematics
-from ..verification.settings import VerifySettings
+from ..verification.settings import BETA_MAX, JOINT_TOL, VerifySettings
 from ..verification.verifier import Verifier
 from .person import V_HAND_LIMIT_MPS, Person, TissueTruth, Workspace
-from .sessions import EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream, _arm_params, _stream
+from .sessions import (ARM_RANGES, EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream,
+                       _arm_params, _stream)
 from .trajectories import PAUSE_S, Q1, Q2, TOOL_OFFSET_M, poses_for, trapezoid
 
 #: the model shipped for the closed loop: identified from simulated collision experiments on the
@@ -84,6 +84,10 @@ END_HOLD_S = 0.3                 # the episode ends this long after the path is 
 CAP_FACTOR = 4.0                 # an episode ends at CAP_FACTOR × nominal + CAP_EXTRA_S at the latest
 CAP_EXTRA_S = 5.0
 G = np.array(GRAVITY_MPS2)
+#: ``tracking_error_bound``: the impedance's interpolating cubic may ask up to this × the joints'
+#: acceleration (a Hermite cubic over a switch of the acceleration's sign asks 1.5 ×)
+CMD_ACC_FACTOR = 1.5
+TRACKING_MARGIN = 0.02           # for the quadrature of the impulse responses
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,8 @@ class Setup:
     cycle_s: float = 0.01
     v_hand_impact: float | None = None
     compare: bool = True            # also run each episode with tracking switched the other way
+    #: the controller's tracking-error bound (m, m/s); None: ``tracking_error_bound`` of the simulated arm
+    tracking_error: tuple[float, float] | None = None
 
 
 # ---------------------------------------------------------------- shared, built once per process
@@ -155,18 +161,19 @@ def shared(setup_key: tuple) -> _Shared:
     mf = model_source(setup.model)
     t, q = pick_and_place(arm)
     path = PathKinematics(t, q, arm, "pick-and-place path")
+    tool_len = arm.tool.length if arm.tool.length > IMPACTOR_RADIUS else DEFAULT_TOOL_M[0]
+    offset = tool_len - IMPACTOR_RADIUS if not isinstance(arm, LWA4P) else TOOL_OFFSET_M
+    impactor = arm.with_tool(offset, 0.0)
+    e_pos, e_vel = setup.tracking_error or tracking_error_bound(impactor, path, mf.robot)
     verifiers, settings = {}, {}
     for tracking in (True, False):
         s = VerifySettings(cycle_s=setup.cycle_s, tracking=tracking, f_tra_lim=setup.f_tra_lim, f_qs_lim=setup.f_qs_lim,
-                           limit_speed=True, v_hand_impact=setup.v_hand_impact)
+                           limit_speed=True, v_hand_impact=setup.v_hand_impact, e_pos=e_pos, e_vel=e_vel)
         settings[tracking] = s
         v = Verifier(path, mf, s, None, model_name=setup.model)
         if tracking:             # a streaming monitor: ``OnlineVerifier.from_parts`` then takes hand frames
             v.monitor = cast(Any, HandMonitor(s))
         verifiers[tracking] = v
-    tool_len = arm.tool.length if arm.tool.length > IMPACTOR_RADIUS else DEFAULT_TOOL_M[0]
-    offset = tool_len - IMPACTOR_RADIUS if not isinstance(arm, LWA4P) else TOOL_OFFSET_M
-    impactor = arm.with_tool(offset, 0.0)
     tip = impactor.tool_point(path.q)
     r = np.hypot(tip[:, 0], tip[:, 1])
     phi = np.unwrap(np.arctan2(tip[:, 1], tip[:, 0]))
@@ -176,7 +183,55 @@ def shared(setup_key: tuple) -> _Shared:
 
 def setup_key(setup: Setup) -> tuple:
     return (setup.robot, setup.tip_link, setup.model, setup.tissue, setup.tracking, setup.f_tra_lim, setup.f_qs_lim,
-            setup.cycle_s, setup.v_hand_impact, setup.compare)
+            setup.cycle_s, setup.v_hand_impact, setup.compare, setup.tracking_error)
+
+
+def tracking_error_bound(impactor, path: PathKinematics, robot: RobotImpedance) -> tuple[float, float]:
+    """(e_pos [m], e_vel [m/s]): how far the simulated arm can lag its command outside contact, for
+    every arm truth ``_arm_params`` draws: the tracking-error bound the closed loop's controller
+    assumes (an assumption the simulated arm violated would make every verdict rest on nothing).
+
+    Outside contact the impactor follows x_d through M ẍ = M̂ ẍ_d - (M̂/m_r)(d_r ė + k_r e) - b v
+    (``_episode``; e = x - x_d, M̂ = M (1 + ε)), so per axis and as a vector
+    ë + ((M̂/M) d_r/m_r + b/M) ė + (M̂/M)(k_r/m_r) e = w,  w = ε ẍ_d - (b/M) ẋ_d,
+    from rest on the path (e = ė = 0). Hence |e| <= ‖h‖₁ sup|w| and |ė| <= ‖h'‖₁ sup|w|, h the
+    impulse response, at the worst corner of the ranges ``ARM_RANGES`` (‖h‖₁, ‖h'‖₁ by dense
+    quadrature), with |ẋ_d| <= the impactor's largest speed on the path (the controller never runs
+    faster than the path, σ' <= 1) and |ẍ_d| <= |p'| max|σ''| + |p''| along the path, max|σ''|
+    what the joints allow at JOINT_TOL × their acceleration limits, times ``CMD_ACC_FACTOR`` for the
+    cubic the impedance interpolates between setpoints (p', p'' of the impactor centre by finite
+    differences on the path grid). Every episode
+    also measures its largest tracking error (``EpisodeResult.max_tracking_error_m``), and the
+    summary flags any episode above this bound."""
+    import scipy.signal
+    r = ARM_RANGES
+    # the commanded motion is the path re-timed, x_d = p(σ): ẍ_d = p'(σ) σ'' + p''(σ) σ'² with
+    # σ' <= 1, and every maneuver the controller commands keeps q' σ'' + q'' σ'² within JOINT_TOL ×
+    # the joint accelerations, so |q'_i σ''| <= JOINT_TOL a_i + |q''_i| and |σ''| <= min_i of that / |q'_i|
+    # (<= BETA_MAX where the path barely moves)
+    tip = impactor.tool_point(path.q)
+    dp = np.gradient(tip, path.h, axis=0)                           # p'(σ), at σ' = 1 the velocity
+    ddp = np.gradient(dp, path.h, axis=0)
+    qdd = JOINT_TOL * np.asarray(impactor.qdd_max, dtype=float)
+    with np.errstate(divide="ignore"):
+        sdd = np.min((qdd + np.abs(path.ddq)) / np.abs(path.dq), axis=1)
+    sdd = np.minimum(sdd, BETA_MAX)
+    v_max = float(np.linalg.norm(dp, axis=1).max())
+    a_max = CMD_ACC_FACTOR * float((np.linalg.norm(dp, axis=1) * sdd + np.linalg.norm(ddp, axis=1)).max())
+    eps = max(abs(x) for x in r["mass_estimate_error"])
+    t = np.linspace(0.0, 20.0 * robot.m_r / robot.d_r + 5.0, 200001)
+    e_pos = e_vel = 0.0
+    for mass in r["apparent_mass_kg"]:
+        for e in r["mass_estimate_error"]:
+            for b in r["joint_friction_Ns_per_m"]:
+                g = 1.0 + e
+                den = [1.0, g * robot.d_r / robot.m_r + b / mass, g * robot.k_r / robot.m_r]
+                w = eps * a_max + b / mass * v_max
+                _, h = scipy.signal.impulse(([1.0], den), T=t)
+                _, hd = scipy.signal.impulse(([1.0, 0.0], den), T=t)
+                e_pos = max(e_pos, float(np.trapezoid(np.abs(h), t)) * w)
+                e_vel = max(e_vel, float(np.trapezoid(np.abs(hd), t)) * w)
+    return e_pos * (1.0 + TRACKING_MARGIN), e_vel * (1.0 + TRACKING_MARGIN)
 
 
 # ---------------------------------------------------------------- one episode
@@ -243,39 +298,6 @@ def run_episode(setup: Setup, index: int, seq: np.random.SeedSequence, record: b
     return main
 
 
-class _Reaction:
-    """The collision reaction on top of an ``OnlineVerifier``: run out the maneuver in force (its
-    fail-safe brakes along the path to rest) without stepping the verifier. When ``step`` is called
-    again it finds the arm where that maneuver brought it, which is where this class left it."""
-
-    def __init__(self, ov: OnlineVerifier):
-        self.ov = ov
-
-    def _state(self, t_s: float) -> tuple[float, float]:
-        ex = self.ov._exec                     # (maneuver in force, its start t_s); None: never moved
-        if ex is None:
-            return self.ov._sig, 0.0
-        man, t0 = ex
-        sig, sd, _ = man.state(t_s - t0)
-        return min(float(sig), self.ov.path.T), float(sd)
-
-    def sigma(self, t_s: float) -> tuple[float, float]:
-        """(σ [s on the path's clock], σ') of the brake at t_s."""
-        sig, sd = self._state(t_s)
-        return self.ov.path.t0 + sig, sd
-
-    def command(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        sig, sd = self._state(t_s)
-        path = self.ov.path
-        return np.asarray(path.spline(sig), dtype=float), np.asarray(path.spline(sig, 1), dtype=float) * sd
-
-    def at_rest(self, t_s: float) -> bool:
-        return self._state(t_s)[1] <= 1e-9
-
-    def never_moved(self) -> bool:
-        return self.ov._exec is None
-
-
 def _kin(imp, q):
     """(impactor centre (3,), its translational Jacobian (3, n), flange rotation (3, 3)) from one FK call."""
     F = imp.frames(q)
@@ -294,7 +316,6 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     path, arm, imp = sh.path, sh.arm, sh.impactor
     settings = sh.settings[tracking]
     ctl = OnlineVerifier.from_parts(path, sh.verifiers[tracking], settings)
-    brake = _Reaction(ctl)
     # one generator per concern, all from the episode's seed: the person does the same whatever the controller
     r_person, r_tissue, r_arm, r_mocap, r_ft = (np.random.default_rng(s) for s in seq.spawn(5))
     tissue = (setup.tissue or default_tissue()).draw(r_tissue)
@@ -347,6 +368,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     v0 = v1 = v2 = 0.0
     cx_prev, cv_prev = p0.copy(), np.zeros(3)
     fhist = [(0.0, 0.0, 0.0)] * (delay + 1)
+    xd = p0.tolist()                              # the impedance's target (updated at 1 kHz)
     fc0 = fc1 = fc2 = 0.0
     hp_a, hv_a = person.intended(0.0, COARSE_H, p0, np.zeros(3))
     h0, h1, h2 = hp_a.tolist()
@@ -402,21 +424,16 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
             elif reacting:
                 if f_meas_mag < RELEASE_N:
                     below_since = t if below_since is None else below_since
-                    if t - below_since >= RELEASE_S and brake.at_rest(t):
+                    if t - below_since >= RELEASE_S and ctl.at_rest(t):
                         reacting = False
                 else:
                     below_since = None
-        if reacting:
-            q_new, qd_new = brake.command(t + dt)
-            row_mode, row_ver, row_fra, row_fqs, row_tc, fault = "failsafe", False, math.nan, math.nan, math.nan, False
-        else:
-            dec = ctl.step(t)
-            q_new, qd_new = np.asarray(dec.q), np.asarray(dec.qd)
-            row_mode, row_ver, row_fra, row_fqs, row_tc = dec.mode, dec.verified, dec.f_tra_N, dec.f_qs_N, dec.t_c_s
-            fault = dec.hand_fault is not None
-            path_s, path_speed = dec.path_s, dec.path_speed
-        if reacting:
-            path_s, path_speed = brake.sigma(t + dt)
+        # a collision reaction holds the maneuver in force: its verified fail-safe brakes along the path
+        dec = ctl.hold(t) if reacting else ctl.step(t)
+        q_new, qd_new = np.asarray(dec.q), np.asarray(dec.qd)
+        row_mode, row_ver, row_fra, row_fqs, row_tc = dec.mode, dec.verified, dec.f_tra_N, dec.f_qs_N, dec.t_c_s
+        fault = dec.hand_fault is not None
+        path_s, path_speed = dec.path_s, dec.path_speed
         gap_now = math.sqrt((h0 - x0) ** 2 + (h1 - x1) ** 2 + (h2 - x2) ** 2) - R_sum
         rows.append({"t": round(t, 9), "mode": row_mode, "verified": row_ver, "path_s": path_s,
                      "path_speed": path_speed, "f_tra_pred": row_fra, "f_qs_pred": row_fqs,
@@ -457,6 +474,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                     in_contact = True
                     if cur is None or ts_ - cur["end"] >= MERGE_S:       # else a bounce: the same collision
                         cur = {"onset": ts_, "end": ts_, "peak": 0.0, "closing": ddot,
+                               "e_onset": math.sqrt((x0 - xd[0]) ** 2 + (x1 - xd[1]) ** 2 + (x2 - xd[2]) ** 2),
                                "n": [ex, ey, ez], "v_r": v0 * ex + v1 * ey + v2 * ez,
                                "v_h": u0 * ex + u1 * ey + u2 * ez, "activity": person.activity}
                         contacts.append(cur)
@@ -572,11 +590,11 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         if completed and t + dt >= settle_until and speed < 0.01 and dyn is None:
             break
-        if t + dt >= cap and speed < 0.01 and brake.at_rest(t + dt) and dyn is None:
+        if t + dt >= cap and speed < 0.01 and ctl.at_rest(t + dt) and dyn is None:
             break
         if t + dt >= cap + 5.0:
             break
-        if (not tracking and row_mode == "standstill" and not reacting and ctl.refused_at_rest and brake.never_moved()
+        if (not tracking and row_mode == "standstill" and not reacting and ctl.refused_at_rest and ctl.maneuver_in_force is None
                 and dyn is None and not in_contact and t > 1.0):
             break                      # without tracking nothing will ever change: stuck at the start
 
@@ -597,7 +615,8 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                      "f_tra_pred_N": bound, "verified": bool(row["verified"] and math.isfinite(bound)),
                      "within_bound": bool(math.isfinite(bound) and c["peak"] <= bound),
                      "mode": row["mode"], "activity": c["activity"], "duration_s": c["end"] - c["onset"],
-                     "robot_speed_mps": c["v_r"], "hand_speed_mps": -c["v_h"]})
+                     "robot_speed_mps": c["v_r"], "hand_speed_mps": -c["v_h"],
+                     "tracking_error_at_onset_m": c["e_onset"]})
     res = EpisodeResult(index, tracking, completed, t_done if completed else math.nan, path.T, cols, rows,
                         failsafe_activations=ctl.failsafe_activations, max_tracking_error_m=max_e,
                         max_tracking_error_mps=max_de)

@@ -22,9 +22,11 @@ from .closed_loop import EpisodeResult, Setup, iso_completion_s, run_episode, se
 
 EPISODE_COLUMNS = ["episode", "completion_s", "nominal_s", "collisions", "completed", "tracking", "above_bound_verified",
                    "above_limit", "max_f_true_N", "failsafe_activations", "verified_share", "completion_s_switched",
-                   "tracking_switched", "max_tracking_error_m", "max_tracking_error_mps"]
+                   "tracking_switched", "max_tracking_error_m", "max_tracking_error_mps", "assumed_tracking_error_m",
+                   "assumed_tracking_error_mps", "tracking_error_exceeded"]
 COLLISION_COLUMNS = ["episode", "t_s", "closing_speed_mps", "f_true_peak_N", "f_meas_peak_N", "f_tra_pred_N", "verified",
-                     "within_bound", "mode", "activity", "robot_speed_mps", "hand_speed_mps", "duration_s"]
+                     "within_bound", "mode", "activity", "robot_speed_mps", "hand_speed_mps", "duration_s",
+                     "tracking_error_at_onset_m"]
 SCHEDULER_TIMEOUT_S = 5.0          # s: a scheduler on the network answers within milliseconds
 PLOTTED_EPISODES = 3
 
@@ -86,6 +88,7 @@ def run_dask(setup: Setup, episodes: int, seed: int, workers: int | None = None,
 
 # ---------------------------------------------------------------- tables and headline figures
 def episode_rows(results: list[EpisodeResult], setup: Setup) -> list[dict]:
+    s = shared(setup_key(setup)).settings[setup.tracking]
     rows = []
     for r in results:
         cp = r.counterpart or {}
@@ -99,7 +102,9 @@ def episode_rows(results: list[EpisodeResult], setup: Setup) -> list[dict]:
                      "verified_share": float(np.mean([row["verified"] for row in r.rows])) if r.rows else 0.0,
                      "completion_s_switched": (cp.get("completion_s", math.nan) if cp.get("completed") else math.nan),
                      "tracking_switched": cp.get("tracking"),
-                     "max_tracking_error_m": r.max_tracking_error_m, "max_tracking_error_mps": r.max_tracking_error_mps})
+                     "max_tracking_error_m": r.max_tracking_error_m, "max_tracking_error_mps": r.max_tracking_error_mps,
+                     "assumed_tracking_error_m": s.e_pos, "assumed_tracking_error_mps": s.e_vel,
+                     "tracking_error_exceeded": bool(r.max_tracking_error_m > s.e_pos or r.max_tracking_error_mps > s.e_vel)})
     return rows
 
 
@@ -162,7 +167,15 @@ def summary(results: list[EpisodeResult], setup: Setup, seed: int, workers_note:
         "max_tracking_error_m": max((e["max_tracking_error_m"] for e in ep), default=0.0),
         "max_tracking_error_mps": max((e["max_tracking_error_mps"] for e in ep), default=0.0),
         "tracking_error_bound_m_mps": [v0.s.e_pos, v0.s.e_vel],
-        "tracking_error_note": "largest |x - x_cmd| and |v - v_cmd| of the impactor outside contacts and collision reactions",
+        "tracking_error_bound_source": ("given (Setup.tracking_error)" if setup.tracking_error is not None else
+                                        "closed_loop.tracking_error_bound: the simulated impedance's worst case over the "
+                                        "arm truth's ranges"),
+        "episodes_tracking_error_exceeded": [e["episode"] for e in ep if e["tracking_error_exceeded"]],
+        "verified_collisions_onset_error_above_bound": sum(1 for c in cols if c["verified"]
+                                                           and c["tracking_error_at_onset_m"] > v0.s.e_pos),
+        "tracking_error_note": ("largest |x - x_cmd| and |v - v_cmd| of the impactor outside contacts and collision "
+                                "reactions, against the bound the controller assumes; an episode above it has verdicts "
+                                "that rest on a violated assumption"),
         "parallel": workers_note, "wall_s": wall_s,
     }
 

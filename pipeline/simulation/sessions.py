@@ -169,11 +169,17 @@ class CaseResult:
     truth: dict = field(default_factory=dict)
 
 
+#: the arm truth's ranges [lo, hi] (``_arm_params``; the closed loop bounds its tracking error from them)
+ARM_RANGES = {"apparent_mass_kg": (3.5, 8.0), "mass_estimate_error": (-0.1, 0.1), "delay_cycles": (1, 2),
+              "joint_friction_Ns_per_m": (0.0, 4.0)}
+
+
 def _arm_params(rng):
-    return {"apparent_mass_kg": float(rng.uniform(3.5, 8.0)),
-            "mass_estimate_error": float(rng.uniform(-0.1, 0.1)),
-            "delay_cycles": int(rng.integers(1, 3)),
-            "joint_friction_Ns_per_m": float(rng.uniform(0.0, 4.0))}
+    r = ARM_RANGES
+    return {"apparent_mass_kg": float(rng.uniform(*r["apparent_mass_kg"])),
+            "mass_estimate_error": float(rng.uniform(*r["mass_estimate_error"])),
+            "delay_cycles": int(rng.integers(r["delay_cycles"][0], r["delay_cycles"][1] + 1)),
+            "joint_friction_Ns_per_m": float(rng.uniform(*r["joint_friction_Ns_per_m"]))}
 
 
 #: the free hand's tissue [lo, hi]: k_eq N/m at 3 mm (ISO/TS 15066 hand 75 N/mm × 0.5..1.5), Hunt–Crossley
