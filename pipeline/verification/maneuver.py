@@ -90,8 +90,13 @@ class Maneuver:
         c = self.cycle
         k = int(np.searchsorted(tau, c, side="left"))          # tau[:k] < c: the ramp
         out = np.empty(tau.size)
-        tr = tau[:k]
-        out[:k] = self.sig0 + self.sd0 * tr + 0.5 * self._acc * tr * tr      # the same expressions as state
+        s0, v0, a = self.sig0, self.sd0, 0.5 * self._acc
+        if k <= 8:                  # a ramp of a few samples: plain floats, the same expression, the same numbers
+            for j, tr in enumerate(tau[:k].tolist()):
+                out[j] = s0 + v0 * tr + a * tr * tr
+        else:
+            tr = tau[:k]
+            out[:k] = s0 + v0 * tr + a * tr * tr      # the same expressions as state
         tb = np.minimum(tau[k:] - c, self._t_stop)
         if self._coast:
             ts = np.maximum(tb - self._t_coast, 0.0)

@@ -395,6 +395,9 @@ class PathKinematics:
         self.need_acc1 = (q1abs / self.qdd_max).max(axis=1)
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
+        # the per-cell tables read by range maxima (``range_max``) are finite: plain max may be used
+        self._finite_tables = all(bool(np.all(np.isfinite(a))) for a in
+                                  (self.need_acc1, self.need_acc2, self.need_vel, self.speed_sup, self.acc_sup))
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
         self.brake_tables = [self._brake_table(v) for v in BRAKE_SPEEDS]
         self.brake_table = self.brake_tables[0]
@@ -490,20 +493,35 @@ class PathKinematics:
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
         i = min(int(sig / self.h), self.sg.size - 1)
         j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
-        d1, d2 = self.dq[i:j], self.ddq[i:j] * sdot * sdot
+        t = self._accel_tables()
+        moving_rows, moving, d1, c34lo, c34hi = t
+        if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
+            return -BETA_MAX, BETA_MAX
         a = self.qdd_max
-        lo, hi = -np.inf, np.inf
-        moving = np.abs(d1) > 1e-9
-        if np.any(moving):
-            d1 = np.where(moving, d1, 1.0)      # rows at rest are masked below; no overflow from tiny d1
-            with np.errstate(divide="ignore", invalid="ignore"):
-                # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a
-                c1, c2 = (-a - d2) / d1, (a - d2) / d1
-                c3, c4 = -a / d1, a / d1
-            lows = np.where(moving, np.maximum(np.minimum(c1, c2), np.minimum(c3, c4)), -np.inf)
-            highs = np.where(moving, np.minimum(np.maximum(c1, c2), np.maximum(c3, c4)), np.inf)
-            lo, hi = float(lows.max()), float(highs.min())
+        mv, d1 = moving[i:j], d1[i:j]
+        d2 = self.ddq[i:j] * sdot * sdot
+        # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a  (the latter precomputed)
+        c1, c2 = (self._neg_qdd_max - d2) / d1, (a - d2) / d1
+        lows = np.where(mv, np.maximum(np.minimum(c1, c2), c34lo[i:j]), -np.inf)
+        highs = np.where(mv, np.minimum(np.maximum(c1, c2), c34hi[i:j]), np.inf)
+        lo, hi = float(lows.max()), float(highs.min())
         return max(lo, -BETA_MAX), min(hi, BETA_MAX)
+
+    def _accel_tables(self) -> tuple:
+        """What ``accel_range`` needs that does not depend on the path speed, per grid point and
+        joint, built on first use: which joints move (|q'| > 1e-9), the running count of grid points
+        with any moving joint, q' (1 where at rest, masked), and the bounds -a/q', a/q' of σ'' at rest.
+        The same operations as computing them per call, so the same numbers."""
+        t = getattr(self, "_accel_t", None)
+        if t is None:
+            a = self.qdd_max
+            moving = np.abs(self.dq) > 1e-9
+            d1 = np.where(moving, self.dq, 1.0)      # rows at rest are masked; no overflow from tiny d1
+            c3, c4 = -a / d1, a / d1
+            rows = np.concatenate([[0], np.cumsum(np.any(moving, axis=1))])
+            self._neg_qdd_max = -a
+            t = self._accel_t = (rows, moving, d1, np.minimum(c3, c4), np.maximum(c3, c4))
+        return t
 
     def brake_rate(self, sig: float, sdot: float) -> float:
         return self.brake_plan(sig, sdot)[0]
@@ -562,7 +580,16 @@ class PathKinematics:
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
         running past the recording's end holds still there (the interpolant ends at rest, and
         the recorded end's deceleration is checked by ``_check_ends``). ``coarse=False``: the
-        interval bound itself, never a coarser one (tests)."""
+        interval bound itself, never a coarser one (tests). Kept on the maneuver for this path: a
+        candidate is asked once when it is planned (``_candidate``) and again when it is checked."""
+        memo = man.__dict__.get("_joint_ratio")
+        if memo is not None and memo[0] is self and memo[1] == coarse:
+            return memo[2]
+        out = self._joint_ratio(man, coarse)
+        man.__dict__["_joint_ratio"] = (self, coarse, out)
+        return out
+
+    def _joint_ratio(self, man: Maneuver, coarse: bool) -> float:
         parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         proven = man.brake_proven and not man._coast
         if coarse and not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
@@ -572,8 +599,9 @@ class PathKinematics:
             i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
             i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
             s2 = max(man.sd0, man.sd1) ** 2
-            rough = max(abs(man._acc) * float(self.need_acc1[i0:i1].max()) + s2 * float(self.need_acc2[i0:i1].max()),
-                        math.sqrt(s2) * float(self.need_vel[i0:i1].max()))
+            rmax = self.range_max
+            rough = max(abs(man._acc) * rmax(self.need_acc1, i0, i1) + s2 * rmax(self.need_acc2, i0, i1),
+                        math.sqrt(s2) * rmax(self.need_vel, i0, i1))
             if rough <= JOINT_TOL:
                 return rough
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
@@ -609,6 +637,14 @@ class PathKinematics:
             worst = max(worst, float(acc.max()), float(vel.max()))
         return worst
 
+    def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
+        """``float(arr[i:j].max())`` of a per-cell table (j > i): for a few cells in plain floats
+        (the same number: a maximum is exact), else numpy. NaN tables always take numpy's max,
+        which propagates NaN (Python's max may not)."""
+        if j - i <= 16 and self._finite_tables:
+            return max(arr[i:j].tolist())
+        return float(arr[i:j].max())
+
     def cell(self, sig: float) -> int:
         """``cells`` of one σ, in plain ints (the same arithmetic)."""
         i = int(sig * (1.0 / self.h))
@@ -629,10 +665,10 @@ class PathKinematics:
             if hi <= lo or lo >= self.T:
                 continue
             i0, i1 = self.cell(lo), self.cell(min(hi, self.T)) + 1
-            need = e1 * float(self.need_vel[i0:i1].max())
-            acc = e2 * float(self.need_acc2[i0:i1].max())
+            need = e1 * self.range_max(self.need_vel, i0, i1)
+            acc = e2 * self.range_max(self.need_acc2, i0, i1)
             if x > 0.0:
-                acc += x * float(self.need_acc1[i0:i1].max())
+                acc += x * self.range_max(self.need_acc1, i0, i1)
             if not (need <= math.inf and acc <= math.inf):      # NaN: no bound
                 return math.inf
             out = max(out, need, acc)

@@ -274,8 +274,8 @@ class Verifier:
             i_c = i_touch
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
         ca = int(c[i_c])
-        v_unit = float(path.speed_sup[ca:c1 + 1].max())          # |dp/dσ| of any body point
-        a_unit = float(path.acc_sup[ca:c1 + 1].max())            # |d²p/dσ²|
+        v_unit = path.range_max(path.speed_sup, ca, c1 + 1)      # |dp/dσ| of any body point
+        a_unit = path.range_max(path.acc_sup, ca, c1 + 1)        # |d²p/dσ²|
         sd_max, sdd_max = man.rate_bounds(float(tau[i_c]))
         r = self.robot
         spd = v_unit * sd_max
@@ -284,7 +284,7 @@ class Verifier:
         # path is at rest to within the rest threshold; without it the stop would be a velocity step
         s_a, s_b, k_stop = man.stop_phase()
         if k_stop > 0.0:
-            acc += float(path.speed_sup[path.cell(max(s_a, float(sig[i_c]))):path.cell(s_b) + 1].max()) * k_stop
+            acc += path.range_max(path.speed_sup, path.cell(max(s_a, float(sig[i_c]))), path.cell(s_b) + 1) * k_stop
         left = float(path.cum_len[c1 + 1] - path.cum_len[ca])
         v_r = spd + s.e_vel
         u_bar = acc + r.d_r / r.m_r * spd + r.k_r / r.m_r * (left + s.e_pos)

@@ -95,12 +95,13 @@ def _steps(limit_speed=True, tracking=True):
     return np.asarray(cpu) * 1e-3
 
 
+@pytest.mark.parametrize("tracking", [True, False], ids=["tracking", "no_tracking"])
 @pytest.mark.parametrize("limit_speed", [True, False], ids=["limit_speed", "check"])
-def test_step_with_tracking(benchmark, limit_speed):
+def test_step(benchmark, limit_speed, tracking):
     out = {}
 
     def go():
-        out["c"] = _steps(limit_speed)
+        out["c"] = _steps(limit_speed, tracking)
     benchmark.pedantic(go, rounds=1, iterations=1)
     c = out["c"]
     benchmark.extra_info["steps"] = int(c.size)
