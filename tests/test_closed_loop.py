@@ -220,51 +220,23 @@ def test_the_assumed_tracking_error_bounds_what_the_simulated_arm_does(episodes)
     assert not rows.tracking_error_exceeded.any()
 
 
-def test_the_tracking_error_bound_holds_at_the_arm_truths_worst_corner():
-    """A dense check of the bound's derivation: the impedance equations of ``_episode`` (free motion)
-    driven along the path at full speed and braked hard, at the corners of the arm truth's ranges,
-    stay within ``tracking_error_bound``."""
+def test_the_tracking_error_bound_covers_other_arms_and_brakes():
+    """The bound is chosen at the corners of the arm truth's ranges with brakes at fixed points; arm
+    truths drawn inside the ranges (as episodes draw them), braked at other points and rates (up to
+    the brake table's), lag less. And the margin is a margin: the corners alone come within it."""
+    from nmrf.pipeline.simulation.sessions import _arm_params
     sh = cl.shared(cl.setup_key(PAPER))
-    e_pos, e_vel = cl.tracking_error_bound(sh.impactor, sh.path, cl.model_source("paper").robot)
     rob = cl.model_source("paper").robot
-    path = sh.path
-    tip = sh.impactor.tool_point(path.q)
-    h = 1e-3
-    # σ(t): the path at full speed, braked at 60 % of the way at the brake table's rate, then resumed
-    sig, sd, t_sig = 0.0, 1.0, []
-    brake_at = 0.6 * path.T
-    beta = float(path.brake_tables[0][path.cell(brake_at)]) or 2.0
-    phase = "run"
-    while sig < path.T:
-        t_sig.append(sig)
-        if phase == "run" and sig >= brake_at:
-            phase = "brake"
-        if phase == "brake":
-            sd = max(sd - beta * h, 0.0)
-            if sd == 0.0:
-                phase = "resume"
-        elif phase == "resume":
-            sd = min(sd + beta * h, 1.0)
-        sig += sd * h
-    s_arr = np.array(t_sig)
-    xd = np.stack([np.interp(s_arr / path.h, np.arange(tip.shape[0]), tip[:, i]) for i in range(3)], axis=1)
-    vd = np.gradient(xd, h, axis=0)
-    ad = np.gradient(vd, h, axis=0)
-    worst_e = worst_v = 0.0
-    for mass in (3.5, 8.0):
-        for eps in (-0.1, 0.1):
-            for b in (0.0, 4.0):
-                Mh = mass * (1 + eps)
-                gm = Mh / rob.m_r
-                x, v = xd[0].copy(), np.zeros(3)
-                for k in range(xd.shape[0]):
-                    fc = Mh * ad[k] - gm * (rob.d_r * (v - vd[k]) + rob.k_r * (x - xd[k]))
-                    v = v + (fc - b * v) / mass * h
-                    x = x + v * h
-                    worst_e = max(worst_e, float(np.linalg.norm(x - xd[k])))
-                    worst_v = max(worst_v, float(np.linalg.norm(v - vd[k])))
-    assert worst_e <= e_pos and worst_v <= e_vel
-    assert worst_e > 0.2 * e_pos            # the bound is not vacuous
+    e_pos, e_vel = cl.tracking_error_bound(sh.impactor, sh.path, rob)
+    rng = np.random.default_rng(2)
+    truths = [_arm_params(rng) for _ in range(12)]
+    brakes = []
+    for sig in rng.uniform(0.05, 0.95, 10) * sh.path.T:
+        beta = float(sh.path.brake_tables[0][sh.path.cell(float(sig))])
+        if beta > 0:
+            brakes.append((float(sig), float(rng.uniform(0.3, 1.0)) * beta))
+    e, v = cl.impedance_lag(sh.impactor, sh.path, rob, truths, brakes)
+    assert 0.3 * e_pos < e <= e_pos and 0.3 * e_vel < v <= e_vel
 
 
 def test_an_episode_above_the_assumed_tracking_error_is_flagged(episodes, tmp_path):

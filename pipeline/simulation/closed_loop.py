@@ -54,7 +54,7 @@ from ..recordings.ros2msg import encode_joint_state
 from ..verification.hand import HandMonitor
 from ..verification.online import OnlineVerifier
 from ..verification.path import PathKinematics
-from ..verification.settings import BETA_MAX, JOINT_TOL, VerifySettings
+from ..verification.settings import VerifySettings
 from ..verification.verifier import Verifier
 from .person import V_HAND_LIMIT_MPS, Person, TissueTruth, Workspace
 from .sessions import (ARM_RANGES, EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream,
@@ -84,10 +84,10 @@ END_HOLD_S = 0.3                 # the episode ends this long after the path is 
 CAP_FACTOR = 4.0                 # an episode ends at CAP_FACTOR × nominal + CAP_EXTRA_S at the latest
 CAP_EXTRA_S = 5.0
 G = np.array(GRAVITY_MPS2)
-#: ``tracking_error_bound``: the impedance's interpolating cubic may ask up to this × the joints'
-#: acceleration (a Hermite cubic over a switch of the acceleration's sign asks 1.5 ×)
-CMD_ACC_FACTOR = 1.5
-TRACKING_MARGIN = 0.02           # for the quadrature of the impulse responses
+#: ``tracking_error_bound``: the simulated arm's largest lag at the corners of its ranges, times this
+#: (the episodes' maneuvers differ from the calibration's; each episode checks its own)
+TRACKING_MARGIN = 1.5
+CALIBRATION_BRAKES = 8           # fail-safe brakes from full speed along the path in that calibration
 
 
 @dataclass(frozen=True)
@@ -186,52 +186,76 @@ def setup_key(setup: Setup) -> tuple:
             setup.cycle_s, setup.v_hand_impact, setup.compare, setup.tracking_error)
 
 
-def tracking_error_bound(impactor, path: PathKinematics, robot: RobotImpedance) -> tuple[float, float]:
-    """(e_pos [m], e_vel [m/s]): how far the simulated arm can lag its command outside contact, for
-    every arm truth ``_arm_params`` draws: the tracking-error bound the closed loop's controller
-    assumes (an assumption the simulated arm violated would make every verdict rest on nothing).
-
-    Outside contact the impactor follows x_d through M ẍ = M̂ ẍ_d - (M̂/m_r)(d_r ė + k_r e) - b v
-    (``_episode``; e = x - x_d, M̂ = M (1 + ε)), so per axis and as a vector
-    ë + ((M̂/M) d_r/m_r + b/M) ė + (M̂/M)(k_r/m_r) e = w,  w = ε ẍ_d - (b/M) ẋ_d,
-    from rest on the path (e = ė = 0). Hence |e| <= ‖h‖₁ sup|w| and |ė| <= ‖h'‖₁ sup|w|, h the
-    impulse response, at the worst corner of the ranges ``ARM_RANGES`` (‖h‖₁, ‖h'‖₁ by dense
-    quadrature), with |ẋ_d| <= the impactor's largest speed on the path (the controller never runs
-    faster than the path, σ' <= 1) and |ẍ_d| <= |p'| max|σ''| + |p''| along the path, max|σ''|
-    what the joints allow at JOINT_TOL × their acceleration limits, times ``CMD_ACC_FACTOR`` for the
-    cubic the impedance interpolates between setpoints (p', p'' of the impactor centre by finite
-    differences on the path grid). Every episode
-    also measures its largest tracking error (``EpisodeResult.max_tracking_error_m``), and the
-    summary flags any episode above this bound."""
-    import scipy.signal
-    r = ARM_RANGES
-    # the commanded motion is the path re-timed, x_d = p(σ): ẍ_d = p'(σ) σ'' + p''(σ) σ'² with
-    # σ' <= 1, and every maneuver the controller commands keeps q' σ'' + q'' σ'² within JOINT_TOL ×
-    # the joint accelerations, so |q'_i σ''| <= JOINT_TOL a_i + |q''_i| and |σ''| <= min_i of that / |q'_i|
-    # (<= BETA_MAX where the path barely moves)
+def impedance_lag(impactor, path: PathKinematics, robot: RobotImpedance, arm_truths: list[dict],
+                  brakes: list[tuple[float, float]], h: float = COARSE_H) -> tuple[float, float]:
+    """(largest |x - x_d| [m], largest |v - v_d| [m/s]) of the simulated arm outside contact (the
+    free-motion equations of ``_episode``: M̂ ẍ_d - (M̂/m_r)(d_r ė + k_r e) - b v = M ẍ, semi-implicit
+    Euler at the controller's 1 kHz) following the path at full speed, once without a stop and once
+    per (σ [s], β [1/s]) of ``brakes``: braked from σ' = 1 at β to rest and started again at β, for
+    every arm truth of ``arm_truths`` (dicts as ``_arm_params`` draws)."""
     tip = impactor.tool_point(path.q)
-    dp = np.gradient(tip, path.h, axis=0)                           # p'(σ), at σ' = 1 the velocity
-    ddp = np.gradient(dp, path.h, axis=0)
-    qdd = JOINT_TOL * np.asarray(impactor.qdd_max, dtype=float)
-    with np.errstate(divide="ignore"):
-        sdd = np.min((qdd + np.abs(path.ddq)) / np.abs(path.dq), axis=1)
-    sdd = np.minimum(sdd, BETA_MAX)
-    v_max = float(np.linalg.norm(dp, axis=1).max())
-    a_max = CMD_ACC_FACTOR * float((np.linalg.norm(dp, axis=1) * sdd + np.linalg.norm(ddp, axis=1)).max())
-    eps = max(abs(x) for x in r["mass_estimate_error"])
-    t = np.linspace(0.0, 20.0 * robot.m_r / robot.d_r + 5.0, 200001)
-    e_pos = e_vel = 0.0
-    for mass in r["apparent_mass_kg"]:
-        for e in r["mass_estimate_error"]:
-            for b in r["joint_friction_Ns_per_m"]:
-                g = 1.0 + e
-                den = [1.0, g * robot.d_r / robot.m_r + b / mass, g * robot.k_r / robot.m_r]
-                w = eps * a_max + b / mass * v_max
-                _, h = scipy.signal.impulse(([1.0], den), T=t)
-                _, hd = scipy.signal.impulse(([1.0, 0.0], den), T=t)
-                e_pos = max(e_pos, float(np.trapezoid(np.abs(h), t)) * w)
-                e_vel = max(e_vel, float(np.trapezoid(np.abs(hd), t)) * w)
-    return e_pos * (1.0 + TRACKING_MARGIN), e_vel * (1.0 + TRACKING_MARGIN)
+    grid = np.arange(tip.shape[0])
+    runs = []
+    for sig_b, beta in [(math.inf, 1.0), *brakes]:
+        sig, sd, phase, out = 0.0, 1.0, 0, []
+        while sig < path.T:
+            out.append(sig)
+            if phase == 0 and sig >= sig_b:
+                phase = 1
+            if phase == 1:
+                sd = max(sd - beta * h, 0.0)
+                phase = 2 if sd == 0.0 else 1
+            elif phase == 2:
+                sd = min(sd + beta * h, 1.0)
+            sig += sd * h
+        runs.append(np.asarray(out))
+    n = max(r.size for r in runs) + int(1.0 / h)                  # and 1 s at rest at the end
+    xd = np.stack([np.stack([np.interp(np.concatenate([r, np.full(n - r.size, path.T)]) / path.h, grid, tip[:, i])
+                             for i in range(3)], axis=1) for r in runs])      # (runs, n, 3)
+    vd = np.gradient(xd, h, axis=1)
+    ad = np.gradient(vd, h, axis=1)
+    M = np.array([a["apparent_mass_kg"] for a in arm_truths])[:, None, None]       # (truths, 1, 1)
+    Mh = M * (1.0 + np.array([a["mass_estimate_error"] for a in arm_truths])[:, None, None])
+    b = np.array([a["joint_friction_Ns_per_m"] for a in arm_truths])[:, None, None]
+    gm = Mh / robot.m_r
+    x = np.broadcast_to(xd[None, :, 0], (len(arm_truths), len(runs), 3)).copy()
+    v = np.zeros_like(x)
+    e_max = v_max = 0.0
+    for k in range(n):
+        fc = Mh * ad[None, :, k] - gm * (robot.d_r * (v - vd[None, :, k]) + robot.k_r * (x - xd[None, :, k]))
+        v = v + (fc - b * v) / M * h
+        x = x + v * h
+        e_max = max(e_max, float(np.sqrt(((x - xd[None, :, k]) ** 2).sum(axis=2)).max()))
+        v_max = max(v_max, float(np.sqrt(((v - vd[None, :, k]) ** 2).sum(axis=2)).max()))
+    return e_max, v_max
+
+
+def tracking_error_bound(impactor, path: PathKinematics, robot: RobotImpedance) -> tuple[float, float]:
+    """(e_pos [m], e_vel [m/s]): the tracking errors the closed loop's controller assumes, chosen from
+    the simulated arm (an assumption the simulated arm violated would leave every verdict resting on
+    nothing; the verify default of 10 mm was exceeded at 15 mm).
+
+    The lag of ``impedance_lag`` at every corner of the arm truth's ranges (``ARM_RANGES``: apparent
+    mass, mass-estimate error, friction), along the path at full speed and with a fail-safe brake
+    from full speed at each of ``CALIBRATION_BRAKES`` points (at the rate the brake table proves
+    there), times ``TRACKING_MARGIN``. A choice, not a proof: the controller's own maneuvers (ramps,
+    brakes at other points and speeds, the cubic the impedance interpolates between setpoints)
+    differ, so every episode measures its own largest error and the summary flags any episode above
+    this bound. (The rigorous linear bound ‖h‖₁ sup|ε ẍ_d - (b/M) ẋ_d| of the same equations, with
+    ẍ_d bounded by the joint limits, is 3-5 × larger and would leave nothing verifiable near a hand.)"""
+    import itertools
+    r = ARM_RANGES
+    corners = [{"apparent_mass_kg": m, "mass_estimate_error": e, "joint_friction_Ns_per_m": b}
+               for m, e, b in itertools.product(r["apparent_mass_kg"], r["mass_estimate_error"],
+                                                r["joint_friction_Ns_per_m"])]
+    brakes = []
+    for f in np.linspace(0.0, 1.0, CALIBRATION_BRAKES + 2)[1:-1]:
+        sig = float(f * path.T)
+        beta = float(path.brake_tables[0][path.cell(sig)])
+        if beta > 0.0:
+            brakes.append((sig, beta))
+    e, v = impedance_lag(impactor, path, robot, corners, brakes)
+    return e * TRACKING_MARGIN, v * TRACKING_MARGIN
 
 
 # ---------------------------------------------------------------- one episode
