@@ -26,8 +26,12 @@ Example (the sample recording's path; a hand resting 0.8 m beside the base, trac
         t += 0.01
     print(f"done after {t - tr.t[0]:.2f} s (path {tr.t[-1] - tr.t[0]:.2f} s):", dict(reasons))
 
-prints ``done after 19.77 s (path 18.28 s): {'no_interaction': 1359, 'forces_within_limits': 555,
-'f_tra_over_limit': 23, 'joint_limits': 40}``.
+prints ``done after 19.69 s (path 18.28 s): {'no_interaction': 1351, 'forces_within_limits': 566,
+'f_tra_over_limit': 24, 'joint_limits': 28}``.
+
+A controller that must stop for reasons of its own (a collision its force sensor detected) calls
+``hold`` instead of ``step`` until the reason is gone: the verified fail-safe in force brakes the
+robot along the path (``at_rest`` says when it has stopped), and the next ``step`` resumes there.
 
 Reasons (``Decision.reason``, the ``reason`` column of verification.csv), a closed set:
 
