@@ -250,3 +250,21 @@ def test_an_episode_above_the_assumed_tracking_error_is_flagged(episodes, tmp_pa
     summ = summary(res, tight, 7, "local", 0.0)
     assert summ["episodes_tracking_error_exceeded"] == [0]
     assert summ["tracking_error_bound_m_mps"] == [1e-4, 1e-3]
+
+
+def test_no_verdict_rests_on_an_arm_farther_from_its_command_than_assumed(episodes):
+    """The controller holds while the arm lags its command by more than the assumed tracking error
+    (pushed below the detection threshold, or recovering from a collision): such cycles verify
+    nothing, and every collision that began in a verified cycle began with the arm within it."""
+    s = cl.shared(cl.setup_key(PAPER)).settings[True]
+    held = verified = 0
+    for r in episodes:
+        rows = pd.DataFrame(r.rows)
+        lag = rows.lag_hold.to_numpy(bool)
+        assert not rows.verified.to_numpy(bool)[lag].any()
+        held += int(lag.sum())
+        for c in r.collisions:
+            if c["verified"]:
+                verified += 1
+                assert c["tracking_error_at_onset_m"] <= s.e_pos
+    assert verified > 0

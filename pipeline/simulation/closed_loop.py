@@ -21,7 +21,10 @@ the recorded motion was not the verified one. Here every episode closes the loop
   ``RELEASE_S``; then the verification resumes from where the arm stopped. The brake is the
   maneuver in force -- the last verified candidate, whose fail-safe stops the arm on the path --
   run out without asking the verifier for a new one (``OnlineVerifier.hold``), and ``step``
-  resumes from where that maneuver brought the arm.
+  resumes from where that maneuver brought the arm. The controller also holds while the arm is
+  farther from its command than the tracking error the verification assumes (a hand pushing it
+  below the detection threshold, or the arm still recovering from a collision), until it is back
+  within it: no verdict rests on a violated assumption (``tracking_error_bound``).
 
 Each collision (one contact, bounces within ``MERGE_S`` included) is compared with the transient
 bound f_tra of the cycle in which it began: ``within_bound`` is true exactly when the true peak
@@ -419,6 +422,8 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     joint_rows = []
     completed, t_done, settle_until = False, math.nan, math.inf
     max_e = max_de = 0.0
+    lag_ok = True                                 # the arm is within the assumed tracking error of its command
+    e_pos_ok, e_vel_ok = settings.e_pos, settings.e_vel
     f_meas_mag = 0.0
     n_ft_done = 0
     k = 0
@@ -453,7 +458,11 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                 else:
                     below_since = None
         # a collision reaction holds the maneuver in force: its verified fail-safe brakes along the path
-        dec = ctl.hold(t) if reacting else ctl.step(t)
+        # so does an arm farther from its command than the tracking error the verdicts assume (pushed by
+        # a hand below the detection threshold, or still recovering from a collision): no verdict may
+        # rest on a violated assumption, so the controller holds until the arm is back within it
+        holding = reacting or not lag_ok
+        dec = ctl.hold(t) if holding else ctl.step(t)
         q_new, qd_new = np.asarray(dec.q), np.asarray(dec.qd)
         row_mode, row_ver, row_fra, row_fqs, row_tc = dec.mode, dec.verified, dec.f_tra_N, dec.f_qs_N, dec.t_c_s
         fault = dec.hand_fault is not None
@@ -461,7 +470,8 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         gap_now = math.sqrt((h0 - x0) ** 2 + (h1 - x1) ** 2 + (h2 - x2) ** 2) - R_sum
         rows.append({"t": round(t, 9), "mode": row_mode, "verified": row_ver, "path_s": path_s,
                      "path_speed": path_speed, "f_tra_pred": row_fra, "f_qs_pred": row_fqs,
-                     "t_c": row_tc, "reacting": reacting, "hand_fault": fault, "gap_m": gap_now})
+                     "t_c": row_tc, "reacting": reacting, "lag_hold": not lag_ok, "hand_fault": fault,
+                     "gap_m": gap_now})
         if row_mode == "done" and not completed:
             completed, t_done = True, t
             settle_until = t + END_HOLD_S
@@ -477,6 +487,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_fl.tolist()
         # ---- physics over [t, t + dt] in ticks of FINE_H; COARSE_H steps in free motion
         i_tick = 0
+        touched = in_contact
         while i_tick < n_ticks:
             dx, dy, dz = h0 - x0, h1 - x1, h2 - x2
             dist = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -494,6 +505,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                 F = F if F > 0.0 else 0.0
             if F > 0.0:
                 fx, fy, fz = -F * ex, -F * ey, -F * ez
+                touched = True
                 if not in_contact:
                     in_contact = True
                     if cur is None or ts_ - cur["end"] >= MERGE_S:       # else a bounce: the same collision
@@ -603,8 +615,10 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         # ---- end of cycle: tracking error, joint state record
         e = np.array([x0, x1, x2]) - x_new
         de = np.array([v0, v1, v2]) - v_new
-        if not (reacting or dyn is not None or in_contact or (contacts and t - contacts[-1]["end"] < 1.0)):
-            max_e, max_de = max(max_e, float(np.linalg.norm(e))), max(max_de, float(np.linalg.norm(de)))
+        e_n, de_n = float(np.linalg.norm(e)), float(np.linalg.norm(de))
+        if not (holding or touched or dyn is not None):      # a cycle the verifier stepped, free of contact
+            max_e, max_de = max(max_e, e_n), max(max_de, de_n)
+        lag_ok = e_n <= e_pos_ok and de_n <= e_vel_ok
         if record:
             Jp = np.linalg.pinv(J_new)
             joint_rows.append((t + dt, q_new + Jp @ e, qd_new + Jp @ de))
@@ -618,7 +632,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
             break
         if t + dt >= cap + 5.0:
             break
-        if (not tracking and row_mode == "standstill" and not reacting and ctl.refused_at_rest and ctl.maneuver_in_force is None
+        if (not tracking and row_mode == "standstill" and not holding and ctl.refused_at_rest and ctl.maneuver_in_force is None
                 and dyn is None and not in_contact and t > 1.0):
             break                      # without tracking nothing will ever change: stuck at the start
 

@@ -173,9 +173,10 @@ def summary(results: list[EpisodeResult], setup: Setup, seed: int, workers_note:
         "episodes_tracking_error_exceeded": [e["episode"] for e in ep if e["tracking_error_exceeded"]],
         "verified_collisions_onset_error_above_bound": sum(1 for c in cols if c["verified"]
                                                            and c["tracking_error_at_onset_m"] > v0.s.e_pos),
-        "tracking_error_note": ("largest |x - x_cmd| and |v - v_cmd| of the impactor outside contacts and collision "
-                                "reactions, against the bound the controller assumes; an episode above it has verdicts "
-                                "that rest on a violated assumption"),
+        "tracking_error_note": ("largest |x - x_cmd| and |v - v_cmd| of the impactor at the end of the contact-free "
+                                "cycles the verifier stepped (the controller holds while the arm is farther from its "
+                                "command than assumed), against the bound the controller assumes; an episode above "
+                                "it has verdicts that rest on a violated assumption"),
         "parallel": workers_note, "wall_s": wall_s,
     }
 
