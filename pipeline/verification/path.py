@@ -544,21 +544,22 @@ class PathKinematics:
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
         a = self.qdd_max
+        neg, neg_div, pos, pos_div = self._brake_masks()
         for _ in range(6):
             if beta <= 1e-3:
                 return 1e-3, False
             end = min(sig + sdot * sdot / (2 * beta), self.T)
-            i0, i1 = int(self.cells(sig)), int(self.cells(end))
+            i0, i1 = self.cell(sig), self.cell(end)
             e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
             e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(self.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
             d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
             d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
             up = np.maximum(d2hi * e1, d2hi * e2)           # largest q''σ'^2 on the cell
             dn = np.minimum(d2lo * e1, d2lo * e2)           # smallest
-            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                n1 = np.where(d1lo < -1e-12, (a - up) / np.where(d1lo < -1e-12, -d1lo, 1.0), np.inf)
-                n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
+            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0);
+            # the masks and divisors do not depend on the brake (``_brake_masks``)
+            n1 = np.where(neg[i0:i1 + 1], (a - up) / neg_div[i0:i1 + 1], np.inf)
+            n2 = np.where(pos[i0:i1 + 1], (a + dn) / pos_div[i0:i1 + 1], np.inf)
             b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
                 # the upper bounds on β hold; check the whole need too (where the recorded motion
@@ -571,6 +572,15 @@ class PathKinematics:
                                      and sig + sdot * sdot / (2 * beta) <= self.T)
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
+
+    def _brake_masks(self) -> tuple:
+        """``brake_plan``'s per-cell masks q'_lo < -1e-12, q'_hi > 1e-12 and the divisors -q'_lo, q'_hi
+        (1 where masked), built on first use: the same arrays it computed per iteration."""
+        t = getattr(self, "_brake_m", None)
+        if t is None:
+            neg, pos = self.q1_lo < -1e-12, self.q1_hi > 1e-12
+            t = self._brake_m = (neg, np.where(neg, -self.q1_lo, 1.0), pos, np.where(pos, self.q1_hi, 1.0))
+        return t
 
     def joint_ratio(self, man: Maneuver, coarse: bool = True) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
