@@ -138,3 +138,15 @@ def test_coast_bound_is_at_least_the_interval_bound(sample_verifier):
         a, b, k = man.stop_phase()
         assert path._coast_bound(man, a, b, k) >= path.joint_ratio(man, coarse=False)
     assert coasts > 300
+
+
+def test_capsule_gaps_from_the_path_tables_are_the_plain_distances(sample_verifier):
+    from nmrf.pipeline.verification.verifier import _capsule_gaps, _segment_distance
+    path = sample_verifier.path
+    rng = np.random.default_rng(29)
+    for _ in range(300):
+        a = int(rng.integers(0, path.sg.size - 2))
+        b = min(path.sg.size, a + int(rng.integers(1, 700)))
+        p = rng.uniform(-1.2, 1.2, 3)
+        plain = (_segment_distance(p, path.cap1[a:b], path.cap2[a:b]) - path.cap_r).min(axis=1)
+        np.testing.assert_array_equal(_capsule_gaps(p, path, slice(a, b)), plain)

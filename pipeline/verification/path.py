@@ -361,6 +361,7 @@ class PathKinematics:
         self.cap_ab = self.cap2 - self.cap1
         L2 = np.einsum("...i,...i->...", self.cap_ab, self.cap_ab)
         self.cap_inv_L2 = np.where(L2 > 1e-18, 1.0 / np.where(L2 > 1e-18, L2, 1.0), 0.0)
+        self.cap_L2, self.cap_ok = L2, L2 > 1e-18          # ``verifier._capsule_gaps``
         # one ball per cell containing every capsule at every σ of the cell (the verifier's coarse
         # first look at the hand): centred at the grid point's mean end point, radius the farthest
         # capsule surface from it at either end of the cell, plus the cell's inflation

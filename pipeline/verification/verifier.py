@@ -51,6 +51,19 @@ LAZY_CELLS = 64
 #: (``Verifier._first_touch``): far above the rounding of the bound (~1e-15 m), far below any gap
 BALL_MARGIN_M = 1e-9
 
+def _capsule_gaps(p, path: PathKinematics, g: slice) -> np.ndarray:
+    """Distance [m] from p to the nearest capsule surface at each grid point of ``g``:
+    ``(_segment_distance(p, cap1[g], cap2[g]) - cap_r).min(axis=1)`` with the axes, their squared
+    lengths and the degenerate-axis mask taken from the path's tables (computed by the same
+    operations when the path was built, so the same numbers: tests/test_maneuver.py)."""
+    ab = path.cap_ab[g]
+    ap = p - path.cap1[g]
+    t = np.einsum("...i,...i->...", ap, ab)
+    t = np.clip(np.divide(t, path.cap_L2[g], out=np.zeros_like(t), where=path.cap_ok[g]), 0.0, 1.0)
+    diff = ap - t[..., None] * ab
+    return (np.sqrt(np.einsum("...i,...i->...", diff, diff)) - path.cap_r).min(axis=1)
+
+
 #: the terms of a force bound (``Verifier.terms``): the model's sets (W, V), robot speed, hand speed, input
 TERMS = ("constant", "robot_speed", "hand_speed", "input")
 
@@ -200,7 +213,7 @@ class Verifier:
             ia = int(cand[pos])
             ib = int(cand[min(pos + size, cand.size) - 1])
             ga, gb = int(c[ia]), int(c[ib + 1])                       # cells ga .. gb
-            d = (_segment_distance(p_m, path.cap1[ga:gb + 2], path.cap2[ga:gb + 2]) - path.cap_r).min(axis=1)
+            d = _capsule_gaps(p_m, path, slice(ga, gb + 2))
             if ga == c0 and pos == 0:
                 d0 = float(d[0])
             cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[ga:gb + 1]
@@ -215,7 +228,7 @@ class Verifier:
         else:
             i_touch = -1
         if math.isnan(d0):
-            d0 = float((_segment_distance(p_m, path.cap1[c0:c0 + 1], path.cap2[c0:c0 + 1]) - path.cap_r).min())
+            d0 = float(_capsule_gaps(p_m, path, slice(c0, c0 + 1))[0])
         return i_touch, d0
 
     def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
@@ -223,8 +236,7 @@ class Verifier:
         definition; used for short maneuvers, and by the tests)."""
         path = self.path
         c0, c1 = int(c[0]), int(c[-1])
-        g = slice(c0, c1 + 2)                 # grid points bounding the cells passed
-        d = (_segment_distance(p_m, path.cap1[g], path.cap2[g]) - path.cap_r).min(axis=1)   # (m,)
+        d = _capsule_gaps(p_m, path, slice(c0, c1 + 2))       # at the grid points bounding the cells passed
         cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[c0:c1 + 1]        # per cell, lower bound
         loc = c - c0
         gap = np.minimum.reduceat(cell_gap, loc[:-1])                         # cells c_i .. c_i+1
