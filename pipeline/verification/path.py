@@ -270,8 +270,10 @@ def _check_ends(spline: JointPath, sig, arm, source: str) -> None:
 
 
 #: bytes the path tables and the verification rows take per grid point (GRID_S of recorded time),
-#: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB
-BYTES_PER_GRID_POINT = 2048
+#: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB;
+#: +~330 B since the control cycle's tables (axis lengths, accel_range's and brake_plan's per-cell
+#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc
+BYTES_PER_GRID_POINT = 2432
 
 
 def _available_bytes() -> float:
