@@ -204,3 +204,67 @@ def test_the_cli_writes_the_named_outputs_and_verify_trajectory_rechecks_a_recor
     assert v.returncode in (0, 1), v.stderr            # 1: not every recorded cycle verified (check mode)
     vs = json.loads((tmp_path / "v" / "summary.json").read_text())
     assert vs["tracking"] and vs["collisions"] is not None
+
+
+def test_the_assumed_tracking_error_bounds_what_the_simulated_arm_does(episodes):
+    """The controller's tracking-error bound comes from the simulated impedance (its worst case over
+    the arm truth's ranges), not from the verify default: every episode's measured largest error
+    lies within it, and episodes.csv states both."""
+    s = cl.shared(cl.setup_key(PAPER)).settings[True]
+    assert (s.e_pos, s.e_vel) == pytest.approx(cl.tracking_error_bound(
+        cl.shared(cl.setup_key(PAPER)).impactor, cl.shared(cl.setup_key(PAPER)).path, cl.model_source("paper").robot))
+    rows = pd.DataFrame(episode_rows(episodes, PAPER))
+    assert (rows.assumed_tracking_error_m == s.e_pos).all() and (rows.assumed_tracking_error_mps == s.e_vel).all()
+    assert (rows.max_tracking_error_m > 0).all()
+    assert (rows.max_tracking_error_m <= s.e_pos).all() and (rows.max_tracking_error_mps <= s.e_vel).all()
+    assert not rows.tracking_error_exceeded.any()
+
+
+def test_the_tracking_error_bound_covers_other_arms_and_brakes():
+    """The bound is chosen at the corners of the arm truth's ranges with brakes at fixed points; arm
+    truths drawn inside the ranges (as episodes draw them), braked at other points and rates (up to
+    the brake table's), lag less. And the margin is a margin: the corners alone come within it."""
+    from nmrf.pipeline.simulation.sessions import _arm_params
+    sh = cl.shared(cl.setup_key(PAPER))
+    rob = cl.model_source("paper").robot
+    e_pos, e_vel = cl.tracking_error_bound(sh.impactor, sh.path, rob)
+    rng = np.random.default_rng(2)
+    truths = [_arm_params(rng) for _ in range(12)]
+    brakes = []
+    for sig in rng.uniform(0.05, 0.95, 10) * sh.path.T:
+        beta = float(sh.path.brake_tables[0][sh.path.cell(float(sig))])
+        if beta > 0:
+            brakes.append((float(sig), float(rng.uniform(0.3, 1.0)) * beta))
+    e, v = cl.impedance_lag(sh.impactor, sh.path, rob, truths, brakes)
+    assert 0.3 * e_pos < e <= e_pos and 0.3 * e_vel < v <= e_vel
+
+
+def test_an_episode_above_the_assumed_tracking_error_is_flagged(episodes, tmp_path):
+    """Told a tracking error far below what the arm does, episodes.csv and the summary flag the
+    episode (the CLI turns the summary's list into its warning line)."""
+    from nmrf.pipeline.simulation.montecarlo import summary
+    tight = cl.Setup(model="paper", compare=False, tracking_error=(1e-4, 1e-3))
+    res = run_local(tight, 1, seed=7, record=False)
+    rows = episode_rows(res, tight)
+    assert rows[0]["tracking_error_exceeded"] and rows[0]["assumed_tracking_error_m"] == 1e-4
+    summ = summary(res, tight, 7, "local", 0.0)
+    assert summ["episodes_tracking_error_exceeded"] == [0]
+    assert summ["tracking_error_bound_m_mps"] == [1e-4, 1e-3]
+
+
+def test_no_verdict_rests_on_an_arm_farther_from_its_command_than_assumed(episodes):
+    """The controller holds while the arm lags its command by more than the assumed tracking error
+    (pushed below the detection threshold, or recovering from a collision): such cycles verify
+    nothing, and every collision that began in a verified cycle began with the arm within it."""
+    s = cl.shared(cl.setup_key(PAPER)).settings[True]
+    held = verified = 0
+    for r in episodes:
+        rows = pd.DataFrame(r.rows)
+        lag = rows.lag_hold.to_numpy(bool)
+        assert not rows.verified.to_numpy(bool)[lag].any()
+        held += int(lag.sum())
+        for c in r.collisions:
+            if c["verified"]:
+                verified += 1
+                assert c["tracking_error_at_onset_m"] <= s.e_pos
+    assert verified > 0

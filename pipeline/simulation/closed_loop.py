@@ -20,9 +20,11 @@ the recorded motion was not the verified one. Here every episode closes the loop
   controller brake along the path until the measured force has stayed below ``RELEASE_N`` for
   ``RELEASE_S``; then the verification resumes from where the arm stopped. The brake is the
   maneuver in force -- the last verified candidate, whose fail-safe stops the arm on the path --
-  run out without asking the verifier for a new one (``_Reaction``; ``OnlineVerifier`` has no
-  public call for it yet, so this reads its maneuver in force), and ``step`` resumes from
-  where that maneuver brought the arm.
+  run out without asking the verifier for a new one (``OnlineVerifier.hold``), and ``step``
+  resumes from where that maneuver brought the arm. The controller also holds while the arm is
+  farther from its command than the tracking error the verification assumes (a hand pushing it
+  below the detection threshold, or the arm still recovering from a collision), until it is back
+  within it: no verdict rests on a violated assumption (``tracking_error_bound``).
 
 Each collision (one contact, bounces within ``MERGE_S`` included) is compared with the transient
 bound f_tra of the cycle in which it began: ``within_bound`` is true exactly when the true peak
@@ -58,7 +60,8 @@ from ..verification.path import PathKinematics
 from ..verification.settings import VerifySettings
 from ..verification.verifier import Verifier
 from .person import V_HAND_LIMIT_MPS, Person, TissueTruth, Workspace
-from .sessions import EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream, _arm_params, _stream
+from .sessions import (ARM_RANGES, EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream,
+                       _arm_params, _stream)
 from .trajectories import PAUSE_S, Q1, Q2, TOOL_OFFSET_M, poses_for, trapezoid
 
 #: the model shipped for the closed loop: identified from simulated collision experiments on the
@@ -84,6 +87,10 @@ END_HOLD_S = 0.3                 # the episode ends this long after the path is 
 CAP_FACTOR = 4.0                 # an episode ends at CAP_FACTOR × nominal + CAP_EXTRA_S at the latest
 CAP_EXTRA_S = 5.0
 G = np.array(GRAVITY_MPS2)
+#: ``tracking_error_bound``: the simulated arm's largest lag at the corners of its ranges, times this
+#: (the episodes' maneuvers differ from the calibration's; each episode checks its own)
+TRACKING_MARGIN = 1.5
+CALIBRATION_BRAKES = 8           # fail-safe brakes from full speed along the path in that calibration
 
 
 @dataclass(frozen=True)
@@ -100,6 +107,8 @@ class Setup:
     cycle_s: float = 0.01
     v_hand_impact: float | None = None
     compare: bool = True            # also run each episode with tracking switched the other way
+    #: the controller's tracking-error bound (m, m/s); None: ``tracking_error_bound`` of the simulated arm
+    tracking_error: tuple[float, float] | None = None
 
 
 # ---------------------------------------------------------------- shared, built once per process
@@ -155,18 +164,19 @@ def shared(setup_key: tuple) -> _Shared:
     mf = model_source(setup.model)
     t, q = pick_and_place(arm)
     path = PathKinematics(t, q, arm, "pick-and-place path")
+    tool_len = arm.tool.length if arm.tool.length > IMPACTOR_RADIUS else DEFAULT_TOOL_M[0]
+    offset = tool_len - IMPACTOR_RADIUS if not isinstance(arm, LWA4P) else TOOL_OFFSET_M
+    impactor = arm.with_tool(offset, 0.0)
+    e_pos, e_vel = setup.tracking_error or tracking_error_bound(impactor, path, mf.robot)
     verifiers, settings = {}, {}
     for tracking in (True, False):
         s = VerifySettings(cycle_s=setup.cycle_s, tracking=tracking, f_tra_lim=setup.f_tra_lim, f_qs_lim=setup.f_qs_lim,
-                           limit_speed=True, v_hand_impact=setup.v_hand_impact)
+                           limit_speed=True, v_hand_impact=setup.v_hand_impact, e_pos=e_pos, e_vel=e_vel)
         settings[tracking] = s
         v = Verifier(path, mf, s, None, model_name=setup.model)
         if tracking:             # a streaming monitor: ``OnlineVerifier.from_parts`` then takes hand frames
             v.monitor = cast(Any, HandMonitor(s))
         verifiers[tracking] = v
-    tool_len = arm.tool.length if arm.tool.length > IMPACTOR_RADIUS else DEFAULT_TOOL_M[0]
-    offset = tool_len - IMPACTOR_RADIUS if not isinstance(arm, LWA4P) else TOOL_OFFSET_M
-    impactor = arm.with_tool(offset, 0.0)
     tip = impactor.tool_point(path.q)
     r = np.hypot(tip[:, 0], tip[:, 1])
     phi = np.unwrap(np.arctan2(tip[:, 1], tip[:, 0]))
@@ -176,7 +186,79 @@ def shared(setup_key: tuple) -> _Shared:
 
 def setup_key(setup: Setup) -> tuple:
     return (setup.robot, setup.tip_link, setup.model, setup.tissue, setup.tracking, setup.f_tra_lim, setup.f_qs_lim,
-            setup.cycle_s, setup.v_hand_impact, setup.compare)
+            setup.cycle_s, setup.v_hand_impact, setup.compare, setup.tracking_error)
+
+
+def impedance_lag(impactor, path: PathKinematics, robot: RobotImpedance, arm_truths: list[dict],
+                  brakes: list[tuple[float, float]], h: float = COARSE_H) -> tuple[float, float]:
+    """(largest |x - x_d| [m], largest |v - v_d| [m/s]) of the simulated arm outside contact (the
+    free-motion equations of ``_episode``: M̂ ẍ_d - (M̂/m_r)(d_r ė + k_r e) - b v = M ẍ, semi-implicit
+    Euler at the controller's 1 kHz) following the path at full speed, once without a stop and once
+    per (σ [s], β [1/s]) of ``brakes``: braked from σ' = 1 at β to rest and started again at β, for
+    every arm truth of ``arm_truths`` (dicts as ``_arm_params`` draws)."""
+    tip = impactor.tool_point(path.q)
+    grid = np.arange(tip.shape[0])
+    runs = []
+    for sig_b, beta in [(math.inf, 1.0), *brakes]:
+        sig, sd, phase, out = 0.0, 1.0, 0, []
+        while sig < path.T:
+            out.append(sig)
+            if phase == 0 and sig >= sig_b:
+                phase = 1
+            if phase == 1:
+                sd = max(sd - beta * h, 0.0)
+                phase = 2 if sd == 0.0 else 1
+            elif phase == 2:
+                sd = min(sd + beta * h, 1.0)
+            sig += sd * h
+        runs.append(np.asarray(out))
+    n = max(r.size for r in runs) + int(1.0 / h)                  # and 1 s at rest at the end
+    xd = np.stack([np.stack([np.interp(np.concatenate([r, np.full(n - r.size, path.T)]) / path.h, grid, tip[:, i])
+                             for i in range(3)], axis=1) for r in runs])      # (runs, n, 3)
+    vd = np.gradient(xd, h, axis=1)
+    ad = np.gradient(vd, h, axis=1)
+    M = np.array([a["apparent_mass_kg"] for a in arm_truths])[:, None, None]       # (truths, 1, 1)
+    Mh = M * (1.0 + np.array([a["mass_estimate_error"] for a in arm_truths])[:, None, None])
+    b = np.array([a["joint_friction_Ns_per_m"] for a in arm_truths])[:, None, None]
+    gm = Mh / robot.m_r
+    x = np.broadcast_to(xd[None, :, 0], (len(arm_truths), len(runs), 3)).copy()
+    v = np.zeros_like(x)
+    e_max = v_max = 0.0
+    for k in range(n):
+        fc = Mh * ad[None, :, k] - gm * (robot.d_r * (v - vd[None, :, k]) + robot.k_r * (x - xd[None, :, k]))
+        v = v + (fc - b * v) / M * h
+        x = x + v * h
+        e_max = max(e_max, float(np.sqrt(((x - xd[None, :, k]) ** 2).sum(axis=2)).max()))
+        v_max = max(v_max, float(np.sqrt(((v - vd[None, :, k]) ** 2).sum(axis=2)).max()))
+    return e_max, v_max
+
+
+def tracking_error_bound(impactor, path: PathKinematics, robot: RobotImpedance) -> tuple[float, float]:
+    """(e_pos [m], e_vel [m/s]): the tracking errors the closed loop's controller assumes, chosen from
+    the simulated arm (an assumption the simulated arm violated would leave every verdict resting on
+    nothing; the verify default of 10 mm was exceeded at 15 mm).
+
+    The lag of ``impedance_lag`` at every corner of the arm truth's ranges (``ARM_RANGES``: apparent
+    mass, mass-estimate error, friction), along the path at full speed and with a fail-safe brake
+    from full speed at each of ``CALIBRATION_BRAKES`` points (at the rate the brake table proves
+    there), times ``TRACKING_MARGIN``. A choice, not a proof: the controller's own maneuvers (ramps,
+    brakes at other points and speeds, the cubic the impedance interpolates between setpoints)
+    differ, so every episode measures its own largest error and the summary flags any episode above
+    this bound. (The rigorous linear bound ‖h‖₁ sup|ε ẍ_d - (b/M) ẋ_d| of the same equations, with
+    ẍ_d bounded by the joint limits, is 3-5 × larger and would leave nothing verifiable near a hand.)"""
+    import itertools
+    r = ARM_RANGES
+    corners = [{"apparent_mass_kg": m, "mass_estimate_error": e, "joint_friction_Ns_per_m": b}
+               for m, e, b in itertools.product(r["apparent_mass_kg"], r["mass_estimate_error"],
+                                                r["joint_friction_Ns_per_m"])]
+    brakes = []
+    for f in np.linspace(0.0, 1.0, CALIBRATION_BRAKES + 2)[1:-1]:
+        sig = float(f * path.T)
+        beta = float(path.brake_tables[0][path.cell(sig)])
+        if beta > 0.0:
+            brakes.append((sig, beta))
+    e, v = impedance_lag(impactor, path, robot, corners, brakes)
+    return e * TRACKING_MARGIN, v * TRACKING_MARGIN
 
 
 # ---------------------------------------------------------------- one episode
@@ -243,39 +325,6 @@ def run_episode(setup: Setup, index: int, seq: np.random.SeedSequence, record: b
     return main
 
 
-class _Reaction:
-    """The collision reaction on top of an ``OnlineVerifier``: run out the maneuver in force (its
-    fail-safe brakes along the path to rest) without stepping the verifier. When ``step`` is called
-    again it finds the arm where that maneuver brought it, which is where this class left it."""
-
-    def __init__(self, ov: OnlineVerifier):
-        self.ov = ov
-
-    def _state(self, t_s: float) -> tuple[float, float]:
-        ex = self.ov._exec                     # (maneuver in force, its start t_s); None: never moved
-        if ex is None:
-            return self.ov._sig, 0.0
-        man, t0 = ex
-        sig, sd, _ = man.state(t_s - t0)
-        return min(float(sig), self.ov.path.T), float(sd)
-
-    def sigma(self, t_s: float) -> tuple[float, float]:
-        """(σ [s on the path's clock], σ') of the brake at t_s."""
-        sig, sd = self._state(t_s)
-        return self.ov.path.t0 + sig, sd
-
-    def command(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        sig, sd = self._state(t_s)
-        path = self.ov.path
-        return np.asarray(path.spline(sig), dtype=float), np.asarray(path.spline(sig, 1), dtype=float) * sd
-
-    def at_rest(self, t_s: float) -> bool:
-        return self._state(t_s)[1] <= 1e-9
-
-    def never_moved(self) -> bool:
-        return self.ov._exec is None
-
-
 def _kin(imp, q):
     """(impactor centre (3,), its translational Jacobian (3, n), flange rotation (3, 3)) from one FK call."""
     F = imp.frames(q)
@@ -294,7 +343,6 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     path, arm, imp = sh.path, sh.arm, sh.impactor
     settings = sh.settings[tracking]
     ctl = OnlineVerifier.from_parts(path, sh.verifiers[tracking], settings)
-    brake = _Reaction(ctl)
     # one generator per concern, all from the episode's seed: the person does the same whatever the controller
     r_person, r_tissue, r_arm, r_mocap, r_ft = (np.random.default_rng(s) for s in seq.spawn(5))
     tissue = (setup.tissue or default_tissue()).draw(r_tissue)
@@ -347,6 +395,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     v0 = v1 = v2 = 0.0
     cx_prev, cv_prev = p0.copy(), np.zeros(3)
     fhist = [(0.0, 0.0, 0.0)] * (delay + 1)
+    xd = p0.tolist()                              # the impedance's target (updated at 1 kHz)
     fc0 = fc1 = fc2 = 0.0
     hp_a, hv_a = person.intended(0.0, COARSE_H, p0, np.zeros(3))
     h0, h1, h2 = hp_a.tolist()
@@ -373,6 +422,8 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     joint_rows = []
     completed, t_done, settle_until = False, math.nan, math.inf
     max_e = max_de = 0.0
+    lag_ok = True                                 # the arm is within the assumed tracking error of its command
+    e_pos_ok, e_vel_ok = settings.e_pos, settings.e_vel
     f_meas_mag = 0.0
     n_ft_done = 0
     k = 0
@@ -402,25 +453,25 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
             elif reacting:
                 if f_meas_mag < RELEASE_N:
                     below_since = t if below_since is None else below_since
-                    if t - below_since >= RELEASE_S and brake.at_rest(t):
+                    if t - below_since >= RELEASE_S and ctl.at_rest(t):
                         reacting = False
                 else:
                     below_since = None
-        if reacting:
-            q_new, qd_new = brake.command(t + dt)
-            row_mode, row_ver, row_fra, row_fqs, row_tc, fault = "failsafe", False, math.nan, math.nan, math.nan, False
-        else:
-            dec = ctl.step(t)
-            q_new, qd_new = np.asarray(dec.q), np.asarray(dec.qd)
-            row_mode, row_ver, row_fra, row_fqs, row_tc = dec.mode, dec.verified, dec.f_tra_N, dec.f_qs_N, dec.t_c_s
-            fault = dec.hand_fault is not None
-            path_s, path_speed = dec.path_s, dec.path_speed
-        if reacting:
-            path_s, path_speed = brake.sigma(t + dt)
+        # a collision reaction holds the maneuver in force: its verified fail-safe brakes along the path
+        # so does an arm farther from its command than the tracking error the verdicts assume (pushed by
+        # a hand below the detection threshold, or still recovering from a collision): no verdict may
+        # rest on a violated assumption, so the controller holds until the arm is back within it
+        holding = reacting or not lag_ok
+        dec = ctl.hold(t) if holding else ctl.step(t)
+        q_new, qd_new = np.asarray(dec.q), np.asarray(dec.qd)
+        row_mode, row_ver, row_fra, row_fqs, row_tc = dec.mode, dec.verified, dec.f_tra_N, dec.f_qs_N, dec.t_c_s
+        fault = dec.hand_fault is not None
+        path_s, path_speed = dec.path_s, dec.path_speed
         gap_now = math.sqrt((h0 - x0) ** 2 + (h1 - x1) ** 2 + (h2 - x2) ** 2) - R_sum
         rows.append({"t": round(t, 9), "mode": row_mode, "verified": row_ver, "path_s": path_s,
                      "path_speed": path_speed, "f_tra_pred": row_fra, "f_qs_pred": row_fqs,
-                     "t_c": row_tc, "reacting": reacting, "hand_fault": fault, "gap_m": gap_now})
+                     "t_c": row_tc, "reacting": reacting, "lag_hold": not lag_ok, "hand_fault": fault,
+                     "gap_m": gap_now})
         if row_mode == "done" and not completed:
             completed, t_done = True, t
             settle_until = t + END_HOLD_S
@@ -436,6 +487,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_fl.tolist()
         # ---- physics over [t, t + dt] in ticks of FINE_H; COARSE_H steps in free motion
         i_tick = 0
+        touched = in_contact
         while i_tick < n_ticks:
             dx, dy, dz = h0 - x0, h1 - x1, h2 - x2
             dist = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -453,10 +505,12 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                 F = F if F > 0.0 else 0.0
             if F > 0.0:
                 fx, fy, fz = -F * ex, -F * ey, -F * ez
+                touched = True
                 if not in_contact:
                     in_contact = True
                     if cur is None or ts_ - cur["end"] >= MERGE_S:       # else a bounce: the same collision
                         cur = {"onset": ts_, "end": ts_, "peak": 0.0, "closing": ddot,
+                               "e_onset": math.sqrt((x0 - xd[0]) ** 2 + (x1 - xd[1]) ** 2 + (x2 - xd[2]) ** 2),
                                "n": [ex, ey, ez], "v_r": v0 * ex + v1 * ey + v2 * ez,
                                "v_h": u0 * ex + u1 * ey + u2 * ez, "activity": person.activity}
                         contacts.append(cur)
@@ -561,8 +615,10 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         # ---- end of cycle: tracking error, joint state record
         e = np.array([x0, x1, x2]) - x_new
         de = np.array([v0, v1, v2]) - v_new
-        if not (reacting or dyn is not None or in_contact or (contacts and t - contacts[-1]["end"] < 1.0)):
-            max_e, max_de = max(max_e, float(np.linalg.norm(e))), max(max_de, float(np.linalg.norm(de)))
+        e_n, de_n = float(np.linalg.norm(e)), float(np.linalg.norm(de))
+        if not (holding or touched or dyn is not None):      # a cycle the verifier stepped, free of contact
+            max_e, max_de = max(max_e, e_n), max(max_de, de_n)
+        lag_ok = e_n <= e_pos_ok and de_n <= e_vel_ok
         if record:
             Jp = np.linalg.pinv(J_new)
             joint_rows.append((t + dt, q_new + Jp @ e, qd_new + Jp @ de))
@@ -572,11 +628,11 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
         speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         if completed and t + dt >= settle_until and speed < 0.01 and dyn is None:
             break
-        if t + dt >= cap and speed < 0.01 and brake.at_rest(t + dt) and dyn is None:
+        if t + dt >= cap and speed < 0.01 and ctl.at_rest(t + dt) and dyn is None:
             break
         if t + dt >= cap + 5.0:
             break
-        if (not tracking and row_mode == "standstill" and not reacting and ctl.refused_at_rest and brake.never_moved()
+        if (not tracking and row_mode == "standstill" and not holding and ctl.refused_at_rest and ctl.maneuver_in_force is None
                 and dyn is None and not in_contact and t > 1.0):
             break                      # without tracking nothing will ever change: stuck at the start
 
@@ -597,7 +653,8 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                      "f_tra_pred_N": bound, "verified": bool(row["verified"] and math.isfinite(bound)),
                      "within_bound": bool(math.isfinite(bound) and c["peak"] <= bound),
                      "mode": row["mode"], "activity": c["activity"], "duration_s": c["end"] - c["onset"],
-                     "robot_speed_mps": c["v_r"], "hand_speed_mps": -c["v_h"]})
+                     "robot_speed_mps": c["v_r"], "hand_speed_mps": -c["v_h"],
+                     "tracking_error_at_onset_m": c["e_onset"]})
     res = EpisodeResult(index, tracking, completed, t_done if completed else math.nan, path.T, cols, rows,
                         failsafe_activations=ctl.failsafe_activations, max_tracking_error_m=max_e,
                         max_tracking_error_mps=max_de)

@@ -104,6 +104,7 @@ class JointPath:
         self.tau = xi * h                                         # knot offset from t_i [s]
         self.v_knot = d[:-1] + self.a1 * self.tau                 # q' at the knot
         self.q_knot = q[:-1] + d[:-1] * self.tau + 0.5 * self.a1 * self.tau ** 2
+        self._rows: dict[int, tuple] = {}          # ``at_lists``: the intervals' rows as lists
 
     def __call__(self, x, nu: int = 0) -> np.ndarray:
         xa = np.asarray(x, dtype=float)
@@ -143,6 +144,35 @@ class JointPath:
         q = np.where(first, self.c0[i] + self.d[i] * s + 0.5 * self.a1[i] * s * s,
                      self.q_knot[i] + self.v_knot[i] * u + 0.5 * self.a2[i] * u * u)
         dq = np.where(first, self.d[i] + self.a1[i] * s, self.v_knot[i] + self.a2[i] * u)
+        return q, dq
+
+    def at_lists(self, x: float) -> tuple[list[float], list[float]]:
+        """``at`` in plain Python floats, one joint at a time: the same expressions in the same
+        order, so the same numbers (tests/test_maneuver.py), without numpy's per-call cost on
+        arrays of a few joints (the setpoint of every control cycle)."""
+        xs = self.x
+        if not (x > xs[0] and x < xs[-1]):
+            q_end, dq_end = self.at(x)
+            return q_end.tolist(), dq_end.tolist()
+        i = min(max(int(np.searchsorted(xs, x, side="right")) - 1, 0), xs.size - 2)
+        s = float(x - xs[i])
+        rows = self._rows.get(i)
+        if rows is None:
+            rows = tuple(a[i].tolist() for a in (self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2))
+            if len(self._rows) > 64:
+                self._rows.clear()
+            self._rows[i] = rows
+        c0, d, a1, tau, qk, vk, a2 = rows
+        q: list[float] = []
+        dq: list[float] = []
+        for j in range(len(c0)):
+            if s < tau[j]:
+                q.append(c0[j] + d[j] * s + 0.5 * a1[j] * s * s)
+                dq.append(d[j] + a1[j] * s)
+            else:
+                u = s - tau[j]
+                q.append(qk[j] + vk[j] * u + 0.5 * a2[j] * u * u)
+                dq.append(vk[j] + a2[j] * u)
         return q, dq
 
     def cell_bounds(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -240,8 +270,10 @@ def _check_ends(spline: JointPath, sig, arm, source: str) -> None:
 
 
 #: bytes the path tables and the verification rows take per grid point (GRID_S of recorded time),
-#: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB
-BYTES_PER_GRID_POINT = 2048
+#: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB;
+#: +~330 B since the control cycle's tables (axis lengths, accel_range's and brake_plan's per-cell
+#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc
+BYTES_PER_GRID_POINT = 2432
 
 
 def _available_bytes() -> float:
@@ -331,6 +363,7 @@ class PathKinematics:
         self.cap_ab = self.cap2 - self.cap1
         L2 = np.einsum("...i,...i->...", self.cap_ab, self.cap_ab)
         self.cap_inv_L2 = np.where(L2 > 1e-18, 1.0 / np.where(L2 > 1e-18, L2, 1.0), 0.0)
+        self.cap_L2, self.cap_ok = L2, L2 > 1e-18          # ``verifier._capsule_gaps``
         # one ball per cell containing every capsule at every σ of the cell (the verifier's coarse
         # first look at the hand): centred at the grid point's mean end point, radius the farthest
         # capsule surface from it at either end of the cell, plus the cell's inflation
@@ -365,6 +398,9 @@ class PathKinematics:
         self.need_acc1 = (q1abs / self.qdd_max).max(axis=1)
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
+        # the per-cell tables read by range maxima (``range_max``) are finite: plain max may be used
+        self._finite_tables = all(bool(np.all(np.isfinite(a))) for a in
+                                  (self.need_acc1, self.need_acc2, self.need_vel, self.speed_sup, self.acc_sup))
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
         self.brake_tables = [self._brake_table(v) for v in BRAKE_SPEEDS]
         self.brake_table = self.brake_tables[0]
@@ -460,20 +496,35 @@ class PathKinematics:
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
         i = min(int(sig / self.h), self.sg.size - 1)
         j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
-        d1, d2 = self.dq[i:j], self.ddq[i:j] * sdot * sdot
+        t = self._accel_tables()
+        moving_rows, moving, d1, c34lo, c34hi = t
+        if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
+            return -BETA_MAX, BETA_MAX
         a = self.qdd_max
-        lo, hi = -np.inf, np.inf
-        moving = np.abs(d1) > 1e-9
-        if np.any(moving):
-            d1 = np.where(moving, d1, 1.0)      # rows at rest are masked below; no overflow from tiny d1
-            with np.errstate(divide="ignore", invalid="ignore"):
-                # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a
-                c1, c2 = (-a - d2) / d1, (a - d2) / d1
-                c3, c4 = -a / d1, a / d1
-            lows = np.where(moving, np.maximum(np.minimum(c1, c2), np.minimum(c3, c4)), -np.inf)
-            highs = np.where(moving, np.minimum(np.maximum(c1, c2), np.maximum(c3, c4)), np.inf)
-            lo, hi = float(lows.max()), float(highs.min())
+        mv, d1 = moving[i:j], d1[i:j]
+        d2 = self.ddq[i:j] * sdot * sdot
+        # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a  (the latter precomputed)
+        c1, c2 = (self._neg_qdd_max - d2) / d1, (a - d2) / d1
+        lows = np.where(mv, np.maximum(np.minimum(c1, c2), c34lo[i:j]), -np.inf)
+        highs = np.where(mv, np.minimum(np.maximum(c1, c2), c34hi[i:j]), np.inf)
+        lo, hi = float(lows.max()), float(highs.min())
         return max(lo, -BETA_MAX), min(hi, BETA_MAX)
+
+    def _accel_tables(self) -> tuple:
+        """What ``accel_range`` needs that does not depend on the path speed, per grid point and
+        joint, built on first use: which joints move (|q'| > 1e-9), the running count of grid points
+        with any moving joint, q' (1 where at rest, masked), and the bounds -a/q', a/q' of σ'' at rest.
+        The same operations as computing them per call, so the same numbers."""
+        t = getattr(self, "_accel_t", None)
+        if t is None:
+            a = self.qdd_max
+            moving = np.abs(self.dq) > 1e-9
+            d1 = np.where(moving, self.dq, 1.0)      # rows at rest are masked; no overflow from tiny d1
+            c3, c4 = -a / d1, a / d1
+            rows = np.concatenate([[0], np.cumsum(np.any(moving, axis=1))])
+            self._neg_qdd_max = -a
+            t = self._accel_t = (rows, moving, d1, np.minimum(c3, c4), np.maximum(c3, c4))
+        return t
 
     def brake_rate(self, sig: float, sdot: float) -> float:
         return self.brake_plan(sig, sdot)[0]
@@ -496,21 +547,22 @@ class PathKinematics:
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
         a = self.qdd_max
+        neg, neg_div, pos, pos_div = self._brake_masks()
         for _ in range(6):
             if beta <= 1e-3:
                 return 1e-3, False
             end = min(sig + sdot * sdot / (2 * beta), self.T)
-            i0, i1 = int(self.cells(sig)), int(self.cells(end))
+            i0, i1 = self.cell(sig), self.cell(end)
             e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
             e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(self.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
             d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
             d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
             up = np.maximum(d2hi * e1, d2hi * e2)           # largest q''σ'^2 on the cell
             dn = np.minimum(d2lo * e1, d2lo * e2)           # smallest
-            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                n1 = np.where(d1lo < -1e-12, (a - up) / np.where(d1lo < -1e-12, -d1lo, 1.0), np.inf)
-                n2 = np.where(d1hi > 1e-12, (a + dn) / np.where(d1hi > 1e-12, d1hi, 1.0), np.inf)
+            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0);
+            # the masks and divisors do not depend on the brake (``_brake_masks``)
+            n1 = np.where(neg[i0:i1 + 1], (a - up) / neg_div[i0:i1 + 1], np.inf)
+            n2 = np.where(pos[i0:i1 + 1], (a + dn) / pos_div[i0:i1 + 1], np.inf)
             b_new = max(float(min(n1.min(), n2.min())), 0.0)
             if b_new >= beta * (1 - 1e-9):
                 # the upper bounds on β hold; check the whole need too (where the recorded motion
@@ -524,33 +576,56 @@ class PathKinematics:
             beta = b_new
         return float(min(max(beta, 1e-3), BETA_MAX)), False
 
-    def joint_ratio(self, man: Maneuver) -> float:
+    def _brake_masks(self) -> tuple:
+        """``brake_plan``'s per-cell masks q'_lo < -1e-12, q'_hi > 1e-12 and the divisors -q'_lo, q'_hi
+        (1 where masked), built on first use: the same arrays it computed per iteration."""
+        t = getattr(self, "_brake_m", None)
+        if t is None:
+            neg, pos = self.q1_lo < -1e-12, self.q1_hi > 1e-12
+            t = self._brake_m = (neg, np.where(neg, -self.q1_lo, 1.0), pos, np.where(pos, self.q1_hi, 1.0))
+        return t
+
+    def joint_ratio(self, man: Maneuver, coarse: bool = True) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
         limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or, when a coarser bound of it is
         already within ``JOINT_TOL``, that bound: callers only compare it with the tolerance). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
         running past the recording's end holds still there (the interpolant ends at rest, and
-        the recorded end's deceleration is checked by ``_check_ends``)."""
+        the recorded end's deceleration is checked by ``_check_ends``). ``coarse=False``: the
+        interval bound itself, never a coarser one (tests). Kept on the maneuver for this path: a
+        candidate is asked once when it is planned (``_candidate``) and again when it is checked."""
+        memo = man.__dict__.get("_joint_ratio")
+        if memo is not None and memo[0] is self and memo[1] == coarse:
+            return memo[2]
+        out = self._joint_ratio(man, coarse)
+        man.__dict__["_joint_ratio"] = (self, coarse, out)
+        return out
+
+    def _joint_ratio(self, man: Maneuver, coarse: bool) -> float:
         parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         proven = man.brake_proven and not man._coast
-        if not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
+        if coarse and not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
             # the ramp alone: |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², per joint, maximised over
             # the cells separately -- larger than the interval bound below, so if it is within the
             # tolerance, so is that; otherwise the interval bound decides
             i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
             i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
             s2 = max(man.sd0, man.sd1) ** 2
-            coarse = max(abs(man._acc) * float(self.need_acc1[i0:i1].max()) + s2 * float(self.need_acc2[i0:i1].max()),
-                         math.sqrt(s2) * float(self.need_vel[i0:i1].max()))
-            if coarse <= JOINT_TOL:
-                return coarse
+            rmax = self.range_max
+            rough = max(abs(man._acc) * rmax(self.need_acc1, i0, i1) + s2 * rmax(self.need_acc2, i0, i1),
+                        math.sqrt(s2) * rmax(self.need_vel, i0, i1))
+            if rough <= JOINT_TOL:
+                return rough
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
             a, b, k = man.stop_phase()
+            bound = self._coast_bound(man, a, b, k) if coarse else math.inf
+            if bound <= JOINT_TOL:
+                return bound
             parts.append((man._sig_c, a, man.sd1 ** 2, man.sd1 ** 2, 0.0))
             parts.append((a, b, man.sd1 ** 2, 0.0, -k))
         elif man._t_stop > 0 and not proven:   # a proven brake needs no second look
-            sig_end = float(man.state(man.duration)[0])
+            sig_end = man.at(man.duration)[0]             # = state(duration)[0] (tests/test_maneuver.py)
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, 0.0, -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
@@ -574,6 +649,43 @@ class PathKinematics:
             vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / self.qd_max
             worst = max(worst, float(acc.max()), float(vel.max()))
         return worst
+
+    def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
+        """``float(arr[i:j].max())`` of a per-cell table (j > i): for a few cells in plain floats
+        (the same number: a maximum is exact), else numpy. NaN tables always take numpy's max,
+        which propagates NaN (Python's max may not)."""
+        if j - i <= 16 and self._finite_tables:
+            return max(arr[i:j].tolist())
+        return float(arr[i:j].max())
+
+    def cell(self, sig: float) -> int:
+        """``cells`` of one σ, in plain ints (the same arithmetic)."""
+        i = int(sig * (1.0 / self.h))
+        top = self.sg.size - 2
+        return 0 if i < 0 else (top if i > top else i)
+
+    def _coast_bound(self, man: Maneuver, a: float, b: float, k: float) -> float:
+        """A bound of ``joint_ratio``'s interval bound for a coast (ramp, coast at sd1 from σ_c to a,
+        stop at σ'' = -k from a to b), from the per-cell needs per unit of |σ''|, σ'² and σ'
+        (``need_acc1``, ``need_acc2``, ``need_vel``) over the same cells: on every cell and joint
+        |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², and a sum of maxima over joints bounds the
+        maximum of the sums. The factor 1 + 1e-12 covers the different rounding of the two ways."""
+        out = 0.0
+        s2_ramp = max(man.sd0, man.sd1) ** 2
+        s2 = man.sd1 * man.sd1
+        for lo, hi, x, e2, e1 in ((man.sig0, man._sig_c, abs(man._acc), s2_ramp, max(man.sd0, man.sd1)),
+                                  (man._sig_c, a, 0.0, s2, man.sd1), (a, b, k, s2, man.sd1)):
+            if hi <= lo or lo >= self.T:
+                continue
+            i0, i1 = self.cell(lo), self.cell(min(hi, self.T)) + 1
+            need = e1 * self.range_max(self.need_vel, i0, i1)
+            acc = e2 * self.range_max(self.need_acc2, i0, i1)
+            if x > 0.0:
+                acc += x * self.range_max(self.need_acc1, i0, i1)
+            if not (need <= math.inf and acc <= math.inf):      # NaN: no bound
+                return math.inf
+            out = max(out, need, acc)
+        return out * (1.0 + 1e-12)
 
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""
