@@ -18,7 +18,7 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
                 model: str | None, tissue: Path | None, no_tracking: bool, workers: int | None,
                 scheduler: str | None, hand_impact_speed: float | None = None) -> None:
     from ..pipeline.simulation.closed_loop import Setup, model_source, resolve_arm, setup_key, shared
-    from ..pipeline.simulation.montecarlo import connect, run_dask, summary, write_outputs
+    from ..pipeline.simulation.montecarlo import connect, run_dask, run_local, summary, write_outputs
     from ..pipeline.simulation.person import load_tissue
 
     if episodes is None:
@@ -33,17 +33,25 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
     resolve_arm(setup.robot, setup.tip_link)          # unknown robot / bad URDF: refused before any work
     model_source(setup.model)
     check_output_dir(out, OUR_FILES, "simulate --kind closed-loop", inputs=[p for p in (tissue,) if p is not None])
-    where = f"Dask scheduler {scheduler}" if scheduler else f"local Dask cluster, {workers or 1} worker(s)"
-    with current().progress(f"starting the {where}"):
-        client, cluster = connect(workers, scheduler)
+    # one worker and no scheduler: the episodes run in this process, in order, which gives the same
+    # results as any cluster (each episode has its own seed) without starting one (several seconds)
+    in_process = scheduler is None and (workers or 1) == 1
+    where = ("this process" if in_process else
+             f"Dask scheduler {scheduler}" if scheduler else f"local Dask cluster, {workers} worker(s)")
+    client = cluster = None
+    if not in_process:
+        with current().progress(f"starting the {where}"):
+            client, cluster = connect(workers, scheduler)
     try:
         with current().progress("preparing the path and the force tables"):
             shared(setup_key(setup))
         t0 = time.perf_counter()
         with current().progress(f"closed-loop episodes ({where})", total=episodes, unit="episodes") as update:
-            results = run_dask(setup, episodes, seed, progress=update, client=client)
+            results = (run_local(setup, episodes, seed, progress=update) if in_process else
+                       run_dask(setup, episodes, seed, progress=update, client=client))
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
     wall = time.perf_counter() - t0

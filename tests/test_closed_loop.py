@@ -55,11 +55,14 @@ def test_episodes_differ_from_each_other(episodes):
 
 
 @pytest.mark.slow
-def test_same_seed_same_results_with_one_or_two_dask_workers():
+def test_same_seed_same_results_in_process_or_with_one_or_two_dask_workers():
+    """``--workers 1`` runs in the command's own process (run_local); a cluster of any size must agree."""
+    here = run_local(PAPER, 2, seed=3, record=False)
     one = run_dask(PAPER, 2, seed=3, workers=1, record=False)
     two = run_dask(PAPER, 2, seed=3, workers=2, record=False)
-    for a, b in zip(_table(one), _table(two)):
+    for a, b, c in zip(_table(here), _table(one), _table(two)):
         pd.testing.assert_frame_equal(a, b)
+        pd.testing.assert_frame_equal(a, c)
 
 
 def test_within_bound_is_the_true_peak_against_the_bound_of_the_onset_cycle(episodes):
