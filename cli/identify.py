@@ -62,7 +62,7 @@ def identify(
     """
     from ..models.modelfile import ModelFile
     from ..pipeline.stages.cases import read_cases
-    from ..pipeline.stages.identify import CALIBRATIONS, ConformantIdentification
+    from ..pipeline.stages.identify import CALIBRATIONS, ConformantIdentification, fit_kinds
 
     if not (0.0 < beta < 1.0):
         raise InputError(f"--beta: must lie in (0, 1), got {beta:g}")
@@ -85,18 +85,22 @@ def identify(
     if len(robots) > 1:
         raise InputError(f"{', '.join(map(str, cases))}: the kinds were recorded with different robot impedances "
                          f"{sorted(robots)}; identify them separately with --kind")
-    fitted = {}
-    for k, cs in sets.items():
-        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta, coverage=calibrate,
-                                       speed_term=speed_term, confidence=confidence, calibration=calibration,
-                                       contact=str(contact))
-        what = f"identifying {k} ({cs.m} cases)"
-        with current().progress(what, unit="evaluations") as update:
-            try:
-                est.fit(cs, progress=lambda n, stage, u=update, w=what: u(n, description=f"{w}: {stage}"))
-            except VerificationError as exc:
-                raise InputError(f"{', '.join(map(str, cases))}: identification failed: {exc}") from None
-        fitted[k] = (est, cs)
+    jobs = {k: (ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, beta=beta,
+                                         coverage=calibrate, speed_term=speed_term, confidence=confidence,
+                                         calibration=calibration, contact=str(contact)), cs)
+            for k, cs in sets.items()}
+    what = "identifying " + ", ".join(f"{k} ({cs.m} cases)" for k, cs in sets.items())
+    with current().progress(what, unit="evaluations") as update:
+        counts = dict.fromkeys(jobs, 0)
+
+        def advance(k, n, stage):
+            counts[k] = n
+            update(sum(counts.values()), description=f"identifying {k}: {stage}")
+        try:
+            ests = fit_kinds(jobs, progress=advance)
+        except VerificationError as exc:
+            raise InputError(f"{', '.join(map(str, cases))}: identification failed: {exc}") from None
+    fitted = {k: (ests[k], cs) for k, cs in sets.items()}
     robot = next(iter(sets.values())).robot
     models = {k: est.model_ for k, (est, _) in fitted.items()}
     mf = ModelFile(robot, models.get("unconstrained"), models.get("constrained"),

@@ -172,15 +172,15 @@ def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.
     from .models.modelfile import ModelFile
     from .pipeline.stages.cases import read_cases
     from .conventions import CALIBRATION_DEFAULT, CONTACT_DEFAULT
-    from .pipeline.stages.identify import ConformantIdentification
+    from .pipeline.stages.identify import ConformantIdentification, fit_kinds
     paths = [Path(cases)] if isinstance(cases, (str, Path)) else [Path(p) for p in cases]
     sets = read_cases(paths, kind)
-    fitted = {}
-    for k, cs in sets.items():
-        est = ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, coverage=coverage or None,
-                                       speed_term=speed_term, contact=contact or CONTACT_DEFAULT,
-                                       calibration=calibration or CALIBRATION_DEFAULT)
-        fitted[k] = (est.fit(cs), cs)
+    jobs = {k: (ConformantIdentification(k, seed=seed, folds=folds if folds >= 2 else 0, coverage=coverage or None,
+                                         speed_term=speed_term, contact=contact or CONTACT_DEFAULT,
+                                         calibration=calibration or CALIBRATION_DEFAULT), cs)
+            for k, cs in sets.items()}
+    ests = fit_kinds(jobs)             # the kinds side by side, when there are cores for it
+    fitted = {k: (ests[k], cs) for k, cs in sets.items()}
     robot = next(iter(sets.values())).robot
     return ModelFile(robot, fitted["unconstrained"][0].model_ if "unconstrained" in fitted else None,
                      fitted["constrained"][0].model_ if "constrained" in fitted else None,

@@ -565,3 +565,28 @@ def test_identification_runs_blas_on_one_thread_and_restores_it():
             cases, progress=lambda n, stage: seen.append(blas_threads()))
         assert seen and all(t == [1] * len(before) for t in seen), seen[:3]
         assert blas_threads() == before
+
+
+def test_kinds_fitted_side_by_side_equal_the_sequential_fits():
+    """identify fits the kinds in separate processes when it can (fit_kinds): the models must be the
+    ones a fit in this process gives, and a failing fit's error must reach the caller."""
+    from nmrf.pipeline.stages.identify import fit_kinds
+
+    def jobs():
+        u = synthetic_cases("unconstrained", 5, 0.02, seed=4, params={"m_h": 0.6, "d_h": 30.0, "k_h": 900.0})
+        c = _offset_cases(5, seed=5)
+        kw = {"folds": 0, "popsize": 3, "maxiter": 2, "local_maxfev": 10, "coverage": None}
+        return {"unconstrained": (ConformantIdentification("unconstrained", **kw), u),
+                "constrained": (ConformantIdentification("constrained", **kw), c)}
+    seen = []
+    side = fit_kinds(jobs(), progress=lambda k, n, stage: seen.append(k), parallel=True)
+    here = fit_kinds(jobs(), parallel=False)
+    for k in ("unconstrained", "constrained"):
+        assert side[k].params_ == here[k].params_
+        assert (side[k].W_.lo.tolist(), side[k].W_.hi.tolist()) == (here[k].W_.lo.tolist(), here[k].W_.hi.tolist())
+        assert (side[k].V_.lo, side[k].V_.hi) == (here[k].V_.lo, here[k].V_.hi)
+    assert set(seen) <= {"unconstrained", "constrained"}
+    bad = jobs()
+    bad["constrained"] = (bad["constrained"][0], bad["unconstrained"][1])     # cases of the other kind
+    with pytest.raises(ValueError, match="another kind"):
+        fit_kinds(bad, parallel=True)

@@ -909,3 +909,81 @@ def _speed_dict(model) -> dict:
 
 def _params_of(model) -> dict:
     return {name: float(getattr(model, name)) for name in model.params}
+
+
+# ---------------------------------------------------------------- the kinds side by side
+def fit_kinds(jobs: dict[str, tuple[ConformantIdentification, CaseSet]], progress=None,
+              parallel: bool | None = None) -> dict[str, ConformantIdentification]:
+    """Fit every kind's estimator on its cases; returns the fitted estimators by kind.
+
+    The kinds are independent problems (their own parameters, sets and seeds), and each fit is
+    single-threaded, so with more than one kind and more than one core they run in separate processes
+    at once: on two cores identify takes the longer fit's time, not the sum. The result is the same
+    either way (each fit is deterministic from its seed; tests/test_identify.py compares them).
+
+    ``progress(kind, n_evaluations, stage)`` is called as each fit advances. ``parallel``: None
+    decides by the kinds and the cores. A fit's error is raised here as in a sequential run.
+    """
+    import os
+    if parallel is None:
+        parallel = len(jobs) > 1 and (os.cpu_count() or 1) > 1
+    if not parallel or len(jobs) < 2:
+        return {k: est.fit(cs, progress=None if progress is None else
+                           (lambda n, stage, k=k: progress(k, n, stage))) for k, (est, cs) in jobs.items()}
+    import multiprocessing as mp
+    import queue as queue_mod
+    ctx = mp.get_context("spawn")          # no fork of a process that may hold threads (BLAS, Dask)
+    q = ctx.Queue()
+    procs = {k: ctx.Process(target=_fit_in_child, args=(k, est, cs, q), daemon=True)
+             for k, (est, cs) in jobs.items()}
+    for p in procs.values():
+        p.start()
+    done: dict[str, ConformantIdentification] = {}
+    try:
+        while len(done) < len(procs):
+            try:
+                msg = q.get(timeout=0.5)
+            except queue_mod.Empty:
+                dead = [k for k, p in procs.items() if k not in done and not p.is_alive()]
+                if not dead:
+                    continue
+                try:                       # what it sent just before it ended may still be in the pipe
+                    msg = q.get(timeout=2.0)
+                except queue_mod.Empty:
+                    raise VerificationError(f"the {dead[0]} fit's process ended without a result "
+                                            f"(exit code {procs[dead[0]].exitcode})") from None
+            what, k, payload = msg
+            if what == "progress":
+                if progress is not None:
+                    progress(k, *payload)
+            elif what == "done":
+                done[k] = payload
+            else:                          # "error": the child's exception, raised as the caller's
+                raise payload
+    finally:
+        for p in procs.values():
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=5)
+    return {k: done[k] for k in jobs}
+
+
+def _fit_in_child(kind: str, est: ConformantIdentification, cases: CaseSet, q) -> None:
+    last = [0.0]
+
+    def report(n, stage):                  # at most ten messages a second
+        now = time.monotonic()
+        if now - last[0] >= 0.1:
+            last[0] = now
+            q.put(("progress", kind, (n, stage)))
+    try:
+        est.fit(cases, progress=report)
+    except BaseException as exc:           # the parent raises it; a child must not die silently
+        import pickle
+        try:
+            pickle.dumps(exc)
+        except Exception:                  # an exception that cannot travel goes as text
+            exc = VerificationError(f"{exc.__class__.__name__}: {exc}")
+        q.put(("error", kind, exc))
+        return
+    q.put(("done", kind, est))
