@@ -139,7 +139,8 @@ def _reach(model: Any, collision: str, robot_speed: tuple[float, float], input_m
 
 
 def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.95, speed_term: bool = True,
-             folds: int = 5, seed: int = 0, contact: str | None = None, calibration: str | None = None):
+             folds: int = 5, seed: int = 0, contact: str | None = None, calibration: str | None = None,
+             parallel: bool = False):
     """Reachset-conformant identification of m_h, d_h, k_h, W and V (paper eq. 12; ``nmrf identify``).
 
     Parameters
@@ -161,6 +162,10 @@ def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.
         spring ‖ damper); default ``nmrf.conventions.CONTACT_DEFAULT``, as ``nmrf identify``.
     folds, seed : int
         Cross-validation folds (0: none) and the random seed.
+    parallel : bool
+        Fit the two kinds at once in two new processes, as ``nmrf identify`` does on a machine with
+        two cores (the same result). Off by default: the processes are started by "spawn", which
+        re-imports the calling script, so a script needs its ``if __name__ == "__main__":`` guard.
 
     Returns
     -------
@@ -179,7 +184,7 @@ def identify(cases: Any, kind: str | None = None, *, coverage: float | None = 0.
                                          speed_term=speed_term, contact=contact or CONTACT_DEFAULT,
                                          calibration=calibration or CALIBRATION_DEFAULT), cs)
             for k, cs in sets.items()}
-    ests = fit_kinds(jobs)             # the kinds side by side, when there are cores for it
+    ests = fit_kinds(jobs, parallel=None if parallel else False)   # None: side by side if there are cores
     fitted = {k: (ests[k], cs) for k, cs in sets.items()}
     robot = next(iter(sets.values())).robot
     return ModelFile(robot, fitted["unconstrained"][0].model_ if "unconstrained" in fitted else None,

@@ -922,7 +922,10 @@ def fit_kinds(jobs: dict[str, tuple[ConformantIdentification, CaseSet]], progres
     either way (each fit is deterministic from its seed; tests/test_identify.py compares them).
 
     ``progress(kind, n_evaluations, stage)`` is called as each fit advances. ``parallel``: None
-    decides by the kinds and the cores. A fit's error is raised here as in a sequential run.
+    decides by the kinds and the cores. A fit's error is raised here as in a sequential run. The
+    processes are started by "spawn", which imports the caller's main module again: a script that
+    calls this needs its ``if __name__ == "__main__":`` guard (the ``nmrf`` command has it), which is
+    why the library's ``nmrf.identify`` asks for it with ``parallel=True``.
     """
     import os
     if parallel is None:
