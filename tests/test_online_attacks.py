@@ -206,9 +206,7 @@ def test_verified_cycles_hold_densely_against_a_hand_at_v_hand_max(limit_speed):
     assert n_con > 0 and worst_speed <= 1e-6       # (b): capsule end points no faster than v_r - e_vel
 
 
-@pytest.mark.parametrize("cycle_s", [1e-3, pytest.param(0.5, marks=pytest.mark.xfail(strict=False, reason=(
-    "liveness, not soundness: with 0.5 s cycles the arm at rest tries only the full ramp (see "
-    "test_a_long_cycle_at_rest_tries_a_smaller_ramp), so too few cycles are verified to look at")))])
+@pytest.mark.parametrize("cycle_s", [1e-3, 0.5])
 def test_extreme_cycles_stay_within_the_joint_limits_densely(cycle_s):
     t, q = _path(share=1.0 if cycle_s < 0.01 else 0.5)
     v = nmrf.OnlineVerifier(ROBOT, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0, cycle_s=cycle_s,
@@ -276,12 +274,9 @@ def test_nan_hand_frame_never_gives_an_unrestricted_verdict():
         ts += 0.01
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "conservative (liveness): with cycle_s = 0.1 s and a path planned at 0.8 of the joint limits the "
-    "robot stops at the path's first motion and never starts again: from rest the only candidate is "
-    "the full ramp `up` (sd and `down` are skipped at rest), which joint_limits refuses; no smaller "
-    "ramp is ever tried"))
 def test_a_long_cycle_at_rest_tries_a_smaller_ramp():
+    """cycle_s = 0.1 s on a path planned at 0.8 of the joint limits: from rest the full ramp needs
+    more than the joint limits; a smaller one is verified, so the robot reaches the path's end."""
     t, q = _path(share=0.8)
     v = nmrf.OnlineVerifier(ROBOT, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0, cycle_s=0.1, tracking=False)
     ts, d = float(t[0]), None
@@ -290,6 +285,10 @@ def test_a_long_cycle_at_rest_tries_a_smaller_ramp():
         ts += 0.1
         if d.mode == "done":
             break
+        man = v.last_maneuver
+        if man is not None:
+            assert d.verified                      # nothing unverified is executed
+            assert _dense_joint_need(v.path, man) <= JOINT_TOL * (1 + 1e-6)
     assert d is not None and d.mode == "done"
 
 

@@ -72,6 +72,9 @@ from .verifier import CycleResult, Verifier
 #: the closed set of cycle reasons (module docstring)
 REASONS = ("no_interaction", "forces_within_limits", "f_tra_over_limit", "f_qs_over_limit", "hand_fault",
            "joint_limits", "numerical", "standstill", "new_path", "hold", "done")
+#: at rest with the full ramp refused, how many smaller ramps (halving the target path speed) a
+#: cycle tries at most (``OnlineVerifier._smaller_ramp``)
+SMALLER_RAMPS = 4
 #: Decision.mode values; verification.csv writes ``failsafe`` as ``fail-safe``
 MODES = ("intended", "failsafe", "recovery", "standstill", "done")
 _CSV_MODE = {"failsafe": "fail-safe"}
@@ -430,6 +433,8 @@ class OnlineVerifier:
             if r.verified:
                 chosen, res = cand, r
                 break
+        if chosen is None and sd <= 1e-9 and up > 0.0:
+            chosen, res = self._smaller_ramp(t, t_s, sig, sd, up)
         if res is None:
             res = first
         if res is None:       # at rest with no path acceleration inside the joint limits: no candidate
@@ -452,6 +457,27 @@ class OnlineVerifier:
         self.refused_at_rest = chosen is None and new_mode == "standstill" and sd <= 1e-9
         self._mode = new_mode
         return self._finish(t_s, t, new_mode, chosen is not None, res, reason)
+
+    def _smaller_ramp(self, t: float, t_s: float, sig: float, sd: float,
+                      up: float) -> tuple[Maneuver | None, CycleResult | None]:
+        """At rest with the full ramp ``up`` refused (joint limits, forces, numerics): try ramps to
+        ``up``/2, ``up``/4, ... (``SMALLER_RAMPS`` of them, so a cycle's time stays bounded). Each
+        candidate goes through the same verification as any other; the first verified one is
+        returned with its result, else (None, None) and the cycle keeps the full ramp's refusal.
+        Why: a long cycle ramps the path speed over a long stretch of the path, so the full ramp
+        may need more than the joint limits there, and from rest it is the only candidate."""
+        path, dt = self.path, self.settings.cycle_s
+        sd1 = up
+        for _ in range(SMALLER_RAMPS):
+            sd1 *= 0.5
+            try:
+                cand = _candidate(path, t, sig, sd, sd1, dt)
+            except Exception:          # planning failed (numerics): this candidate is not verified
+                continue
+            r = self.verifier.check(cand, t_s)
+            if r.verified:
+                return cand, r
+        return None, None
 
     def _check_mode(self, t_s: float, t: float) -> Decision:
         path, sig = self.path, self._sig
