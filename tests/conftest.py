@@ -6,6 +6,7 @@ which a user's clone does not have: tests that read it skip when it is absent.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -23,6 +24,9 @@ def pytest_configure(config):
     # processes the tests start
     from cli.main import _blas_on_one_thread
     _blas_on_one_thread()
+    # the suite's own worker processes keep the cores busy: identify fits its kinds one after the other
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        os.environ.setdefault("NMRF_PROCESSES", "1")
 
 
 @pytest.fixture

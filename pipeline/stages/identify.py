@@ -922,14 +922,16 @@ def fit_kinds(jobs: dict[str, tuple[ConformantIdentification, CaseSet]], progres
     either way (each fit is deterministic from its seed; tests/test_identify.py compares them).
 
     ``progress(kind, n_evaluations, stage)`` is called as each fit advances. ``parallel``: None
-    decides by the kinds and the cores. A fit's error is raised here as in a sequential run. The
+    decides by the kinds and the cores (or the environment's ``NMRF_PROCESSES``, for a caller that
+    already keeps the cores busy, as the test suite's workers do). A fit's error is raised here as in a sequential run. The
     processes are started by "spawn", which imports the caller's main module again: a script that
     calls this needs its ``if __name__ == "__main__":`` guard (the ``nmrf`` command has it), which is
     why the library's ``nmrf.identify`` asks for it with ``parallel=True``.
     """
     import os
-    if parallel is None:
-        parallel = len(jobs) > 1 and (os.cpu_count() or 1) > 1
+    if parallel is None:                   # NMRF_PROCESSES: how many processes nmrf may keep busy
+        limit = os.environ.get("NMRF_PROCESSES", "")
+        parallel = len(jobs) > 1 and (int(limit) if limit.isdigit() else (os.cpu_count() or 1)) > 1
     if not parallel or len(jobs) < 2:
         return {k: est.fit(cs, progress=None if progress is None else
                            (lambda n, stage, k=k: progress(k, n, stage))) for k, (est, cs) in jobs.items()}
