@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,7 +42,14 @@ from nmrf.pipeline.stages.identify import (
     width_cost,
 )
 
-from tests.benchmarks.test_bench_identify_unseen import SESSION_CASES, UNSEEN_SEED, _concat, _session_cases, _training
+from tests.benchmarks.test_bench_identify_unseen import (
+    SESSION_CASES,
+    UNSEEN_SEED,
+    _concat,
+    _session_cases,
+    _training,
+    write_bench_out,
+)
 
 COVERAGE = 0.95
 METHODS = ("split-constant", "split-speed", "recordings-speed", "cross-fit-constant", "cross-fit-speed")
@@ -131,12 +137,7 @@ def test_coverage_per_training_draw(benchmark, tmp_path, kind):
               f"min {100 * v['min_coverage']:.1f} %, width {v['mean_width_N']:.1f} N "
               f"({v['width_range_N'][0]:.1f}-{v['width_range_N'][1]:.1f}), fast third {100 * v['mean_fast_third_coverage']:.1f} %")
     print("seconds:", summary["seconds"])
-    out = os.environ.get("NMRF_BENCH_OUT")
-    if out:
-        path = Path(out)
-        doc = json.loads(path.read_text()) if path.exists() else {}
-        doc[kind] = summary
-        path.write_text(json.dumps(doc, indent=1) + "\n")
+    write_bench_out(kind, summary)
     for r in rows:
         for m in METHODS:
             assert r[m]["guaranteed_coverage"] >= COVERAGE - 1e-12

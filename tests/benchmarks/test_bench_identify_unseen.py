@@ -44,6 +44,17 @@ TRAIN_SESSIONS_SEED_OFFSET = 5000                                # + 10 * draw +
 CLASSES = ("eq12", "speed_term")
 
 
+def write_bench_out(key: str, value) -> None:
+    """``NMRF_BENCH_OUT=FILE.json``: merge ``value`` under ``key`` into that file (the benchmarks of
+    identification and of the contact classes write their figures there)."""
+    out = os.environ.get("NMRF_BENCH_OUT")
+    if out:
+        path = Path(out)
+        doc = json.loads(path.read_text()) if path.exists() else {}
+        doc[key] = value
+        path.write_text(json.dumps(doc, indent=1) + "\n")
+
+
 def _session_cases(kind: str, n: int, seed: int, folder: Path) -> CaseSet:
     cache = os.environ.get("NMRF_BENCH_CACHE")
     folder = Path(cache) if cache else folder
@@ -145,12 +156,7 @@ def test_unseen_conformance_plain_vs_calibrated(benchmark, tmp_path, kind):
                                       for k in ("plain", "calibrated")} for cls in CLASSES}}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
     print(json.dumps(summary, indent=1))
-    out = os.environ.get("NMRF_BENCH_OUT")
-    if out:
-        path = Path(out)
-        doc = json.loads(path.read_text()) if path.exists() else {}
-        doc[f"{kind}_train_sessions_{train_sessions}"] = summary
-        path.write_text(json.dumps(doc, indent=1) + "\n")
+    write_bench_out(f"{kind}_train_sessions_{train_sessions}", summary)
     # the calibrated sets are never narrower than the fit part's, and carry their guarantee
     for r in results:
         for cls in CLASSES:

@@ -51,6 +51,7 @@ from tests.benchmarks.test_bench_identify_unseen import (
     UNSEEN_SEED,
     _concat,
     _session_cases,
+    write_bench_out,
 )
 
 COVERAGE = 0.95
@@ -96,15 +97,6 @@ def _f_tra(section, v: float, v_hand: float = V_HAND_MAX_MPS_DEFAULT) -> float:
     return fb(a, r.d_r / r.m_r * v + r.k_r / r.m_r * e_pos)[0]
 
 
-def _write(key: str, value) -> None:
-    out = os.environ.get("NMRF_BENCH_OUT")
-    if out:
-        path = Path(out)
-        doc = json.loads(path.read_text()) if path.exists() else {}
-        doc[key] = value
-        path.write_text(json.dumps(doc, indent=1) + "\n")
-
-
 @pytest.mark.parametrize("kind", ["constrained", "unconstrained"])
 def test_unseen_coverage_width_and_f_tra_of_both_contacts(benchmark, tmp_path_factory, kind):
     folder = _folder(tmp_path_factory)
@@ -133,7 +125,7 @@ def test_unseen_coverage_width_and_f_tra_of_both_contacts(benchmark, tmp_path_fa
                                                 / summary["kelvin"]["f_tra_N"][f"{v:g}"] for v in SPEEDS_MPS}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
     print(json.dumps(summary, indent=1))
-    _write(kind, summary)
+    write_bench_out(kind, summary)
 
 
 def test_limit_speed_completion_of_the_lwa4p_runs(benchmark, tmp_path_factory):
@@ -164,7 +156,7 @@ def test_limit_speed_completion_of_the_lwa4p_runs(benchmark, tmp_path_factory):
         results[f"speedup_{mode}"] = res["kelvin"][mode]["completion_s"] / res["zener"][mode]["completion_s"]
     benchmark.extra_info.update(json.loads(json.dumps(results)))
     print(json.dumps(results, indent=1))
-    _write("limit_speed", results)
+    write_bench_out("limit_speed", results)
     # a run that does not complete has completion NaN (the robot never gets a verified motion): reported,
     # not a failure of the benchmark; every run must at least have been decided cycle by cycle
     for contact in CONTACTS:
@@ -212,5 +204,5 @@ def test_true_tissue_peak_at_the_verifiers_constrained_question(benchmark, tmp_p
                                          for k, r in res.items() if float(k) > 0}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
     print(json.dumps(summary, indent=1))
-    _write("true_tissue", summary)
+    write_bench_out("true_tissue", summary)
     assert all(r["median_N"] > 0 for r in res.values())
