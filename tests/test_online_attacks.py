@@ -58,22 +58,30 @@ def _dense_point_speed(path, man, tau_c) -> float:
     return float(vel.max())
 
 
+def _dense_distances(v, man, t_k, t_c, hand_at):
+    """Capsule distances [m] (samples × capsules) of the commanded robot to the hand points
+    ``hand_at(tau)`` (one point, or one per sample) over the maneuver before t_c, every 0.1 ms, with
+    the sample times tau [s after t_k]; None if the maneuver has no time before t_c."""
+    end = man.duration if not math.isfinite(t_c) else t_c - t_k
+    tau = np.arange(0.0, max(end, 0.0), DENSE_S)
+    if tau.size == 0:
+        return None, tau
+    sig = np.minimum(man.state(tau)[0], v.path.T)
+    p1, p2, r = ROBOT.capsules(v.path.spline(sig))
+    p = np.asarray(hand_at(tau), dtype=float)
+    ab, ap = p2 - p1, p - p1
+    L2 = np.einsum("...i,...i->...", ab, ab)
+    u = np.clip(np.einsum("...i,...i->...", ap, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    return np.linalg.norm(ap - u[..., None] * ab, axis=-1) - r, tau
+
+
 def _dense_clear(v, man, t_k, t_c, t_m, p_m) -> float:
     """Smallest (capsule distance − hand reach) [m] over the maneuver before t_c, sampled every
     0.1 ms with the robot's capsules: must stay > 0 for a sound occupancy."""
     s = v.settings
-    end = man.duration if not math.isfinite(t_c) else t_c - t_k
-    tau = np.arange(0.0, max(end, 0.0), DENSE_S)
-    if tau.size == 0:
+    dist, tau = _dense_distances(v, man, t_k, t_c, lambda tau: p_m)
+    if dist is None:
         return math.inf
-    sig = np.minimum(man.state(tau)[0], v.path.T)
-    q = v.path.spline(sig)
-    p1, p2, r = ROBOT.capsules(q)
-    p = np.asarray(p_m, dtype=float)
-    ab, ap = p2 - p1, p - p1
-    L2 = np.einsum("...i,...i->...", ab, ab)
-    u = np.clip(np.einsum("...i,...i->...", ap, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
-    dist = np.linalg.norm(ap - u[..., None] * ab, axis=-1) - r            # (n, k)
     reach = (s.hand_radius + s.hand_meas_error + s.e_pos
              + s.v_hand_max * np.maximum(t_k + tau - t_m + s.hand_latency_s, 0.0))
     return float((dist.min(axis=1) - reach).min())
@@ -316,17 +324,10 @@ def _real_clear(v, man, t_k, t_c, hand_fn) -> float:
     """Smallest (capsule distance − hand radius − e_pos) [m] between the commanded robot and the
     REAL hand before t_c, 0.1 ms samples: must stay > 0."""
     s = v.settings
-    end = man.duration if not math.isfinite(t_c) else t_c - t_k
-    tau = np.arange(0.0, max(end, 0.0), DENSE_S)
-    if tau.size == 0:
+    dist, _ = _dense_distances(v, man, t_k, t_c,
+                               lambda tau: np.array([hand_fn(t_k + x) for x in tau])[:, None, :])
+    if dist is None:
         return math.inf
-    sig = np.minimum(man.state(tau)[0], v.path.T)
-    p1, p2, r = ROBOT.capsules(v.path.spline(sig))
-    p = np.array([hand_fn(t_k + x) for x in tau])[:, None, :]
-    ab, ap = p2 - p1, p - p1
-    L2 = np.einsum("...i,...i->...", ab, ab)
-    u = np.clip(np.einsum("...i,...i->...", ap, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
-    dist = np.linalg.norm(ap - u[..., None] * ab, axis=-1) - r
     return float((dist.min(axis=1) - s.hand_radius - s.e_pos).min())
 
 
