@@ -150,3 +150,72 @@ def test_capsule_gaps_from_the_path_tables_are_the_plain_distances(sample_verifi
         p = rng.uniform(-1.2, 1.2, 3)
         plain = (_segment_distance(p, path.cap1[a:b], path.cap2[a:b]) - path.cap_r).min(axis=1)
         np.testing.assert_array_equal(_capsule_gaps(p, path, slice(a, b)), plain)
+
+
+def test_compiled_occupancy_is_the_numpy_definition(sample_verifier):
+    """``occupancy.first_touch``, the whole per-cycle test (cells of the samples, the ball bound and
+    its early exit, the reaches, the search), answers what the numpy expressions it replaced answer
+    number for number: the status, the interval, and the hand distance (``PathKinematics.hand_gap``
+    after the early exit, ``_capsule_gaps`` after a search)."""
+    from nmrf.pipeline.verification.maneuver import _candidate
+    from nmrf.pipeline.verification.occupancy import CLEAR, SEARCHED, first_touch
+    from nmrf.pipeline.verification.verifier import _sample_times
+    v = sample_verifier
+    path, s = v.path, v.s
+    rng = np.random.default_rng(31)
+    seen = {CLEAR: 0, SEARCHED: 0}
+    for _ in range(600):
+        sig0 = float(rng.uniform(0.0, path.T - 0.2))
+        sd = float(rng.uniform(0.0, 1.0))
+        man = _candidate(path, 0.0, sig0, sd, float(rng.uniform(0.0, 1.0)), 0.01)
+        if rng.random() < 0.2:
+            man = Maneuver(0.0, sig0, sd, sd, 0.01, 1e-3, float(rng.uniform(sig0, path.T)))
+        dur = man.duration
+        n = max(2, int(np.ceil(dur / 0.005)) + 1)
+        tau = _sample_times(dur, n)
+        sig = man.sig_samples(tau)
+        k = int(rng.integers(0, path.n_cells))
+        p = 0.5 * (path.cap1[k] + path.cap2[k]).mean(axis=0) + rng.normal(0.0, rng.choice([0.05, 0.3, 1.0, 3.0]), 3)
+        t_abs0, t_m, lat = 5.0, 5.0 - float(rng.uniform(0.0, 0.2)), float(rng.choice([0.0, 0.03]))
+        base = s.hand_radius + s.hand_meas_error + s.e_pos
+        # the numpy computation of the cycle before the kernel
+        c = np.minimum((sig * path.inv_h).astype(np.intp), path.n_cells - 1)
+        c0, c1 = int(c[0]), int(c[-1])
+        dc = path.ball_c[c0:c1 + 1] - p
+        lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
+        if float(lb.min()) > base + s.v_hand_max * max(t_abs0 + dur - t_m + lat, 0.0):
+            want = (CLEAR, -1, path.hand_gap(p, c0))
+        else:
+            reach = base + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + lat, 0.0)
+            want = (SEARCHED, *v._touch_reference(p, c, reach))
+        got = first_touch(sig, dur, *map(float, p), base, s.v_hand_max, t_abs0, t_m, lat, path.inv_h, path.n_cells,
+                          path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                          path.cap_inv_L2, path.cap_r)
+        assert got == want
+        seen[want[0]] += 1
+    assert seen[CLEAR] > 50 and seen[SEARCHED] > 50
+
+
+def test_compiled_occupancy_refuses_samples_that_are_no_motion(sample_verifier):
+    from nmrf.pipeline.verification.occupancy import INVALID, first_touch
+    path = sample_verifier.path
+    for sig in ([0.5, np.nan, 0.6], [0.5, 0.4, 0.6], [-0.1, 0.0, 0.1], [0.5, np.inf, 0.6]):
+        got = first_touch(np.array(sig), 0.01, 0.3, 0.0, 0.5, 0.07, 2.0, 0.0, 0.0, 0.0, path.inv_h, path.n_cells,
+                          path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                          path.cap_inv_L2, path.cap_r)
+        assert got[0] == INVALID
+
+
+def test_blocked_force_rows_give_the_largest_row(sample_verifier):
+    """``Verifier.forces`` evaluates only the blocks of rows whose bound reaches the largest row
+    found: the same f_tra as the whole matrix-vector product, for speeds and inputs from rest to
+    far beyond any path's."""
+    v = sample_verifier
+    m_tra, m_qs = v._stack()
+    assert v._blocks is not None
+    rng = np.random.default_rng(37)
+    for _ in range(3000):
+        v_r = float(rng.choice([0.0, rng.uniform(0.0, 0.1), rng.uniform(0.0, 3.0), rng.uniform(0.0, 50.0)]))
+        u = float(rng.choice([0.0, rng.uniform(0.0, 5.0), rng.uniform(0.0, 500.0), rng.uniform(0.0, 1e5)]))
+        x = np.array((1.0, v_r, v.v_hand_impact, u))
+        assert v.forces(v_r, u) == (float((m_tra @ x).max()), float((m_qs @ x).max()))

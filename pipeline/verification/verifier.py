@@ -15,6 +15,7 @@ from nmrf.limits import MAX_HAND_LATENCY_S, MAX_SPEED_MPS, MAX_TRACKING_ERROR_M
 from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, settling_time_s
 from .hand import HandMonitor, TrackMonitor
 from .maneuver import Maneuver
+from .occupancy import INVALID, first_touch, touch_search
 from .path import PathKinematics
 from .settings import JOINT_TOL, SAMPLE_S, VerifySettings
 
@@ -44,24 +45,37 @@ def _sample_times(dur: float, n: int) -> np.ndarray:
     return tau
 
 
-#: maneuvers over more grid cells than this look at the capsules lazily (``Verifier._first_touch``);
-#: shorter ones all at once, which takes fewer numpy calls (the same result either way)
-LAZY_CELLS = 64
-#: an interval is looked at exactly unless its ball bound clears the hand's reach by this [m]
-#: (``Verifier._first_touch``): far above the rounding of the bound (~1e-15 m), far below any gap
-BALL_MARGIN_M = 1e-9
-
 def _capsule_gaps(p, path: PathKinematics, g: slice) -> np.ndarray:
     """Distance [m] from p to the nearest capsule surface at each grid point of ``g``:
     ``(_segment_distance(p, cap1[g], cap2[g]) - cap_r).min(axis=1)`` with the axes, their squared
     lengths and the degenerate-axis mask taken from the path's tables (computed by the same
-    operations when the path was built, so the same numbers: tests/test_maneuver.py)."""
+    operations when the path was built, so the same numbers: tests/test_maneuver.py). The
+    definition the compiled test (``occupancy``) computes point by point, in the same operations."""
     ab = path.cap_ab[g]
     ap = p - path.cap1[g]
     t = np.einsum("...i,...i->...", ap, ab)
     t = np.clip(np.divide(t, path.cap_L2[g], out=np.zeros_like(t), where=path.cap_ok[g]), 0.0, 1.0)
     diff = ap - t[..., None] * ab
     return (np.sqrt(np.einsum("...i,...i->...", diff, diff)) - path.cap_r).min(axis=1)
+
+
+#: rows per block of the stacked transient force rows (``Verifier.forces``, ``_row_blocks``)
+FORCE_BLOCK_ROWS = 48
+
+
+def _row_blocks(m: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rows of ``m`` in contiguous blocks of about ``FORCE_BLOCK_ROWS`` (at least 8 rows each:
+    a block is evaluated by the same matrix-vector product as the whole), and per block the largest
+    coefficient of each column: (tops (blocks, 4), starts (blocks + 1,)). None when there are too
+    few rows to gain anything, or a coefficient is not finite (then every bound is not finite, which
+    the whole product finds)."""
+    rows = m.shape[0]
+    nb = rows // FORCE_BLOCK_ROWS
+    if nb < 4 or not np.all(np.isfinite(m)):
+        return None
+    starts = np.linspace(0, rows, nb + 1).round().astype(np.intp)
+    tops = np.ascontiguousarray(np.maximum.reduceat(m, starts[:-1], axis=0))
+    return tops, starts
 
 
 #: the terms of a force bound (``Verifier.terms``): the model's sets (W, V), robot speed, hand speed, input
@@ -142,18 +156,37 @@ class Verifier:
             qs = four(self.fb2.R_last) + four(self.tail2[None, :])
             self._m_tra = np.ascontiguousarray(np.vstack([self.fb1.R, self.fb1.R_last + self.tail1, four(self.fb2.R), qs]))
             self._m_qs = np.ascontiguousarray(qs)
+            self._blocks = _row_blocks(self._m_tra)
             self._stack_key = key
         return self._m_tra, self._m_qs
 
     def forces(self, v_r: float, u_bar: float) -> tuple[float, float]:
         """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_h (the hand impact
         speed, by default v_hand_max) and inputs [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13); after
-        the horizons, the bound at their end plus what it can still gain (``_tail_row``)."""
+        the horizons, the bound at their end plus what it can still gain (``_tail_row``).
+
+        f_tra is the largest of thousands of rows (one per step of the horizons). They are grouped in
+        contiguous blocks (``_row_blocks``) whose column-wise largest coefficients bound every row of
+        the block from above, since x >= 0; only the blocks whose bound reaches the largest row found
+        so far are evaluated, row by row as before, so f_tra is the same largest row value."""
         if not (v_r >= 0.0 and u_bar >= 0.0):
             raise ValueError("forces takes a robot speed and an input bound >= 0")
         m_tra, m_qs = self._stack()
         x = np.array((1.0, v_r, self.v_hand_impact, u_bar))
-        f_tra, f_qs = float((m_tra @ x).max()), float((m_qs @ x).max())
+        blocks = self._blocks
+        if blocks is None or not (v_r < math.inf and u_bar < math.inf):
+            f_tra = float((m_tra @ x).max())
+        else:
+            tops, starts = blocks
+            bound = tops @ x                              # >= every row of its block (x >= 0)
+            j = int(bound.argmax())
+            f_tra = float((m_tra[starts[j]:starts[j + 1]] @ x).max())
+            # blocks whose bound reaches f_tra may hold a larger row; the slack covers the rounding
+            # of the two products, so that no block is left out by it
+            for i in np.flatnonzero(bound * (1.0 + 1e-12) + 1e-12 >= f_tra).tolist():
+                if i != j:
+                    f_tra = max(f_tra, float((m_tra[starts[i]:starts[i + 1]] @ x).max()))
+        f_qs = float((m_qs @ x).max())
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             raise VerificationError("force bound is not finite")
         return f_tra, f_qs
@@ -192,48 +225,25 @@ class Verifier:
     def _first_touch(self, p_m: np.ndarray, c: np.ndarray, c0: int, lb: np.ndarray,
                      reach: np.ndarray) -> tuple[int, float]:
         """(the first sample interval i whose capsules the hand's reach ``reach[i]`` may touch, or -1;
-        the hand's distance [m] to the capsules' surfaces at the maneuver's start).
-
-        Interval i spans the grid cells c[i] .. c[i+1]; it may touch if the smallest lower bound of
-        the capsule gap on its cells is not above its reach (``_touch_reference``, the exact
-        definition). The exact gaps come from the capsule distances at the grid points, which cost
-        most of a cycle on long maneuvers; here they are computed only on the intervals whose ball
-        bound ``lb`` (per cell, <= the exact cell gap: see ``PathKinematics.ball_r``) does not already
-        clear the reach by ``BALL_MARGIN_M``, in batches from the start, stopping at the first touch.
-        The gaps computed are the same numbers as the reference's (the same operations on the same
-        grid points), so the result is the reference's: an interval skipped cannot touch, since its
-        exact gap >= lb > reach + the margin (far above any rounding of lb)."""
+        the hand's distance [m] to the capsules' surfaces at the maneuver's start), by the compiled
+        search of every cycle (``occupancy``): interval i spans the grid cells c[i] .. c[i+1]; it may
+        touch if the smallest lower bound of the capsule gap on its cells is not above its reach
+        (``_touch_reference``, the definition). Exact gaps are computed only on the intervals whose
+        ball bound ``lb`` (per cell from c0, <= the exact cell gap: ``PathKinematics.ball_r``) does
+        not clear the reach by ``occupancy.BALL_MARGIN_M``, from the start, stopping at the first touch; the
+        gaps it computes are the reference's numbers, so the result is the reference's."""
         path = self.path
-        loc = c - c0
-        lb_int = np.minimum(np.minimum.reduceat(lb, loc[:-1]), lb[loc[1:]])
-        cand = np.flatnonzero(~(lb_int - BALL_MARGIN_M > reach))       # NaN reach: a candidate
-        d0 = math.nan
-        pos, size = 0, 8
-        while pos < cand.size:
-            ia = int(cand[pos])
-            ib = int(cand[min(pos + size, cand.size) - 1])
-            ga, gb = int(c[ia]), int(c[ib + 1])                       # cells ga .. gb
-            d = _capsule_gaps(p_m, path, slice(ga, gb + 2))
-            if ga == c0 and pos == 0:
-                d0 = float(d[0])
-            cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[ga:gb + 1]
-            sub = c[ia:ib + 2] - ga
-            gap = np.minimum(np.minimum.reduceat(cell_gap, sub[:-1]), cell_gap[sub[1:]])
-            hit = np.flatnonzero(~(gap > reach[ia:ib + 1]))
-            if hit.size:
-                i_touch = ia + int(hit[0])
-                break
-            pos += size
-            size *= 4
-        else:
-            i_touch = -1
-        if math.isnan(d0):
-            d0 = float(_capsule_gaps(p_m, path, slice(c0, c0 + 1))[0])
-        return i_touch, d0
+        p = np.asarray(p_m, dtype=float)
+        cells = np.asarray(c, dtype=np.intp)
+        if cells[0] != c0:
+            raise ValueError("_first_touch: c0 must be the first sample's cell")
+        return touch_search(float(p[0]), float(p[1]), float(p[2]), cells, np.asarray(lb, dtype=float),
+                            np.asarray(reach, dtype=float), path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                            path.cap_r)
 
     def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
         """``_first_touch`` computed the plain way, on every grid point the maneuver passes (the
-        definition; used for short maneuvers, and by the tests)."""
+        definition the tests hold the compiled search to; no cycle uses it)."""
         path = self.path
         c0, c1 = int(c[0]), int(c[-1])
         d = _capsule_gaps(p_m, path, slice(c0, c1 + 2))       # at the grid points bounding the cells passed
@@ -250,8 +260,8 @@ class Verifier:
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
         tau = _sample_times(dur, n)
         sig = man.sig_samples(tau)
-        c = np.minimum((sig * path.inv_h).astype(np.intp), path.n_cells - 1)   # grid cell of each sample (σ >= 0)
-        c0, c1 = int(c[0]), int(c[-1])
+        top = path.n_cells - 1
+        c1 = min(int(float(sig[-1]) * path.inv_h), top)     # grid cell of the last sample (σ >= 0)
         hand_dist, fault = math.nan, None
         i_c = 0
         if self.monitor is not None:
@@ -260,24 +270,15 @@ class Verifier:
         # below, so that a measured collision in such a cycle can be compared with them
         infeasible = not path.joint_ratio(man) <= JOINT_TOL
         if self.monitor is not None and fault is None:
-            p_m = np.asarray(p_m)
-            # a coarse first look: one ball per cell around every capsule it can hold; if the hand's
-            # reach at the maneuver's end misses every ball, no capsule can be touched (exact below)
-            reach_end = (s.hand_radius + s.hand_meas_error + s.e_pos
-                         + s.v_hand_max * max(t_abs0 + dur - t_m + s.hand_latency_s, 0.0))
-            dc = path.ball_c[c0:c1 + 1] - p_m
-            lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
-            if float(lb.min()) > reach_end:
-                hand_dist = path.hand_gap(p_m, c0) - s.hand_radius
-                if infeasible:         # t_c = t_k: NaN would read as "no interaction"
-                    return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
-                return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
-            reach = (s.hand_radius + s.hand_meas_error + s.e_pos
-                     + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
-            if c1 - c0 <= LAZY_CELLS:           # short: all at once (fewer calls)
-                i_touch, d0 = self._touch_reference(p_m, c, reach)
-            else:
-                i_touch, d0 = self._first_touch(p_m, c, c0, lb, reach)
+            # the first interval the hand's reach may touch (``occupancy``): a coarse first look with
+            # one ball per cell around every capsule it can hold, then the exact capsule gaps
+            px, py, pz = (float(x) for x in p_m)
+            status, i_touch, d0 = first_touch(
+                sig, dur, px, py, pz, s.hand_radius + s.hand_meas_error + s.e_pos, s.v_hand_max, t_abs0,
+                float(t_m), s.hand_latency_s, path.inv_h, path.n_cells, path.ball_c, path.ball_r,
+                path.inflate, path.cap1, path.cap_ab, path.cap_L2, path.cap_inv_L2, path.cap_r)
+            if status == INVALID:
+                raise VerificationError("maneuver samples are not a motion along the path")
             hand_dist = float(d0 - s.hand_radius)
             if i_touch < 0:
                 if infeasible:         # t_c = t_k: NaN would read as "no interaction"
@@ -285,7 +286,7 @@ class Verifier:
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
             i_c = i_touch
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
-        ca = int(c[i_c])
+        ca = min(int(float(sig[i_c]) * path.inv_h), top)
         v_unit = path.range_max(path.speed_sup, ca, c1 + 1)      # |dp/dσ| of any body point
         a_unit = path.range_max(path.acc_sup, ca, c1 + 1)        # |d²p/dσ²|
         sd_max, sdd_max = man.rate_bounds(float(tau[i_c]))
