@@ -206,16 +206,25 @@ def test_compiled_occupancy_refuses_samples_that_are_no_motion(sample_verifier):
         assert got[0] == INVALID
 
 
-def test_blocked_force_rows_give_the_largest_row(sample_verifier):
-    """``Verifier.forces`` evaluates only the blocks of rows whose bound reaches the largest row
-    found: the same f_tra as the whole matrix-vector product, for speeds and inputs from rest to
-    far beyond any path's."""
+def test_compiled_force_rows_are_the_largest_row(sample_verifier):
+    """``Verifier.forces`` takes f_tra from a compiled loop over the rows (``bounds.largest_row``):
+    the largest row value, each row summed in the kernel's order (the same numbers as numpy
+    elementwise in that order), and within rounding of the matrix-vector product it replaced (equal
+    to it where numpy's BLAS sums in that order, as OpenBLAS does); NaN rows give NaN."""
+    from nmrf.pipeline.verification.bounds import largest_row
     v = sample_verifier
     m_tra, m_qs = v._stack()
-    assert v._blocks is not None
+    v_h = v.v_hand_impact
     rng = np.random.default_rng(37)
     for _ in range(3000):
         v_r = float(rng.choice([0.0, rng.uniform(0.0, 0.1), rng.uniform(0.0, 3.0), rng.uniform(0.0, 50.0)]))
         u = float(rng.choice([0.0, rng.uniform(0.0, 5.0), rng.uniform(0.0, 500.0), rng.uniform(0.0, 1e5)]))
-        x = np.array((1.0, v_r, v.v_hand_impact, u))
-        assert v.forces(v_r, u) == (float((m_tra @ x).max()), float((m_qs @ x).max()))
+        rows = (m_tra[:, 0] + m_tra[:, 2] * v_h) + (m_tra[:, 1] * v_r + m_tra[:, 3] * u)
+        f_tra, f_qs = v.forces(v_r, u)
+        assert f_tra == float(rows.max())
+        x = np.array((1.0, v_r, v_h, u))
+        assert f_tra == pytest.approx(float((m_tra @ x).max()), rel=1e-14, abs=0.0)
+        assert f_qs == float((m_qs @ x).max())
+    bad = m_tra.copy()
+    bad[len(bad) // 2, 1] = np.nan
+    assert np.isnan(largest_row(bad, 0.5, v_h, 3.0))

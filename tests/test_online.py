@@ -382,3 +382,21 @@ def test_hold_needs_the_speed_limiting_controller_and_increasing_stamps(robot, p
     assert d.mode == "standstill" and d.path_speed == 0.0 and d.q == tuple(np.asarray(q[0], dtype=float))
     with pytest.raises(InputError, match="increase"):
         v.hold(float(t[0]))
+
+
+def test_decisions_are_what_their_init_builds(robot, planned):
+    """``step`` builds its Decision without the dataclass ``__init__`` (``Decision._of``): every
+    field is set, and the decision equals the one ``__init__`` builds from the same fields."""
+    import dataclasses
+
+    from nmrf.pipeline.verification.online import Decision
+    t, q = planned
+    v = nmrf.OnlineVerifier(robot, PAPER, t, q, f_tra_lim=220.0, f_qs_lim=140.0)
+    ds = _run(v, float(t[0]), 400, hand=lambda ts: (0.5, 0.2, 0.4))
+    names = [f.name for f in dataclasses.fields(Decision)]
+    for d in ds:
+        assert list(vars(d)) == names
+        again = Decision(**{n: getattr(d, n) for n in names})
+        assert repr(again) == repr(d)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ds[0].mode = "intended"         # type: ignore[misc]

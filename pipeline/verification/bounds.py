@@ -7,6 +7,7 @@ import pickle
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from nmrf.conventions import STEP_S
 from nmrf.errors import InputError
@@ -105,3 +106,20 @@ def _force_bound(section, n_steps: int, uncertain: tuple) -> SymmetricForceBound
             _FB_CACHE.pop(next(iter(_FB_CACHE)))
         _FB_CACHE[key] = fb
     return fb
+
+
+@njit(cache=True, nogil=True)
+def largest_row(m, v_r, v_h, u_bar):
+    """max_i m[i] · (1, v_r, v_h, u_bar) over the rows of m (k, 4): a force bound of
+    ``Verifier.forces`` [N]; NaN if any row is NaN, as numpy's max. Each row is summed as
+    (m0 + m2 v_h) + (m1 v_r + m3 u_bar), the order in which the matrix-vector product of the BLAS
+    numpy ships (OpenBLAS) sums four products, so the numbers ``(m @ x).max()`` gave before; a
+    loop, since the thousands of rows made that product and its maximum a tenth of a cycle."""
+    best = -math.inf
+    for i in range(m.shape[0]):
+        v = (m[i, 0] + m[i, 2] * v_h) + (m[i, 1] * v_r + m[i, 3] * u_bar)
+        if v != v:
+            return math.nan
+        if v > best:
+            best = v
+    return best

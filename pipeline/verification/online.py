@@ -127,6 +127,15 @@ class Decision:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    @classmethod
+    def _of(cls, **fields: Any) -> Decision:
+        """The Decision of these fields, every one of them given: the instance ``__init__`` builds,
+        without its cost (a frozen dataclass's ``__init__`` sets each of the 22 fields through
+        ``object.__setattr__``: 5 µs of a cycle's 100)."""
+        d = object.__new__(cls)
+        d.__dict__.update(fields)
+        return d
+
 
 def _validate_path(path_t, path_q, robot, what: str = "path") -> tuple[np.ndarray, np.ndarray]:
     try:
@@ -419,6 +428,7 @@ class OnlineVerifier:
         first: CycleResult | None = None
         res: CycleResult | None = None
         reason: str | None = None
+        hand, asked = None, False       # the hand as this cycle sees it, asked with the first check
         for sd1 in dict.fromkeys((up, sd, down)):
             if sd1 <= 0.0 and sd <= 0.0:
                 continue
@@ -428,13 +438,15 @@ class OnlineVerifier:
                 r = CycleResult(False, math.nan, math.nan, math.nan, math.nan)
                 first = first or r
                 continue
-            r = self.verifier.check(cand, t_s)
+            if not asked:
+                hand, asked = self._hand_at(t_s), True
+            r = self.verifier.check(cand, t_s, hand)
             first = first or r
             if r.verified:
                 chosen, res = cand, r
                 break
         if chosen is None and sd <= 1e-9 and up > 0.0:
-            chosen, res = self._smaller_ramp(t, t_s, sig, sd, up)
+            chosen, res = self._smaller_ramp(t, t_s, sig, sd, up, hand)
         if res is None:
             res = first
         if res is None:       # at rest with no path acceleration inside the joint limits: no candidate
@@ -458,8 +470,18 @@ class OnlineVerifier:
         self._mode = new_mode
         return self._finish(t_s, t, new_mode, chosen is not None, res, reason)
 
+    def _hand_at(self, t_s: float) -> tuple | None:
+        """The hand as this cycle sees it (``Verifier.hand_at``), for the check of every candidate;
+        None also if the monitor fails, so that each check asks it and is refused on its own. Asked
+        only by a cycle that checks something, as each check asked it before (the monitor's
+        verdict on a frame stamped ahead of the robot's clock depends on the cycle asking)."""
+        try:
+            return self.verifier.hand_at(t_s)
+        except Exception:
+            return None
+
     def _smaller_ramp(self, t: float, t_s: float, sig: float, sd: float,
-                      up: float) -> tuple[Maneuver | None, CycleResult | None]:
+                      up: float, hand: tuple | None = None) -> tuple[Maneuver | None, CycleResult | None]:
         """At rest with the full ramp ``up`` refused (joint limits, forces, numerics): try ramps to
         ``up``/2, ``up``/4, ... (``SMALLER_RAMPS`` of them, so a cycle's time stays bounded). Each
         candidate goes through the same verification as any other; the first verified one is
@@ -474,7 +496,7 @@ class OnlineVerifier:
                 cand = _candidate(path, t, sig, sd, sd1, dt)
             except Exception:          # planning failed (numerics): this candidate is not verified
                 continue
-            r = self.verifier.check(cand, t_s)
+            r = self.verifier.check(cand, t_s, hand)
             if r.verified:
                 return cand, r
         return None, None
@@ -543,7 +565,7 @@ class OnlineVerifier:
         f_tra = res.f_tra if res is not None else nan
         f_qs = res.f_qs if res is not None else nan
         t_c = res.t_c if res is not None else nan
-        return Decision(
+        return Decision._of(
             t_s=t_s, mode=mode, verified=bool(verified), reason=reason, path_s=path.t0 + sig1, path_speed=sd1,
             q=tuple(q1), qd=tuple([float(v * sd1) for v in dq1]), f_tra_N=f_tra, f_qs_N=f_qs,
             t_c_s=(self.t_run0 or 0.0) + t_c if math.isfinite(t_c) else nan,

@@ -12,7 +12,7 @@ from nmrf.conventions import STEP_S
 from nmrf.errors import InputError, VerificationError
 from nmrf.limits import MAX_HAND_LATENCY_S, MAX_SPEED_MPS, MAX_TRACKING_ERROR_M
 
-from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, settling_time_s
+from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, largest_row, settling_time_s
 from .hand import HandMonitor, TrackMonitor
 from .maneuver import Maneuver
 from .occupancy import INVALID, first_touch, touch_search
@@ -57,25 +57,6 @@ def _capsule_gaps(p, path: PathKinematics, g: slice) -> np.ndarray:
     t = np.clip(np.divide(t, path.cap_L2[g], out=np.zeros_like(t), where=path.cap_ok[g]), 0.0, 1.0)
     diff = ap - t[..., None] * ab
     return (np.sqrt(np.einsum("...i,...i->...", diff, diff)) - path.cap_r).min(axis=1)
-
-
-#: rows per block of the stacked transient force rows (``Verifier.forces``, ``_row_blocks``)
-FORCE_BLOCK_ROWS = 48
-
-
-def _row_blocks(m: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The rows of ``m`` in contiguous blocks of about ``FORCE_BLOCK_ROWS`` (at least 8 rows each:
-    a block is evaluated by the same matrix-vector product as the whole), and per block the largest
-    coefficient of each column: (tops (blocks, 4), starts (blocks + 1,)). None when there are too
-    few rows to gain anything, or a coefficient is not finite (then every bound is not finite, which
-    the whole product finds)."""
-    rows = m.shape[0]
-    nb = rows // FORCE_BLOCK_ROWS
-    if nb < 4 or not np.all(np.isfinite(m)):
-        return None
-    starts = np.linspace(0, rows, nb + 1).round().astype(np.intp)
-    tops = np.ascontiguousarray(np.maximum.reduceat(m, starts[:-1], axis=0))
-    return tops, starts
 
 
 #: the terms of a force bound (``Verifier.terms``): the model's sets (W, V), robot speed, hand speed, input
@@ -156,7 +137,6 @@ class Verifier:
             qs = four(self.fb2.R_last) + four(self.tail2[None, :])
             self._m_tra = np.ascontiguousarray(np.vstack([self.fb1.R, self.fb1.R_last + self.tail1, four(self.fb2.R), qs]))
             self._m_qs = np.ascontiguousarray(qs)
-            self._blocks = _row_blocks(self._m_tra)
             self._stack_key = key
         return self._m_tra, self._m_qs
 
@@ -164,28 +144,14 @@ class Verifier:
         """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_h (the hand impact
         speed, by default v_hand_max) and inputs [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13); after
         the horizons, the bound at their end plus what it can still gain (``_tail_row``).
-
-        f_tra is the largest of thousands of rows (one per step of the horizons). They are grouped in
-        contiguous blocks (``_row_blocks``) whose column-wise largest coefficients bound every row of
-        the block from above, since x >= 0; only the blocks whose bound reaches the largest row found
-        so far are evaluated, row by row as before, so f_tra is the same largest row value."""
+        f_tra, the largest of thousands of rows (one per step of the horizons), by a compiled loop
+        (``bounds.largest_row``: the numbers of the matrix-vector product, tests/test_maneuver.py)."""
         if not (v_r >= 0.0 and u_bar >= 0.0):
             raise ValueError("forces takes a robot speed and an input bound >= 0")
         m_tra, m_qs = self._stack()
-        x = np.array((1.0, v_r, self.v_hand_impact, u_bar))
-        blocks = self._blocks
-        if blocks is None or not (v_r < math.inf and u_bar < math.inf):
-            f_tra = float((m_tra @ x).max())
-        else:
-            tops, starts = blocks
-            bound = tops @ x                              # >= every row of its block (x >= 0)
-            j = int(bound.argmax())
-            f_tra = float((m_tra[starts[j]:starts[j + 1]] @ x).max())
-            # blocks whose bound reaches f_tra may hold a larger row; the slack covers the rounding
-            # of the two products, so that no block is left out by it
-            for i in np.flatnonzero(bound * (1.0 + 1e-12) + 1e-12 >= f_tra).tolist():
-                if i != j:
-                    f_tra = max(f_tra, float((m_tra[starts[i]:starts[i + 1]] @ x).max()))
+        v_h = self.v_hand_impact
+        f_tra = largest_row(m_tra, float(v_r), float(v_h), float(u_bar))
+        x = np.array((1.0, v_r, v_h, u_bar))
         f_qs = float((m_qs @ x).max())
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             raise VerificationError("force bound is not finite")
@@ -214,11 +180,17 @@ class Verifier:
     def v_hand_impact(self) -> float:
         return self.s.v_hand_max if self.s.v_hand_impact is None else self.s.v_hand_impact
 
-    def check(self, man: Maneuver, t_abs: float | None = None) -> CycleResult:
+    def hand_at(self, t_abs: float) -> tuple | None:
+        """The hand as the cycle at ``t_abs`` [s] sees it: the monitor's (t_m, p_m, fault), None
+        without tracking. Asked once per cycle (``OnlineVerifier.step``) and given to the check of
+        every candidate: the monitor answers the same for the same cycle."""
+        return None if self.monitor is None else self.monitor.at(t_abs)
+
+    def check(self, man: Maneuver, t_abs: float | None = None, hand: tuple | None = None) -> CycleResult:
         """The verdict on one maneuver; ``t_abs`` [s]: t_k on the hand's clock (default: the
-        path's clock, path.t0 + t_k)."""
+        path's clock, path.t0 + t_k); ``hand``: ``hand_at(t_abs)`` if the caller has it."""
         try:
-            return self._check(man, self.path.t0 + man.t_k if t_abs is None else t_abs)
+            return self._check(man, self.path.t0 + man.t_k if t_abs is None else t_abs, hand)
         except Exception:           # anything numerical going wrong: not verified, never "safe"
             return CycleResult(False, math.nan, math.nan, math.nan, math.nan)
 
@@ -254,7 +226,7 @@ class Verifier:
         touch = np.flatnonzero(~(gap > reach))     # a NaN reach may touch: never 'no interaction'
         return (int(touch[0]) if touch.size else -1), float(d[0])
 
-    def _check(self, man: Maneuver, t_abs0: float) -> CycleResult:
+    def _check(self, man: Maneuver, t_abs0: float, hand: tuple | None = None) -> CycleResult:
         s, path = self.s, self.path
         dur = man.duration
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
@@ -265,16 +237,16 @@ class Verifier:
         hand_dist, fault = math.nan, None
         i_c = 0
         if self.monitor is not None:
-            t_m, p_m, fault = self.monitor.at(t_abs0)
+            t_m, p_m, fault = self.monitor.at(t_abs0) if hand is None else hand
         # a maneuver the joints cannot follow is never verified; its force bounds are still computed
         # below, so that a measured collision in such a cycle can be compared with them
         infeasible = not path.joint_ratio(man) <= JOINT_TOL
         if self.monitor is not None and fault is None:
             # the first interval the hand's reach may touch (``occupancy``): a coarse first look with
             # one ball per cell around every capsule it can hold, then the exact capsule gaps
-            px, py, pz = (float(x) for x in p_m)
             status, i_touch, d0 = first_touch(
-                sig, dur, px, py, pz, s.hand_radius + s.hand_meas_error + s.e_pos, s.v_hand_max, t_abs0,
+                sig, dur, float(p_m[0]), float(p_m[1]), float(p_m[2]), s.hand_radius + s.hand_meas_error + s.e_pos,
+                s.v_hand_max, t_abs0,
                 float(t_m), s.hand_latency_s, path.inv_h, path.n_cells, path.ball_c, path.ball_r,
                 path.inflate, path.cap1, path.cap_ab, path.cap_L2, path.cap_inv_L2, path.cap_r)
             if status == INVALID:
