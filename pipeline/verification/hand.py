@@ -101,7 +101,10 @@ class HandMonitor:
     def push(self, t: float, p) -> None:
         """Queue one frame: stamp t [s] on the robot's clock, position p (3,) [m] in the base frame."""
         try:
-            x, y, z = (float(c) for c in p)
+            if type(p) is np.ndarray and p.shape == (3,) and p.dtype == np.float64:
+                x, y, z = p.tolist()          # the same floats, without three numpy scalars (a replay's rows)
+            else:
+                x, y, z = (float(c) for c in p)
         except (TypeError, ValueError):
             x = y = z = math.nan
         try:

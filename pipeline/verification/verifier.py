@@ -152,7 +152,7 @@ class Verifier:
         v_h = self.v_hand_impact
         f_tra = largest_row(m_tra, float(v_r), float(v_h), float(u_bar))
         x = np.array((1.0, v_r, v_h, u_bar))
-        f_qs = float((m_qs @ x).max())
+        f_qs = float((m_qs @ x)[0]) if m_qs.shape[0] == 1 else float((m_qs @ x).max())
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             raise VerificationError("force bound is not finite")
         return f_tra, f_qs
