@@ -225,6 +225,10 @@ def test_compiled_force_rows_are_the_largest_row(sample_verifier):
         x = np.array((1.0, v_r, v_h, u))
         assert f_tra == pytest.approx(float((m_tra @ x).max()), rel=1e-14, abs=0.0)
         assert f_qs == float((m_qs @ x).max())
-    bad = m_tra.copy()
-    bad[len(bad) // 2, 1] = np.nan
-    assert np.isnan(largest_row(bad, 0.5, v_h, 3.0))
+    from nmrf.pipeline.verification.bounds import row_blocks
+    for row in (0, len(m_tra) // 2, len(m_tra) - 1):
+        bad = m_tra.copy()
+        bad[row, 1] = np.nan
+        assert np.isnan(largest_row(bad, *row_blocks(bad), 0.5, v_h, 3.0))
+    one = m_tra[:1]
+    assert largest_row(one, *row_blocks(one), 0.5, v_h, 3.0) == float(one[0, 0] + one[0, 2] * v_h + (one[0, 1] * 0.5 + one[0, 3] * 3.0))

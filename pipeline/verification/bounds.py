@@ -108,18 +108,55 @@ def _force_bound(section, n_steps: int, uncertain: tuple) -> SymmetricForceBound
     return fb
 
 
+#: consecutive rows per block of ``largest_row``
+ROW_BLOCK = 32
+
+
+def row_blocks(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``largest_row``'s blocks of the rows of m (k, 4): per block of ``ROW_BLOCK`` consecutive rows
+    the largest coefficient of each column, tops (blocks, 4), and the blocks' first rows, starts
+    (blocks + 1,) (the last entry k)."""
+    starts = np.append(np.arange(0, m.shape[0], ROW_BLOCK), m.shape[0]).astype(np.intp)
+    tops = np.maximum.reduceat(m, starts[:-1], axis=0) if m.shape[0] else np.zeros((0, 4))
+    return np.ascontiguousarray(tops, dtype=float), starts
+
+
 @njit(cache=True, nogil=True)
-def largest_row(m, v_r, v_h, u_bar):
-    """max_i m[i] · (1, v_r, v_h, u_bar) over the rows of m (k, 4): a force bound of
-    ``Verifier.forces`` [N]; NaN if any row is NaN, as numpy's max. Each row is summed as
-    (m0 + m2 v_h) + (m1 v_r + m3 u_bar), the order in which the matrix-vector product of the BLAS
-    numpy ships (OpenBLAS) sums four products, so the numbers ``(m @ x).max()`` gave before; a
-    loop, since the thousands of rows made that product and its maximum a tenth of a cycle."""
-    best = -math.inf
-    for i in range(m.shape[0]):
-        v = (m[i, 0] + m[i, 2] * v_h) + (m[i, 1] * v_r + m[i, 3] * u_bar)
-        if v != v:
+def _row(m, i, v_r, v_h, u_bar):
+    return (m[i, 0] + m[i, 2] * v_h) + (m[i, 1] * v_r + m[i, 3] * u_bar)
+
+
+@njit(cache=True, nogil=True)
+def largest_row(m, tops, starts, v_r, v_h, u_bar):
+    """max_i m[i] · (1, v_r, v_h, u_bar) over the rows of m (k, 4), for v_r, v_h, u_bar >= 0: a force
+    bound of ``Verifier.forces`` [N]; NaN if a row is NaN, as numpy's max (-inf without rows).
+
+    Each row is summed as (m0 + m2 v_h) + (m1 v_r + m3 u_bar), the order in which the BLAS numpy
+    ships (OpenBLAS) sums the four products of a matrix-vector product, so the numbers
+    ``(m @ x).max()`` gave. Why a loop: the thousands of rows (one per step of the horizons) made
+    that product and its maximum a tenth of a cycle. The rows are visited by blocks (``row_blocks``):
+    a block's ``tops`` row, summed the same way, is at least every row of the block (every rounded
+    operation is monotone and the multipliers are >= 0), so a block whose bound is below the largest
+    row found so far is passed over: the best block first, then only blocks that can beat it."""
+    nb = tops.shape[0]
+    bound = np.empty(nb)
+    first, top = -1, -math.inf
+    for b in range(nb):
+        v = _row(tops, b, v_r, v_h, u_bar)
+        if v != v:                       # a NaN coefficient in the block: that row is NaN
             return math.nan
-        if v > best:
-            best = v
+        bound[b] = v
+        if first < 0 or v > top:
+            first, top = b, v
+    best = -math.inf
+    for k in range(nb + 1):
+        b = first if k == 0 else k - 1
+        if b < 0 or (k > 0 and b == first) or bound[b] < best:
+            continue
+        for i in range(starts[b], starts[b + 1]):
+            v = _row(m, i, v_r, v_h, u_bar)
+            if v != v:
+                return math.nan
+            if v > best:
+                best = v
     return best

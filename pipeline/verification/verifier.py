@@ -12,7 +12,7 @@ from nmrf.conventions import STEP_S
 from nmrf.errors import InputError, VerificationError
 from nmrf.limits import MAX_HAND_LATENCY_S, MAX_SPEED_MPS, MAX_TRACKING_ERROR_M
 
-from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, largest_row, settling_time_s
+from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, largest_row, row_blocks, settling_time_s
 from .hand import HandMonitor, TrackMonitor
 from .maneuver import Maneuver
 from .occupancy import INVALID, first_touch, touch_search
@@ -137,6 +137,7 @@ class Verifier:
             qs = four(self.fb2.R_last) + four(self.tail2[None, :])
             self._m_tra = np.ascontiguousarray(np.vstack([self.fb1.R, self.fb1.R_last + self.tail1, four(self.fb2.R), qs]))
             self._m_qs = np.ascontiguousarray(qs)
+            self._tra_blocks = row_blocks(self._m_tra)
             self._stack_key = key
         return self._m_tra, self._m_qs
 
@@ -150,7 +151,7 @@ class Verifier:
             raise ValueError("forces takes a robot speed and an input bound >= 0")
         m_tra, m_qs = self._stack()
         v_h = self.v_hand_impact
-        f_tra = largest_row(m_tra, float(v_r), float(v_h), float(u_bar))
+        f_tra = largest_row(m_tra, *self._tra_blocks, float(v_r), float(v_h), float(u_bar))
         x = np.array((1.0, v_r, v_h, u_bar))
         f_qs = float((m_qs @ x)[0]) if m_qs.shape[0] == 1 else float((m_qs @ x).max())
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
