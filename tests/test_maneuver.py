@@ -190,7 +190,7 @@ def test_compiled_occupancy_is_the_numpy_definition(sample_verifier):
             want = (SEARCHED, *v._touch_reference(p, c, reach))
         got = first_touch(sig, dur, *map(float, p), base, s.v_hand_max, t_abs0, t_m, lat, path.inv_h, path.n_cells,
                           path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
-                          path.cap_inv_L2, path.cap_r)
+                          path.cap_ok, path.cap_inv_L2, path.cap_r)
         assert got == want
         seen[want[0]] += 1
     assert seen[CLEAR] > 50 and seen[SEARCHED] > 50
@@ -202,7 +202,7 @@ def test_compiled_occupancy_refuses_samples_that_are_no_motion(sample_verifier):
     for sig in ([0.5, np.nan, 0.6], [0.5, 0.4, 0.6], [-0.1, 0.0, 0.1], [0.5, np.inf, 0.6]):
         got = first_touch(np.array(sig), 0.01, 0.3, 0.0, 0.5, 0.07, 2.0, 0.0, 0.0, 0.0, path.inv_h, path.n_cells,
                           path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
-                          path.cap_inv_L2, path.cap_r)
+                          path.cap_ok, path.cap_inv_L2, path.cap_r)
         assert got[0] == INVALID
 
 

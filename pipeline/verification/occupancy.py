@@ -50,16 +50,15 @@ def _age(x: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_r, g):
+def _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_ok, cap_r, g):
     """Distance [m] from p to the nearest capsule surface at grid point g: ``_capsule_gaps``."""
     out = 0.0
     for k in range(cap_r.size):
         ax, ay, az = px - cap1[g, k, 0], py - cap1[g, k, 1], pz - cap1[g, k, 2]
         bx, by, bz = cap_ab[g, k, 0], cap_ab[g, k, 1], cap_ab[g, k, 2]
-        L2 = cap_L2[g, k]
         t = 0.0
-        if L2 > 1e-18:
-            t = (ax * bx + az * bz + ay * by) / L2
+        if cap_ok[g, k]:                               # else a degenerate axis: t = 0, its end point
+            t = (ax * bx + az * bz + ay * by) / cap_L2[g, k]
         if t < 0.0:
             t = 0.0
         elif t > 1.0:
@@ -89,7 +88,7 @@ def _gap_inv(px, py, pz, cap1, cap_ab, cap_inv_L2, cap_r, g):
 
 
 @njit(cache=True, nogil=True)
-def _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r):
+def _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r):
     """(the first sample interval i whose capsules the reach may touch, or -1; the gap [m] at the
     first sample's grid point). Interval i passes the cells ``cells[i] .. cells[i + 1]``; ``lb``:
     the ball bound of the cells ``cells[0] ..``; ``reach[i]``: the hand's reach over interval i [m]."""
@@ -109,7 +108,7 @@ def _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r):
         gap = math.inf
         for g in range(a, b + 2):
             if not have[g]:
-                gaps[g] = _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_r, c0 + g)
+                gaps[g] = _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_ok, cap_r, c0 + g)
                 have[g] = True
         for g in range(a, b + 1):
             cell = _nan_min(gaps[g], gaps[g + 1]) - inflate[c0 + g]
@@ -117,19 +116,19 @@ def _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r):
         if not gap > r:                                # NaN: may touch
             hit = i
             break
-    d0 = gaps[0] if have[0] else _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_r, c0)
+    d0 = gaps[0] if have[0] else _gap(px, py, pz, cap1, cap_ab, cap_L2, cap_ok, cap_r, c0)
     return hit, d0
 
 
 @njit(cache=True, nogil=True)
-def touch_search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r):
+def touch_search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r):
     """``_search`` for given cells, ball bounds and reaches (``Verifier._first_touch``)."""
-    return _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r)
+    return _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r)
 
 
 @njit(cache=True, nogil=True)
 def first_touch(sig, dur, px, py, pz, base, v_max, t_abs0, t_m, latency, inv_h, n_cells,
-                ball_c, ball_r, inflate, cap1, cap_ab, cap_L2, cap_inv_L2, cap_r):
+                ball_c, ball_r, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_inv_L2, cap_r):
     """(status, i, d0) for the maneuver sampled at σ = ``sig`` (n >= 2 samples, at the times
     tau_j = j × dur / (n - 1), the last one dur: ``verifier._sample_times``) and the hand at
     p = (px, py, pz) [m], last tracked at t_m [s]: the reach over sample interval i is
@@ -167,5 +166,5 @@ def first_touch(sig, dur, px, py, pz, base, v_max, t_abs0, t_m, latency, inv_h, 
     for i in range(n - 1):
         tau = dur if i == n - 2 else (i + 1) * step
         reach[i] = base + v_max * _age(t_abs0 + tau - t_m + latency)
-    hit, d0 = _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_r)
+    hit, d0 = _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r)
     return SEARCHED, hit, d0

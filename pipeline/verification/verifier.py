@@ -212,7 +212,7 @@ class Verifier:
             raise ValueError("_first_touch: c0 must be the first sample's cell")
         return touch_search(float(p[0]), float(p[1]), float(p[2]), cells, np.asarray(lb, dtype=float),
                             np.asarray(reach, dtype=float), path.inflate, path.cap1, path.cap_ab, path.cap_L2,
-                            path.cap_r)
+                            path.cap_ok, path.cap_r)
 
     def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
         """``_first_touch`` computed the plain way, on every grid point the maneuver passes (the
@@ -249,7 +249,7 @@ class Verifier:
                 sig, dur, float(p_m[0]), float(p_m[1]), float(p_m[2]), s.hand_radius + s.hand_meas_error + s.e_pos,
                 s.v_hand_max, t_abs0,
                 float(t_m), s.hand_latency_s, path.inv_h, path.n_cells, path.ball_c, path.ball_r,
-                path.inflate, path.cap1, path.cap_ab, path.cap_L2, path.cap_inv_L2, path.cap_r)
+                path.inflate, path.cap1, path.cap_ab, path.cap_L2, path.cap_ok, path.cap_inv_L2, path.cap_r)
             if status == INVALID:
                 raise VerificationError("maneuver samples are not a motion along the path")
             hand_dist = float(d0 - s.hand_radius)
