@@ -232,3 +232,27 @@ def test_compiled_force_rows_are_the_largest_row(sample_verifier):
         assert np.isnan(largest_row(bad, *row_blocks(bad), 0.5, v_h, 3.0))
     one = m_tra[:1]
     assert largest_row(one, *row_blocks(one), 0.5, v_h, 3.0) == float(one[0, 0] + one[0, 2] * v_h + (one[0, 1] * 0.5 + one[0, 3] * 3.0))
+
+
+def test_a_maneuver_with_nan_samples_is_not_verified(sample_verifier):
+    """NaN or negative σ samples (a broken plan) are never verified, neither as 'no interaction'
+    with a hand far away nor as forces from cells that are not on the path (without tracking)."""
+    import copy
+
+    from nmrf.pipeline.verification.hand import HandMonitor
+    v = copy.copy(sample_verifier)
+    man = Maneuver(0.0, float("nan"), 0.5, 0.5, 0.01, 5.0)
+    for monitor in (None, HandMonitor(v.s)):
+        v.monitor = monitor
+        if monitor is not None:
+            monitor.push(1.0, (2.0, 2.0, 2.0))
+        r = v.check(man, 1.0)
+        assert not r.verified and np.isnan(r.f_tra)
+    # σ below the path's start: refused with and without tracking (a cell index below 0 would read
+    # the tables from their end)
+    for monitor in (None, HandMonitor(v.s)):
+        v.monitor = monitor
+        if monitor is not None:
+            monitor.push(1.0, (2.0, 2.0, 2.0))
+        r = v.check(Maneuver(0.0, -1.0, 0.5, 0.5, 0.01, 5.0), 1.0)
+        assert not r.verified and np.isnan(r.f_tra)

@@ -234,7 +234,10 @@ class Verifier:
         tau = _sample_times(dur, n)
         sig = man.sig_samples(tau)
         top = path.n_cells - 1
-        c1 = min(int(float(sig[-1]) * path.inv_h), top)     # grid cell of the last sample (σ >= 0)
+        sig0, sig_end = float(sig[0]), float(sig[-1])
+        if not (0.0 <= sig0 <= sig_end < math.inf):          # NaN too: not a motion along the path
+            raise VerificationError("maneuver samples are not a motion along the path")
+        c1 = min(int(sig_end * path.inv_h), top)             # grid cell of the last sample
         hand_dist, fault = math.nan, None
         i_c = 0
         if self.monitor is not None:
