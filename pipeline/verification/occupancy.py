@@ -146,8 +146,8 @@ def first_touch(sig, dur, px, py, pz, base, v_max, t_abs0, t_m, latency, inv_h, 
         x = sig[j]
         if not (x >= 0.0 and x < math.inf):
             return INVALID, -1, math.nan
-        cj = int(x * inv_h)
-        cells[j] = cj if cj < top else top
+        y = x * inv_h                  # clipped before the cast: int() of y >= 2^63 is undefined in numba
+        cells[j] = int(y) if y < top else top
         if j and cells[j] < cells[j - 1]:          # σ runs backwards: not a maneuver along the path
             return INVALID, -1, math.nan
     c0 = cells[0]
