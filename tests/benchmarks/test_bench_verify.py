@@ -46,9 +46,9 @@ def test_sample_run_limit_speed(benchmark):
     path, v, s = _setup(limit=True)
     check, cpu = v.check, []
 
-    def timed(man):                 # CPU time of the cycle too: wall-clock p99 on a shared machine is preemption
+    def timed(man, *args):          # CPU time of the cycle too: wall-clock p99 on a shared machine is preemption
         c0 = time.thread_time()
-        res = check(man)
+        res = check(man, *args)
         cpu.append(time.thread_time() - c0)
         return res
     v.check = timed
