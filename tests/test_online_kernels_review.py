@@ -175,9 +175,11 @@ def test_sigma_far_past_the_path_end_is_not_read_as_no_contact(sample_verifier):
     so does the check's cell of its last sample). Far past it (σ · inv_h >= 2^63, about 1.8e16 s
     here) the kernel's ``int(x * inv_h)`` overflows to a negative index (numba does not raise as
     Python does), the ball table is read outside the array, and a hand INSIDE the arm's last pose
-    was reported as "no contact possible" (f_tra 0, t_c NaN, verified) where main refused the
-    maneuver and the definition (the last cell) finds contact at t_k. FOUND BY THIS REVIEW
-    (branch i19-check, occupancy.first_touch); fixed on review19 by clipping before the cast."""
+    was reported as "no contact possible" (f_tra 0, t_c NaN, verified) where main before the kernels
+    (2e3d48b) refused the maneuver and the definition (the last cell) finds contact at t_k: with
+    f_tra_lim 150 N, verified on i19-check, refused on 2e3d48b. FOUND BY THIS REVIEW (branch
+    i19-check, occupancy.first_touch, merged into main at e12ed3c and into i19-path); fixed on
+    review19 by clipping before the cast."""
     from nmrf.pipeline.verification.hand import HandMonitor
     v = copy.copy(sample_verifier)
     v.s = copy.copy(v.s)
@@ -355,6 +357,27 @@ def test_largest_row_minus_inf_times_zero_is_nan():
     got = largest_row(m, *row_blocks(m), 0.5, 0.0, 1.0)
     assert math.isnan(_ref_largest(m, 0.5, 0.0, 1.0))
     assert math.isnan(got), got
+
+
+def test_forces_with_a_minus_inf_row_and_zero_hand_speed_are_refused(sample_verifier):
+    """The same through ``Verifier.forces``: a force-bound row with -inf for the hand-speed term
+    (finite model parameters whose bound overflows) and a hand impact speed of 0 (allowed): main's
+    ``(m @ x).max()`` is NaN and the bound is refused (2e3d48b: VerificationError); on i19-check it
+    came back as 285.5 N, a verifiable force. FOUND BY THIS REVIEW (bounds.largest_row)."""
+    from nmrf.errors import VerificationError
+    from nmrf.pipeline.verification.bounds import row_blocks
+    v = copy.copy(sample_verifier)
+    v.s = copy.copy(v.s)
+    v.s.v_hand_impact = 0.0
+    m, qs = v._stack()
+    m = m.copy()
+    r = int(np.argmin(m[:, 0]))                # a row far below the largest: its block is passed over
+    m[r, 2] = -np.inf
+    v._m_tra, v._tra_blocks = m, row_blocks(m)
+    with np.errstate(invalid="ignore"):
+        assert math.isnan(float((m @ np.array((1.0, 0.3, 0.0, 2.0))).max()))
+    with pytest.raises(VerificationError):
+        v.forces(0.3, 2.0)
 
 
 def test_largest_row_needs_nonnegative_multipliers_and_forces_guards_them(sample_verifier):
