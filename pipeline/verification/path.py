@@ -20,6 +20,7 @@ import os
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 
 from nmrf.errors import InputError
@@ -81,6 +82,155 @@ def _knot(abar: np.ndarray, r: np.ndarray, limit: np.ndarray) -> np.ndarray:
     xi = np.clip(0.5, lo, hi)
     ok = np.isfinite(xi) & (lo <= hi) & (r != 0)
     return np.where(ok, np.clip(xi, 1e-9, 1.0 - 1e-9), np.where(r != 0, xs, 0.5))
+
+
+# ---- compiled kernels of the control cycle (numba): loops over a few grid cells and joints, where
+# numpy's per-call overhead (~1 µs per operation on arrays of 7-100 elements) cost most of a cycle
+# and a long brake's iterations cost milliseconds. Each evaluates the same IEEE operations in the same
+# order as the array expressions they replaced (kept as references in tests/test_path_kernels.py), so
+# they give the same numbers; numba compiles without fast-math, so nothing is reassociated or fused.
+# Reductions propagate NaN (a NaN need or bound is never read as a small one).
+
+
+@njit(cache=True)
+def _py_max(x: float, y: float) -> float:
+    """Python's ``max(x, y)`` (y only if y > x: NaN as x stays NaN)."""
+    return y if y > x else x
+
+
+@njit(cache=True)
+def _py_min(x: float, y: float) -> float:
+    """Python's ``min(x, y)``."""
+    return y if y < x else x
+
+
+@njit(cache=True)
+def _nan_max(x: float, y: float) -> float:
+    """np.maximum of two floats (NaN if either is)."""
+    if x != x or y != y:
+        return math.nan
+    return x if x >= y else y
+
+
+@njit(cache=True)
+def _nan_min(x: float, y: float) -> float:
+    """np.minimum of two floats (NaN if either is)."""
+    if x != x or y != y:
+        return math.nan
+    return x if x <= y else y
+
+
+@njit(cache=True)
+def _k_range_max(arr, i, j):
+    """``arr[i:j].max()`` (j > i), NaN if any element is."""
+    m = arr[i]
+    for c in range(i + 1, j):
+        m = _nan_max(m, arr[c])
+    return m
+
+
+@njit(cache=True)
+def _k_cell(sig, inv_h, top):
+    """``PathKinematics.cell``: index of the grid cell holding σ, clipped to 0 .. top."""
+    i = int(sig * inv_h)
+    return 0 if i < 0 else (top if i > top else i)
+
+
+@njit(cache=True)
+def _k_accel_range(ddq, moving, d1, c34lo, c34hi, neg_a, a, i, j, sdot):
+    """``accel_range``'s bounds over grid points i .. j-1 at speed sdot (before the clip to ±BETA_MAX)."""
+    lo = -math.inf
+    hi = math.inf
+    for r in range(i, j):
+        for q in range(a.size):
+            if not moving[r, q]:
+                continue
+            d2 = ddq[r, q] * sdot * sdot
+            c1 = (neg_a[q] - d2) / d1[r, q]
+            c2 = (a[q] - d2) / d1[r, q]
+            lo = _nan_max(lo, _nan_max(_nan_min(c1, c2), c34lo[r, q]))
+            hi = _nan_min(hi, _nan_min(_nan_max(c1, c2), c34hi[r, q]))
+    return lo, hi
+
+
+@njit(cache=True)
+def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_max, T, inv_h,
+             sig, sdot, beta, joint_tol, beta_max):
+    """``brake_plan``'s iteration from the first guess β (see there): (β, proven)."""
+    top = sg.size - 2
+    nj = a.size
+    s2 = sdot * sdot
+    for _ in range(6):
+        if beta <= 1e-3:
+            return 1e-3, False
+        end = _py_min(sig + s2 / (2 * beta), T)
+        i0 = _k_cell(sig, inv_h, top)
+        i1 = _k_cell(end, inv_h, top)
+        if i1 < i0:
+            raise ValueError("brake_plan: the brake ends before it starts")
+        b_new = math.inf
+        for c in range(i0, i1 + 1):
+            e1 = _nan_max(s2 - 2 * beta * (_nan_max(sg[c], sig) - sig), 0.0)
+            e2 = _nan_max(s2 - 2 * beta * (_nan_min(sg[c + 1], end) - sig), 0.0)
+            for q in range(nj):
+                if neg[c, q]:
+                    up = _nan_max(q2_hi[c, q] * e1, q2_hi[c, q] * e2)
+                    b_new = _nan_min(b_new, (a[q] - up) / neg_div[c, q])
+                if pos[c, q]:
+                    dn = _nan_min(q2_lo[c, q] * e1, q2_lo[c, q] * e2)
+                    b_new = _nan_min(b_new, (a[q] + dn) / pos_div[c, q])
+        if b_new != b_new:        # NaN: the reference's next cell index fails the same way
+            raise ValueError("brake_plan: the brake bound is NaN")
+        b_new = _py_max(b_new, 0.0)
+        if b_new >= beta * (1 - 1e-9):
+            # the upper bounds on β hold; check the whole need too (where the recorded motion
+            # itself needs more than the limits, braking cannot fix it: not proven)
+            need_a = -math.inf
+            need_v = -math.inf
+            for c in range(i0, i1 + 1):
+                e1 = _nan_max(s2 - 2 * beta * (_nan_max(sg[c], sig) - sig), 0.0)
+                e2 = _nan_max(s2 - 2 * beta * (_nan_min(sg[c + 1], end) - sig), 0.0)
+                root = math.sqrt(_nan_max(e1, e2))
+                for q in range(nj):
+                    d1lo, d1hi = q1_lo[c, q], q1_hi[c, q]
+                    up = _nan_max(q2_hi[c, q] * e1, q2_hi[c, q] * e2)
+                    dn = _nan_min(q2_lo[c, q] * e1, q2_lo[c, q] * e2)
+                    lo = _nan_min(-beta * d1lo, -beta * d1hi) + dn
+                    hi = _nan_max(-beta * d1lo, -beta * d1hi) + up
+                    need_a = _nan_max(need_a, _nan_max(abs(lo), abs(hi)) / a[q])
+                    need_v = _nan_max(need_v, _nan_max(abs(d1lo), abs(d1hi)) * root / qd_max[q])
+            need = _nan_max(need_a, need_v)
+            return beta, (need <= joint_tol and beta <= beta_max and sig + s2 / (2 * beta) <= T)
+        beta = b_new
+    return _py_min(_py_max(beta, 1e-3), beta_max), False
+
+
+@njit(cache=True)
+def _k_phase_need(sg, q1_lo, q1_hi, q2_lo, q2_hi, qdd_max, qd_max, inv_h, a, b, s2a, k, x):
+    """``_joint_ratio``'s interval bound on one phase over σ in [a, b] (b <= T), σ'² = s2a + k (σ - a),
+    σ'' = x: the largest need over its cells and joints."""
+    top = sg.size - 2
+    i0 = _k_cell(a, inv_h, top)
+    i1 = _k_cell(b, inv_h, top)
+    if i1 < i0:
+        raise ValueError("joint_ratio: a phase ends before it starts")
+    worst = -math.inf
+    for c in range(i0, i1 + 1):
+        lo_s = _nan_max(sg[c], a)
+        hi_s = _nan_min(sg[c + 1], b)
+        e1 = _nan_max(s2a + k * (lo_s - a), 0.0)
+        e2 = _nan_max(s2a + k * (hi_s - a), 0.0)
+        s2lo = _nan_min(e1, e2)
+        s2hi = _nan_max(e1, e2)
+        root = math.sqrt(s2hi)
+        for q in range(qdd_max.size):
+            d1lo, d1hi = q1_lo[c, q], q1_hi[c, q]
+            d2lo, d2hi = q2_lo[c, q], q2_hi[c, q]
+            lo = _nan_min(d1lo * x, d1hi * x) + _nan_min(d2lo * s2lo, d2lo * s2hi)
+            hi = _nan_max(d1lo * x, d1hi * x) + _nan_max(d2hi * s2lo, d2hi * s2hi)
+            worst = _nan_max(worst, _nan_max(abs(lo), abs(hi)) / qdd_max[q])
+            worst = _nan_max(worst, _nan_max(abs(d1lo), abs(d1hi)) * root / qd_max[q])
+    return worst
 
 
 class JointPath:
@@ -500,14 +650,8 @@ class PathKinematics:
         moving_rows, moving, d1, c34lo, c34hi = t
         if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
             return -BETA_MAX, BETA_MAX
-        a = self.qdd_max
-        mv, d1 = moving[i:j], d1[i:j]
-        d2 = self.ddq[i:j] * sdot * sdot
-        # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a  (the latter precomputed)
-        c1, c2 = (self._neg_qdd_max - d2) / d1, (a - d2) / d1
-        lows = np.where(mv, np.maximum(np.minimum(c1, c2), c34lo[i:j]), -np.inf)
-        highs = np.where(mv, np.minimum(np.maximum(c1, c2), c34hi[i:j]), np.inf)
-        lo, hi = float(lows.max()), float(highs.min())
+        lo, hi = _k_accel_range(self.ddq, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max, i, j,
+                                float(sdot))
         return max(lo, -BETA_MAX), min(hi, BETA_MAX)
 
     def _accel_tables(self) -> tuple:
@@ -546,35 +690,11 @@ class PathKinematics:
                         return beta, True
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
-        a = self.qdd_max
         neg, neg_div, pos, pos_div = self._brake_masks()
-        for _ in range(6):
-            if beta <= 1e-3:
-                return 1e-3, False
-            end = min(sig + sdot * sdot / (2 * beta), self.T)
-            i0, i1 = self.cell(sig), self.cell(end)
-            e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
-            e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(self.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
-            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
-            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
-            up = np.maximum(d2hi * e1, d2hi * e2)           # largest q''σ'^2 on the cell
-            dn = np.minimum(d2lo * e1, d2lo * e2)           # smallest
-            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0);
-            # the masks and divisors do not depend on the brake (``_brake_masks``)
-            n1 = np.where(neg[i0:i1 + 1], (a - up) / neg_div[i0:i1 + 1], np.inf)
-            n2 = np.where(pos[i0:i1 + 1], (a + dn) / pos_div[i0:i1 + 1], np.inf)
-            b_new = max(float(min(n1.min(), n2.min())), 0.0)
-            if b_new >= beta * (1 - 1e-9):
-                # the upper bounds on β hold; check the whole need too (where the recorded motion
-                # itself needs more than the limits, braking cannot fix it: not proven)
-                lo = np.minimum(-beta * d1lo, -beta * d1hi) + dn
-                hi = np.maximum(-beta * d1lo, -beta * d1hi) + up
-                need = max(float((np.maximum(np.abs(lo), np.abs(hi)) / a).max()),
-                           float((np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(np.maximum(e1, e2)) / self.qd_max).max()))
-                return float(beta), (need <= JOINT_TOL and beta <= BETA_MAX
-                                     and sig + sdot * sdot / (2 * beta) <= self.T)
-            beta = b_new
-        return float(min(max(beta, 1e-3), BETA_MAX)), False
+        b, proven = _k_brake(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, neg, neg_div, pos, pos_div,
+                             self.qdd_max, self.qd_max, self.T, self.inv_h, float(sig), float(sdot), float(beta),
+                             JOINT_TOL, BETA_MAX)
+        return float(b), bool(proven)
 
     def _brake_masks(self) -> tuple:
         """``brake_plan``'s per-cell masks q'_lo < -1e-12, q'_hi > 1e-12 and the divisors -q'_lo, q'_hi
@@ -629,25 +749,14 @@ class PathKinematics:
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, 0.0, -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
-            if b <= a:
+            if b <= a or a >= self.T:
                 continue
             k = (s2b - s2a) / (b - a)                   # σ'² = s2a + k (σ - a) on the phase
-            if a >= self.T:
-                continue
-            b = min(b, self.T)
-            i0, i1 = int(self.cells(a)), int(self.cells(b))
-            lo_s = np.maximum(self.sg[i0:i1 + 1], a)
-            hi_s = np.minimum(self.sg[i0 + 1:i1 + 2], b)
-            e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
-            e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
-            s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
-            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
-            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
-            lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
-            hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
-            acc = np.maximum(np.abs(lo), np.abs(hi)) / self.qdd_max
-            vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / self.qd_max
-            worst = max(worst, float(acc.max()), float(vel.max()))
+            need = _k_phase_need(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, self.qdd_max,
+                                 self.qd_max, self.inv_h, float(a), float(min(b, self.T)), float(s2a), float(k),
+                                 float(x))
+            if need > worst or need != need:            # a NaN need is kept (never read as small)
+                worst = need
         return worst
 
     def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
