@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .path import PathKinematics
 from .settings import COAST_STOP_S, JOINT_TOL
@@ -86,24 +87,11 @@ class Maneuver:
                 max(self.sd1 - self.beta * tb, 0.0))
 
     def sig_samples(self, tau: np.ndarray) -> np.ndarray:
-        """σ at the instants tau (sorted, from 0) [s]: ``state(tau)[0]`` with fewer array passes."""
-        c = self.cycle
-        k = int(np.searchsorted(tau, c, side="left"))          # tau[:k] < c: the ramp
-        out = np.empty(tau.size)
-        s0, v0, a = self.sig0, self.sd0, 0.5 * self._acc
-        if k <= 8:                  # a ramp of a few samples: plain floats, the same expression, the same numbers
-            for j, tr in enumerate(tau[:k].tolist()):
-                out[j] = s0 + v0 * tr + a * tr * tr
-        else:
-            tr = tau[:k]
-            out[:k] = s0 + v0 * tr + a * tr * tr      # the same expressions as state
-        tb = np.minimum(tau[k:] - c, self._t_stop)
-        if self._coast:
-            ts = np.maximum(tb - self._t_coast, 0.0)
-            out[k:] = self._sig_c + self.sd1 * tb - 0.5 * (self.sd1 / COAST_STOP_S) * ts * ts
-        else:
-            out[k:] = self._sig_c + self.sd1 * tb - 0.5 * self.beta * tb * tb
-        return out
+        """σ at the instants tau (sorted, from 0) [s]: ``state(tau)[0]``, the same expressions in a
+        compiled loop (the same numbers: tests/test_maneuver.py)."""
+        return _k_sig_samples(np.asarray(tau, dtype=float), self.cycle, self.sig0, self.sd0, 0.5 * self._acc,
+                              self._sig_c, self.sd1, self._t_stop, self._coast, self._t_coast,
+                              0.5 * (self.sd1 / COAST_STOP_S) if self._coast else 0.5 * self.beta)
 
     @property
     def duration(self) -> float:
@@ -133,6 +121,28 @@ class Maneuver:
         # tests/test_maneuver.py)
         return self.at(c + self._t_coast)[0], self.at(self.duration)[0], self.sd1 / COAST_STOP_S
 
+
+
+@njit(cache=True)
+def _k_sig_samples(tau, c, s0, v0, a_half, sig_c, sd1, t_stop, coast, t_coast, d_half):
+    """``Maneuver.sig_samples``: on the ramp (tau < c) s0 + v0 τ + a_half τ², after it sig_c + sd1 t_b
+    - d_half t², t_b = min(τ - c, t_stop), t = t_b (brake) or max(t_b - t_coast, 0) (a coast's stop)."""
+    out = np.empty(tau.size)
+    for j in range(tau.size):
+        tr = tau[j]
+        if tr < c:
+            out[j] = s0 + v0 * tr + a_half * tr * tr
+        else:
+            tb = tr - c
+            if not tb <= t_stop:          # np.minimum(tb, t_stop): NaN stays NaN
+                tb = t_stop if tb == tb else tb
+            ts = tb
+            if coast:
+                ts = tb - t_coast
+                if not ts >= 0.0:         # np.maximum(ts, 0.0)
+                    ts = 0.0 if ts == ts else ts
+            out[j] = sig_c + sd1 * tb - d_half * ts * ts
+    return out
 
 
 def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float, dt: float) -> Maneuver:

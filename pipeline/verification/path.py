@@ -122,7 +122,10 @@ def _nan_min(x: float, y: float) -> float:
 
 @njit(cache=True)
 def _k_range_max(arr, i, j):
-    """``arr[i:j].max()`` (j > i), NaN if any element is."""
+    """``arr[i:j].max()``, NaN if any element is; like the slice's, an empty range is an error."""
+    j = min(j, arr.size)
+    if i < 0 or j <= i:
+        raise ValueError("range_max: an empty range of cells")
     m = arr[i]
     for c in range(i + 1, j):
         m = _nan_max(m, arr[c])
@@ -548,9 +551,6 @@ class PathKinematics:
         self.need_acc1 = (q1abs / self.qdd_max).max(axis=1)
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
-        # the per-cell tables read by range maxima (``range_max``) are finite: plain max may be used
-        self._finite_tables = all(bool(np.all(np.isfinite(a))) for a in
-                                  (self.need_acc1, self.need_acc2, self.need_vel, self.speed_sup, self.acc_sup))
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
         self.brake_tables = [self._brake_table(v) for v in BRAKE_SPEEDS]
         self.brake_table = self.brake_tables[0]
@@ -760,12 +760,9 @@ class PathKinematics:
         return worst
 
     def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
-        """``float(arr[i:j].max())`` of a per-cell table (j > i): for a few cells in plain floats
-        (the same number: a maximum is exact), else numpy. NaN tables always take numpy's max,
-        which propagates NaN (Python's max may not)."""
-        if j - i <= 16 and self._finite_tables:
-            return max(arr[i:j].tolist())
-        return float(arr[i:j].max())
+        """``float(arr[i:j].max())`` of a per-cell table (j > i), NaN if any element is (a compiled
+        loop: the same number, a maximum is exact)."""
+        return float(_k_range_max(arr, i, j))
 
     def cell(self, sig: float) -> int:
         """``cells`` of one σ, in plain ints (the same arithmetic)."""
