@@ -140,8 +140,10 @@ def _k_cell(sig, inv_h, top):
 
 
 @njit(cache=True)
-def _k_accel_range(ddq, moving, d1, c34lo, c34hi, neg_a, a, i, j, sdot):
-    """``accel_range``'s bounds over grid points i .. j-1 at speed sdot (before the clip to ±BETA_MAX)."""
+def _k_accel_range(ddq, moving_rows, moving, d1, c34lo, c34hi, neg_a, a, i, j, sdot, beta_max):
+    """``accel_range`` over grid points i .. j-1 at speed sdot."""
+    if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
+        return -beta_max, beta_max
     lo = -math.inf
     hi = math.inf
     for r in range(i, j):
@@ -153,7 +155,19 @@ def _k_accel_range(ddq, moving, d1, c34lo, c34hi, neg_a, a, i, j, sdot):
             c2 = (a[q] - d2) / d1[r, q]
             lo = _nan_max(lo, _nan_max(_nan_min(c1, c2), c34lo[r, q]))
             hi = _nan_min(hi, _nan_min(_nan_max(c1, c2), c34hi[r, q]))
-    return lo, hi
+    return _py_max(lo, -beta_max), _py_min(hi, beta_max)
+
+
+@njit(cache=True)
+def _k_brake_lookup(tables, speeds, i, sig, sdot, T):
+    """``brake_plan``'s table: β of the slowest speed bucket (``speeds``, fastest first) at or above
+    sdot whose brake from cell i is proven and ends on the path, else 0."""
+    for b in range(speeds.size - 1, -1, -1):          # slowest bucket first
+        if sdot <= speeds[b]:
+            beta = tables[b, i]
+            if beta > 0.0 and sig + sdot * sdot / (2.0 * beta) <= T:
+                return beta
+    return 0.0
 
 
 @njit(cache=True)
@@ -206,6 +220,14 @@ def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_m
             return beta, (need <= joint_tol and beta <= beta_max and sig + s2 / (2 * beta) <= T)
         beta = b_new
     return _py_min(_py_max(beta, 1e-3), beta_max), False
+
+
+@njit(cache=True)
+def _k_ramp_need(need_acc1, need_acc2, need_vel, i0, i1, acc, s2):
+    """``_joint_ratio``'s coarse bound of a ramp over cells i0 .. i1-1: max(|σ''| max need_acc1 +
+    σ'² max need_acc2, σ' max need_vel)."""
+    return _py_max(acc * _k_range_max(need_acc1, i0, i1) + s2 * _k_range_max(need_acc2, i0, i1),
+                   math.sqrt(s2) * _k_range_max(need_vel, i0, i1))
 
 
 @njit(cache=True)
@@ -486,7 +508,8 @@ class PathKinematics:
         _check_ends(spline, sig, arm, source)
         n = int(math.ceil(self.T / GRID_S)) + 1
         self.sg = np.linspace(0.0, self.T, n)
-        self.h = self.sg[1] - self.sg[0] if n > 1 else 1.0
+        # a Python float: the control cycle's scalar arithmetic on it costs a third of numpy's (same numbers)
+        self.h = float(self.sg[1] - self.sg[0]) if n > 1 else 1.0
         self.inv_h = 1.0 / self.h
         self.n_cells = self.sg.size - 1
         self.q = spline(self.sg)
@@ -543,7 +566,7 @@ class PathKinematics:
             if still[i]:
                 last = i
             nxt[i] = last
-        self.rest_ahead = nxt
+        self.rest_sig = self.sg[nxt]            # σ there (``rest_sigma``)
         # per cell, the largest need per unit of |σ''|, of σ'² and of σ' over the joints (a coarse,
         # sign-blind bound of ``joint_ratio``'s, used only to accept a ramp quickly)
         q1abs = np.maximum(np.abs(self.q1_lo), np.abs(self.q1_hi))
@@ -552,7 +575,8 @@ class PathKinematics:
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
-        self.brake_tables = [self._brake_table(v) for v in BRAKE_SPEEDS]
+        self.brake_tables = np.array([self._brake_table(v) for v in BRAKE_SPEEDS])     # (buckets, n-1)
+        self._brake_speeds = np.array(BRAKE_SPEEDS)
         self.brake_table = self.brake_tables[0]
 
     def _brake_table(self, s_max: float = 1.0) -> np.ndarray:
@@ -646,13 +670,9 @@ class PathKinematics:
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
         i = min(int(sig / self.h), self.sg.size - 1)
         j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
-        t = self._accel_tables()
-        moving_rows, moving, d1, c34lo, c34hi = t
-        if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
-            return -BETA_MAX, BETA_MAX
-        lo, hi = _k_accel_range(self.ddq, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max, i, j,
-                                float(sdot))
-        return max(lo, -BETA_MAX), min(hi, BETA_MAX)
+        moving_rows, moving, d1, c34lo, c34hi = self._accel_tables()
+        return _k_accel_range(self.ddq, moving_rows, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max,
+                              i, j, float(sdot), BETA_MAX)
 
     def _accel_tables(self) -> tuple:
         """What ``accel_range`` needs that does not depend on the path speed, per grid point and
@@ -683,11 +703,9 @@ class PathKinematics:
         Fast path: the per-cell table (``_brake_table``), proven for every speed <= 1."""
         if sdot <= BRAKE_SPEEDS[0]:
             i = min(max(int(sig / self.h), 0), self.sg.size - 2)
-            for v, table in zip(BRAKE_SPEEDS[::-1], self.brake_tables[::-1]):      # slowest bucket first
-                if sdot <= v:
-                    beta = float(table[i])
-                    if beta > 0.0 and sig + sdot * sdot / (2.0 * beta) <= self.T:
-                        return beta, True
+            beta = _k_brake_lookup(self.brake_tables, self._brake_speeds, i, float(sig), float(sdot), self.T)
+            if beta > 0.0:
+                return beta, True
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
         neg, neg_div, pos, pos_div = self._brake_masks()
@@ -731,10 +749,8 @@ class PathKinematics:
             # tolerance, so is that; otherwise the interval bound decides
             i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
             i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
-            s2 = max(man.sd0, man.sd1) ** 2
-            rmax = self.range_max
-            rough = max(abs(man._acc) * rmax(self.need_acc1, i0, i1) + s2 * rmax(self.need_acc2, i0, i1),
-                        math.sqrt(s2) * rmax(self.need_vel, i0, i1))
+            rough = _k_ramp_need(self.need_acc1, self.need_acc2, self.need_vel, i0, i1, abs(man._acc),
+                                 max(man.sd0, man.sd1) ** 2)
             if rough <= JOINT_TOL:
                 return rough
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
@@ -796,4 +812,4 @@ class PathKinematics:
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""
         i = min(int(math.ceil(sig / self.h - 1e-9)), self.sg.size - 1)
-        return float(self.sg[self.rest_ahead[i]])
+        return float(self.rest_sig[i])
