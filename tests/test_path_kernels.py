@@ -197,3 +197,26 @@ def test_joint_ratio_is_the_array_computation(path):
         got = path.joint_ratio(man, coarse=False)
         assert got == ref_joint_ratio(path, man)
     assert kinds == {"coast", "proven", "brake"}
+
+
+def test_coarse_joint_ratio_decides_as_the_interval_bound_and_bounds_it(path):
+    """``joint_ratio`` may answer with a coarser bound (the ramp's, a coast's), never on the other
+    side of the tolerance than the interval bound, and never below it; the coast's floor (the
+    refusal without the interval bound) is never above it."""
+    rng = np.random.default_rng(47)
+    refused = 0
+    for _ in range(800):
+        sig = float(rng.uniform(0.0, path.T - 0.05))
+        sd0, sd1 = (float(x) for x in rng.uniform(0.0, 1.0, 2))
+        man = Maneuver(0.0, sig, sd0, sd1, 0.01, float(rng.choice([1e-3, rng.uniform(0.01, 5.0)])),
+                       float(rng.uniform(sig, min(sig + 4.0, path.T + 0.3))))
+        exact = ref_joint_ratio(path, man)
+        assert path.joint_ratio(man, coarse=False) == exact
+        got = path._joint_ratio(man, coarse=True)
+        assert got >= exact and (got <= JOINT_TOL) == (exact <= JOINT_TOL)
+        if man._coast:
+            a, _, _ = man.stop_phase()
+            floor = path._coast_floor(man, a)
+            assert floor <= exact
+            refused += floor > JOINT_TOL
+    assert refused > 20

@@ -725,8 +725,9 @@ class PathKinematics:
 
     def joint_ratio(self, man: Maneuver, coarse: bool = True) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
-        limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or, when a coarser bound of it is
-        already within ``JOINT_TOL``, that bound: callers only compare it with the tolerance). On each phase (ramp, brake,
+        limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or a coarser bound of it wherever
+        that is proven to fall on the same side of ``JOINT_TOL``: callers only compare it with the
+        tolerance, so either way they decide the same, and the value still bounds the need). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
         running past the recording's end holds still there (the interpolant ends at rest, and
@@ -758,6 +759,8 @@ class PathKinematics:
             bound = self._coast_bound(man, a, b, k) if coarse else math.inf
             if bound <= JOINT_TOL:
                 return bound
+            if coarse and self._coast_floor(man, a) > JOINT_TOL:
+                return bound                 # above the tolerance, as the interval bound is
             parts.append((man._sig_c, a, man.sd1 ** 2, man.sd1 ** 2, 0.0))
             parts.append((a, b, man.sd1 ** 2, 0.0, -k))
         elif man._t_stop > 0 and not proven:   # a proven brake needs no second look
@@ -808,6 +811,21 @@ class PathKinematics:
                 return math.inf
             out = max(out, need, acc)
         return out * (1.0 + 1e-12)
+
+    def _coast_floor(self, man: Maneuver, a: float) -> float:
+        """A lower bound of ``joint_ratio``'s interval bound for a coast, from its phase at constant
+        speed sd1 (σ_c to a) alone. There σ'' = 0 and σ'² = sd1², so the interval bound on a cell is
+        max over joints of max(|q''|) sd1² / qdd_max and max(|q'|) sd1 / qd_max: the per-cell tables
+        ``need_acc2``, ``need_vel`` times sd1², sd1, the same three numbers multiplied in another order
+        (a few units of rounding apart; 1e-9 covers them). Why: most coasts the controller refuses
+        run through a stretch the recorded motion itself cannot take at sd1, and the interval bound
+        over their ~1000 cells cost 0.1-0.2 ms per candidate, several times in a cycle."""
+        lo, hi = man._sig_c, min(a, self.T)
+        if not (a > lo and lo < self.T):
+            return 0.0
+        i0, i1 = self.cell(lo), self.cell(hi) + 1
+        s = man.sd1
+        return max(s * self.range_max(self.need_vel, i0, i1), s * s * self.range_max(self.need_acc2, i0, i1)) * (1.0 - 1e-9)
 
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""
