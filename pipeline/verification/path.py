@@ -258,6 +258,26 @@ def _k_phase_need(sg, q1_lo, q1_hi, q2_lo, q2_hi, qdd_max, qd_max, inv_h, a, b, 
     return worst
 
 
+@njit(cache=True)
+def _k_joint_at(xs, c0, d, a1, tau, qk, vk, a2, x):
+    """``JointPath.at`` at one x strictly inside (x_0, x_K): (q, q')."""
+    i = np.searchsorted(xs, x, side="right") - 1
+    i = min(max(i, 0), xs.size - 2)
+    s = x - xs[i]
+    n = c0.shape[1]
+    q = np.empty(n)
+    dq = np.empty(n)
+    for j in range(n):
+        if s < tau[i, j]:
+            q[j] = c0[i, j] + d[i, j] * s + 0.5 * a1[i, j] * s * s
+            dq[j] = d[i, j] + a1[i, j] * s
+        else:
+            u = s - tau[i, j]
+            q[j] = qk[i, j] + vk[i, j] * u + 0.5 * a2[i, j] * u * u
+            dq[j] = vk[i, j] + a2[i, j] * u
+    return q, dq
+
+
 class JointPath:
     """C¹ piecewise-quadratic interpolant of samples (t_i, q_i) with velocities d_i at them: on
     every sample interval one interior knot per joint, q'' = a1 before it and a2 after it.
@@ -279,7 +299,6 @@ class JointPath:
         self.tau = xi * h                                         # knot offset from t_i [s]
         self.v_knot = d[:-1] + self.a1 * self.tau                 # q' at the knot
         self.q_knot = q[:-1] + d[:-1] * self.tau + 0.5 * self.a1 * self.tau ** 2
-        self._rows: dict[int, tuple] = {}          # ``at_lists``: the intervals' rows as lists
 
     def __call__(self, x, nu: int = 0) -> np.ndarray:
         xa = np.asarray(x, dtype=float)
@@ -322,33 +341,15 @@ class JointPath:
         return q, dq
 
     def at_lists(self, x: float) -> tuple[list[float], list[float]]:
-        """``at`` in plain Python floats, one joint at a time: the same expressions in the same
-        order, so the same numbers (tests/test_maneuver.py), without numpy's per-call cost on
-        arrays of a few joints (the setpoint of every control cycle)."""
+        """``at`` in plain Python floats: the same expressions in a compiled loop over the joints, so
+        the same numbers (tests/test_maneuver.py), without numpy's per-call cost on arrays of a few
+        joints (the setpoint of every control cycle)."""
         xs = self.x
         if not (x > xs[0] and x < xs[-1]):
             q_end, dq_end = self.at(x)
             return q_end.tolist(), dq_end.tolist()
-        i = min(max(int(np.searchsorted(xs, x, side="right")) - 1, 0), xs.size - 2)
-        s = float(x - xs[i])
-        rows = self._rows.get(i)
-        if rows is None:
-            rows = tuple(a[i].tolist() for a in (self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2))
-            if len(self._rows) > 64:
-                self._rows.clear()
-            self._rows[i] = rows
-        c0, d, a1, tau, qk, vk, a2 = rows
-        q: list[float] = []
-        dq: list[float] = []
-        for j in range(len(c0)):
-            if s < tau[j]:
-                q.append(c0[j] + d[j] * s + 0.5 * a1[j] * s * s)
-                dq.append(d[j] + a1[j] * s)
-            else:
-                u = s - tau[j]
-                q.append(qk[j] + vk[j] * u + 0.5 * a2[j] * u * u)
-                dq.append(vk[j] + a2[j] * u)
-        return q, dq
+        q, dq = _k_joint_at(xs, self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2, float(x))
+        return q.tolist(), dq.tolist()
 
     def cell_bounds(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q'_lo, q'_hi, q''_lo, q''_hi), each (n-1, joints): exact bounds of q' and q'' over every
@@ -575,6 +576,7 @@ class PathKinematics:
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
+        self._accel_t: tuple | None = None       # ``_accel_tables``
         self.brake_tables = np.array([self._brake_table(v) for v in BRAKE_SPEEDS])     # (buckets, n-1)
         self._brake_speeds = np.array(BRAKE_SPEEDS)
         self.brake_table = self.brake_tables[0]
@@ -668,9 +670,10 @@ class PathKinematics:
         q'' = q'(σ) σ'' + q''(σ) σ'^2, for every path speed in [0, sdot] and, with ``ahead``, at
         every point of the next 0.5 s of path (braking runs that far), else of the next ``span`` [s]
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
-        i = min(int(sig / self.h), self.sg.size - 1)
-        j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
-        moving_rows, moving, d1, c34lo, c34hi = self._accel_tables()
+        h, size = self.h, self.n_cells + 1
+        i = min(int(sig / h), size - 1)
+        j = min(size, i + (self.window if ahead else int(math.ceil(span / h)) + 2))
+        moving_rows, moving, d1, c34lo, c34hi = self._accel_t or self._accel_tables()
         return _k_accel_range(self.ddq, moving_rows, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max,
                               i, j, float(sdot), BETA_MAX)
 
@@ -679,7 +682,7 @@ class PathKinematics:
         joint, built on first use: which joints move (|q'| > 1e-9), the running count of grid points
         with any moving joint, q' (1 where at rest, masked), and the bounds -a/q', a/q' of σ'' at rest.
         The same operations as computing them per call, so the same numbers."""
-        t = getattr(self, "_accel_t", None)
+        t = self._accel_t
         if t is None:
             a = self.qdd_max
             moving = np.abs(self.dq) > 1e-9
@@ -742,18 +745,20 @@ class PathKinematics:
         return out
 
     def _joint_ratio(self, man: Maneuver, coarse: bool) -> float:
-        parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         proven = man.brake_proven and not man._coast
-        if coarse and not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
+        sig0, sig_c, T = man.sig0, man._sig_c, self.T
+        if coarse and not man._coast and (proven or man._t_stop <= 0) and sig_c > sig0 and sig0 < T:
             # the ramp alone: |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², per joint, maximised over
             # the cells separately -- larger than the interval bound below, so if it is within the
             # tolerance, so is that; otherwise the interval bound decides
-            i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
-            i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
+            top = self.n_cells - 1
+            i0 = min(int(sig0 / self.h), top)
+            i1 = min(int(min(sig_c, T) / self.h), top) + 1
             rough = _k_ramp_need(self.need_acc1, self.need_acc2, self.need_vel, i0, i1, abs(man._acc),
                                  max(man.sd0, man.sd1) ** 2)
             if rough <= JOINT_TOL:
                 return rough
+        parts = [(sig0, sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
             a, b, k = man.stop_phase()
             bound = self._coast_bound(man, a, b, k) if coarse else math.inf
