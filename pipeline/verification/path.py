@@ -172,11 +172,18 @@ def _k_brake_lookup(tables, speeds, i, sig, sdot, T):
 
 @njit(cache=True)
 def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_max, T, inv_h,
-             sig, sdot, beta, joint_tol, beta_max):
-    """``brake_plan``'s iteration from the first guess β (see there): (β, proven)."""
+             sig, sdot, beta, joint_tol, beta_max, finite):
+    """``brake_plan``'s iteration from the first guess β (see there): (β, proven).
+
+    An exact shortcut where the tables are ``finite``: once the running minimum of an iteration's
+    bounds is below ``cut`` = 1e-3 (1 - 1e-9), that iteration's β is too (a minimum only falls), so
+    it cannot be accepted (β >= 1e-3 there) and the next β is below 1e-3: the answer is (1e-3, False)
+    whatever the remaining cells hold. Where the recorded motion needs the limits all along, β falls
+    so far that the brake reaches the path's end: thousands of cells per iteration without it."""
     top = sg.size - 2
     nj = a.size
     s2 = sdot * sdot
+    cut = 1e-3 * (1 - 1e-9)
     for _ in range(6):
         if beta <= 1e-3:
             return 1e-3, False
@@ -196,6 +203,8 @@ def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_m
                 if pos[c, q]:
                     dn = _nan_min(q2_lo[c, q] * e1, q2_lo[c, q] * e2)
                     b_new = _nan_min(b_new, (a[q] + dn) / pos_div[c, q])
+            if finite and b_new < cut:
+                return 1e-3, False
         if b_new != b_new:        # NaN: the reference's next cell index fails the same way
             raise ValueError("brake_plan: the brake bound is NaN")
         b_new = _py_max(b_new, 0.0)
@@ -526,6 +535,8 @@ class PathKinematics:
         # the joint-limit check of whole maneuvers (``joint_ratio``)
         h = self.h
         self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi = spline.cell_bounds(h, n)
+        #: the per-cell intervals are finite (``_k_brake``'s shortcut)
+        self._finite_q = all(bool(np.isfinite(x).all()) for x in (self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi))
         q1_sup = np.maximum(np.abs(self.q1_lo), np.abs(self.q1_hi))
         q2_sup = np.maximum(np.abs(self.q2_lo), np.abs(self.q2_hi))
         self.qd_max = np.asarray(arm.qd_max, dtype=float)
@@ -714,7 +725,7 @@ class PathKinematics:
         neg, neg_div, pos, pos_div = self._brake_masks()
         b, proven = _k_brake(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, neg, neg_div, pos, pos_div,
                              self.qdd_max, self.qd_max, self.T, self.inv_h, float(sig), float(sdot), float(beta),
-                             JOINT_TOL, BETA_MAX)
+                             JOINT_TOL, BETA_MAX, self._finite_q)
         return float(b), bool(proven)
 
     def _brake_masks(self) -> tuple:
