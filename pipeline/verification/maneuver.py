@@ -89,9 +89,10 @@ class Maneuver:
     def sig_samples(self, tau: np.ndarray) -> np.ndarray:
         """σ at the instants tau (sorted, from 0) [s]: ``state(tau)[0]``, the same expressions in a
         compiled loop (the same numbers: tests/test_maneuver.py)."""
-        return _k_sig_samples(np.asarray(tau, dtype=float), self.cycle, self.sig0, self.sd0, 0.5 * self._acc,
-                              self._sig_c, self.sd1, self._t_stop, self._coast, self._t_coast,
-                              0.5 * (self.sd1 / COAST_STOP_S) if self._coast else 0.5 * self.beta)
+        return _k_sig_samples(np.asarray(tau, dtype=float), float(self.cycle), float(self.sig0), float(self.sd0),
+                              float(0.5 * self._acc), float(self._sig_c), float(self.sd1), float(self._t_stop),
+                              bool(self._coast), float(self._t_coast),
+                              float(0.5 * (self.sd1 / COAST_STOP_S) if self._coast else 0.5 * self.beta))
 
     @property
     def duration(self) -> float:

@@ -569,7 +569,7 @@ class PathKinematics:
         seg = np.linalg.norm(np.diff(tip, axis=0), axis=1)
         self.path_len = np.concatenate([[0.0], np.cumsum(seg)])     # m travelled by the tool tip
         self.window = max(1, int(round(0.5 / self.h)))      # braking looks 0.5 s of σ ahead
-        self.qdd_max = np.asarray(arm.qdd_max)
+        self.qdd_max = np.asarray(arm.qdd_max, dtype=float)
         # next grid index at which the arm is at rest in joint space (the path itself stops)
         still = np.max(np.abs(self.dq), axis=1) < 1e-6
         nxt = np.full(self.sg.size, self.sg.size - 1)
@@ -591,6 +591,24 @@ class PathKinematics:
         self.brake_tables = np.array([self._brake_table(v) for v in BRAKE_SPEEDS])     # (buckets, n-1)
         self._brake_speeds = np.array(BRAKE_SPEEDS)
         self.brake_table = self.brake_tables[0]
+        self.warm()
+
+    def warm(self) -> None:
+        """Run every compiled kernel of the control cycle once on this path's tables. Why: numba
+        compiles (or loads from its cache) a kernel at its first call, 0.2-0.4 s of CPU in all,
+        several seconds without a cache; a controller pays it when it builds its verifier, not in
+        its first cycle. Nothing is kept."""
+        from .maneuver import Maneuver
+        mid = 0.5 * self.T
+        self.accel_range(mid, 0.5, ahead=False, span=0.01)
+        self.brake_plan(mid, 0.5)
+        self.brake_plan(mid, 1.5)                                   # above the tables: the iteration
+        self.spline.at_lists(mid)
+        for beta, rest, proven in ((1e3, math.inf, True), (1e-3, self.T, False)):     # a brake, a coast
+            man = Maneuver(0.0, mid, 0.5, 0.5, 0.01, beta, rest, proven)
+            self.joint_ratio(man)
+            self.joint_ratio(man, coarse=False)
+            man.sig_samples(np.linspace(0.0, man.duration, 3))
 
     def _brake_table(self, s_max: float = 1.0) -> np.ndarray:
         """β_i [1/s] per cell i: a constant path deceleration proven within the joint limits for a
@@ -765,8 +783,8 @@ class PathKinematics:
             top = self.n_cells - 1
             i0 = min(int(sig0 / self.h), top)
             i1 = min(int(min(sig_c, T) / self.h), top) + 1
-            rough = _k_ramp_need(self.need_acc1, self.need_acc2, self.need_vel, i0, i1, abs(man._acc),
-                                 max(man.sd0, man.sd1) ** 2)
+            rough = _k_ramp_need(self.need_acc1, self.need_acc2, self.need_vel, i0, i1, float(abs(man._acc)),
+                                 float(max(man.sd0, man.sd1) ** 2))
             if rough <= JOINT_TOL:
                 return rough
         parts = [(sig0, sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
