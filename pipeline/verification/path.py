@@ -597,18 +597,21 @@ class PathKinematics:
         """Run every compiled kernel of the control cycle once on this path's tables. Why: numba
         compiles (or loads from its cache) a kernel at its first call, 0.2-0.4 s of CPU in all,
         several seconds without a cache; a controller pays it when it builds its verifier, not in
-        its first cycle. Nothing is kept."""
+        its first cycle. Nothing is kept (only the kernels' tables of ``accel_range``)."""
         from .maneuver import Maneuver
         mid = 0.5 * self.T
-        self.accel_range(mid, 0.5, ahead=False, span=0.01)
-        self.brake_plan(mid, 0.5)
-        self.brake_plan(mid, 1.5)                                   # above the tables: the iteration
-        self.spline.at_lists(mid)
-        for beta, rest, proven in ((1e3, math.inf, True), (1e-3, self.T, False)):     # a brake, a coast
-            man = Maneuver(0.0, mid, 0.5, 0.5, 0.01, beta, rest, proven)
-            self.joint_ratio(man)
-            self.joint_ratio(man, coarse=False)
-            man.sig_samples(np.linspace(0.0, man.duration, 3))
+        try:
+            self.accel_range(mid, 0.5, ahead=False, span=0.01)
+            self.brake_plan(mid, 0.5)
+            self.brake_plan(mid, 1.5)                               # above the tables: the iteration
+            self.spline.at_lists(mid)
+            for beta, rest, proven in ((1e3, math.inf, True), (1e-3, self.T, False)):     # a brake, a coast
+                man = Maneuver(0.0, mid, 0.5, 0.5, 0.01, beta, rest, proven)
+                self.joint_ratio(man)
+                self.joint_ratio(man, coarse=False)
+                man.sig_samples(np.linspace(0.0, man.duration, 3))
+        except (ValueError, ArithmeticError):   # fails the same way in a cycle, which then is not verified
+            pass
 
     def _brake_table(self, s_max: float = 1.0) -> np.ndarray:
         """β_i [1/s] per cell i: a constant path deceleration proven within the joint limits for a
