@@ -16,8 +16,8 @@ OUR_FILES = {"episodes.csv", "collisions.csv", "summary.json", "recordings", "pl
 
 def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None, tip_link: str | None,
                 model: str | None, tissue: Path | None, no_tracking: bool, workers: int | None,
-                scheduler: str | None, hand_impact_speed: float | None = None) -> None:
-    from ..pipeline.simulation.closed_loop import Setup, model_source, resolve_arm, setup_key, shared
+                scheduler: str | None, hand_impact_speed: float | None = None, v_hand_max: float | None = None) -> None:
+    from ..pipeline.simulation.closed_loop import Setup, check_setup, model_source, resolve_arm, setup_key, shared
     from ..pipeline.simulation.montecarlo import connect, run_dask, run_local, summary, write_outputs
     from ..pipeline.simulation.person import load_tissue
 
@@ -29,7 +29,9 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
         raise InputError("--scheduler: empty address (expected tcp://HOST:PORT)")
     truth = load_tissue(tissue)
     setup = Setup(robot=robot or "lwa4p", tip_link=tip_link, model=model or "default", tissue=truth if tissue else None,
-                  tracking=not no_tracking, v_hand_impact=hand_impact_speed)
+                  tracking=not no_tracking, v_hand_impact=hand_impact_speed,
+                  **({} if v_hand_max is None else {"v_hand_max": v_hand_max}))
+    check_setup(setup)
     resolve_arm(setup.robot, setup.tip_link)          # unknown robot / bad URDF: refused before any work
     model_source(setup.model)
     check_output_dir(out, OUR_FILES, "simulate --kind closed-loop", inputs=[p for p in (tissue,) if p is not None])
@@ -60,7 +62,7 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
         write_outputs(tmp, results, setup, summ)
     ratio = summ["ratio_completion_vs_nominal"]
     current().line(f"wrote {out}: {episodes} closed-loop episodes ({'with' if setup.tracking else 'without'} hand "
-                   f"tracking, model {setup.model}), {summ['completed']} completed"
+                   f"tracking, model {setup.model}, hands at most {setup.v_hand_max:g} m/s), {summ['completed']} completed"
                    + (f" in {ratio:.2f} x nominal on average" if ratio is not None else "")
                    + f"; {summ['collisions']} collisions, {summ['above_bound_in_verified_cycles']} above the bound "
                    f"of a verified cycle, {summ['above_limit']} above {setup.f_tra_lim:g} N; {wall:.1f} s on {where}")

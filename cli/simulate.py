@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from enum import StrEnum
 from typing import Annotated
@@ -22,10 +23,16 @@ from .options import (
     atomic_outputs,
     check_output_dir,
     check_writable,
+    parse_range,
 )
 from .output import current
 
 Pace = StrEnum("Pace", {k: k for k in SESSION_PACES})  # type: ignore[misc]
+#: --closing-speed: at most this [m/s] (a hand strike; ISO 13855 takes 2 m/s for a hand's approach)
+CLOSING_SPEED_MAX_MPS = 5.0
+#: --ft-range: at least this [N] per axis (below, the series' collisions saturate the sensor); at most
+#: what ingest still takes for a force reading (ingest.FORCE_PLAUSIBLE_N)
+FT_RANGE_MIN_N = 50.0
 
 
 def simulate(
@@ -53,8 +60,11 @@ def simulate(
     no_tracking: Annotated[bool, typer.Option("--no-tracking", help="--kind closed-loop: the controller ignores the hand track (contact possible at every cycle); the comparison runs with tracking.")] = False,
     workers: Annotated[int | None, typer.Option("--workers", metavar="K", min=1, max=256, help="--kind closed-loop: run the episodes on a local Dask cluster of K worker processes (default 1: in this process, no cluster).")] = None,
     hand_impact_speed: Annotated[float | None, typer.Option("--hand-impact-speed", metavar="V", min=0.0, max=10.0, help="--kind closed-loop: hand speeds [-V, V] m/s at the impact in the controller's force model (as verify-trajectory); default: 2 m/s, the occupancy's hand speed, as in the paper. The person strikes at closing speeds up to 2 m/s whatever V is.")] = None,
+    v_hand_max: Annotated[float | None, typer.Option("--v-hand-max", metavar="M/S", help="--kind closed-loop: the hand speed both sides assume [m/s]: the simulated person never moves a hand faster of its own accord, and the controller's occupancy (and, without --hand-impact-speed, its force model) take it. Default 2 (ISO 13855). A lower value is a stated assumption about the person (summary.json, episodes.csv); more than 2 is refused.")] = None,
     scheduler: Annotated[str | None, typer.Option("--scheduler", metavar="ADDRESS", help="--kind closed-loop: run the episodes on the running Dask scheduler at ADDRESS (tcp://HOST:PORT) instead of a local cluster.")] = None,
     poses_on_tf: Annotated[bool, typer.Option("--poses-on-tf", help="Write the pose topics as /tf (tf2_msgs/msg/TFMessage, each pose the transform of its child frame from a frame 'mocap') with world -> mocap on /tf_static, as motion-capture bridges do.")] = False,
+    closing_speed: Annotated[str | None, typer.Option("--closing-speed", metavar="LO:HI", help="--kind unconstrained: closing speeds along the contact normal [m/s], each collision's drawn uniformly from LO:HI (0 < LO <= HI <= 5); the hand moves to make it up. Default: the sample recordings' hand speeds of -0.45..0.3 m/s along the normal against robot speeds of 0.1..0.5 m/s.")] = None,
+    ft_range: Annotated[float | None, typer.Option("--ft-range", metavar="N", help="--kind unconstrained or constrained: range of the F/T sensor per force axis [N] (50..10000); default 290 (ATI Mini45 SI-290-10). Strikes at up to 2 m/s need a larger one (e.g. 580, Mini45 SI-580-20): ingest rejects cases whose force saturates the sensor.")] = None,
     poses: Annotated[Path | None, typer.Option("--poses", metavar="FILE.json", help="--kind trajectory: the pick and place poses, {\"pick\": [rad...], \"place\": [rad...]} in the robot's joint order; default: planned for the robot (tool down in front of it at mid reach, joint 1 swung by up to 135°).")] = None,
 ) -> None:
     """Simulate one recording session of collision experiments (paper Sec. V-A) as a ROS 2 MCAP log.
@@ -67,24 +77,31 @@ def simulate(
     from ..pipeline.simulation.sessions import PACES, simulate_session
 
     closed = {"--episodes": episodes, "--model": model, "--tissue": tissue, "--workers": workers,
-              "--scheduler": scheduler, "--no-tracking": no_tracking or None, "--hand-impact-speed": hand_impact_speed}
+              "--scheduler": scheduler, "--no-tracking": no_tracking or None, "--hand-impact-speed": hand_impact_speed,
+              "--v-hand-max": v_hand_max}
     if kind == "closed-loop":
         from .closed_loop import closed_loop
-        for name, val in (("--cases", cases), ("--truth", truth), ("--plot", plot), ("--zstd-level", zstd_level)):
+        for name, val in (("--cases", cases), ("--truth", truth), ("--plot", plot), ("--zstd-level", zstd_level),
+                          ("--closing-speed", closing_speed), ("--ft-range", ft_range)):
             if val is not None:
                 raise InputError(f"{name}: not for --kind closed-loop (it writes its own tables, recordings and plots into --out)")
         return closed_loop(episodes=episodes, seed=seed, out=out, robot=robot, tip_link=tip_link, model=model,
                            tissue=tissue, no_tracking=no_tracking, workers=workers, scheduler=scheduler,
-                           hand_impact_speed=hand_impact_speed)
+                           hand_impact_speed=hand_impact_speed, v_hand_max=v_hand_max)
     given = [k for k, v in closed.items() if v is not None]
     if given:
         raise InputError(f"{', '.join(given)}: only for --kind closed-loop")
     if kind == "trajectory":
+        for name, val in (("--closing-speed", closing_speed), ("--ft-range", ft_range)):
+            if val is not None:
+                raise InputError(f"{name}: only for --kind unconstrained or constrained")
         return _trajectory(seed, out, truth, robot, tip_link, plot, cases, poses, poses_on_tf, zstd_level)
     if robot is not None or tip_link is not None or poses is not None:
         raise InputError("--robot, --tip-link, --poses: only for --kind trajectory")
     if cases is None:
         raise InputError("--cases: required for --kind unconstrained or constrained")
+    closing = _closing_speed(closing_speed, kind)
+    _check_ft_range(ft_range)
     if cases < 1:
         raise InputError(f"--cases: need at least 1 collision, got {cases}")
     for rate, opt in ((wrench_rate, "--wrench-rate"), (desired_rate, "--desired-rate")):
@@ -107,7 +124,8 @@ def simulate(
                                    resting_fraction=resting_hands, clock=clock,
                                    early_end_fraction=0.0 if recording == "continuous" else 0.3,
                                    pace=PACES[pace], wrench_period_ms=1000 // wrench_rate,
-                                   desired_period_ms=1000 // desired_rate)
+                                   desired_period_ms=1000 // desired_rate, closing_speed=closing,
+                                   **({} if ft_range is None else {"ft_range_N": ft_range}))
 
     if poses_on_tf:
         from ..pipeline.simulation.variants import poses_on_tf as to_tf
@@ -141,6 +159,24 @@ def simulate(
                       "messages": n_msgs, "peak_force_min_N": min(peaks), "peak_force_max_N": max(peaks),
                       "truth": truth, "plot": plot, "recording": recording, "retare": retare,
                       "storage": storage, "bags": [r.name for r in session.recordings if r.name]})
+
+
+def _closing_speed(text: str | None, kind: str) -> tuple[float, float] | None:
+    """``--closing-speed LO:HI`` as (lo, hi) [m/s], refused in one line unless 0 < LO <= HI <= the cap."""
+    if text is None:
+        return None
+    if kind != "unconstrained":
+        raise InputError("--closing-speed: only for --kind unconstrained (a clamped hand does not move)")
+    r = parse_range(text, "--closing-speed")
+    if not (0.0 < r.lo and r.hi <= CLOSING_SPEED_MAX_MPS):
+        raise InputError(f"--closing-speed: must lie in (0, {CLOSING_SPEED_MAX_MPS:g}] m/s, got {text}")
+    return float(r.lo), float(r.hi)
+
+
+def _check_ft_range(value: float | None) -> None:
+    from ..pipeline.stages.ingest import FORCE_PLAUSIBLE_N
+    if value is not None and not (math.isfinite(value) and FT_RANGE_MIN_N <= value <= FORCE_PLAUSIBLE_N):
+        raise InputError(f"--ft-range: must be a force of {FT_RANGE_MIN_N:g}..{FORCE_PLAUSIBLE_N:g} N per axis, got {value:g}")
 
 
 def _rename_storage(bag: Path, name: str) -> None:

@@ -150,6 +150,42 @@ def test_bad_arguments(tmp_path, args, needle):
     assert not out.exists() and not (tmp_path / "t.json").exists()
 
 
+@pytest.mark.parametrize("args,needle", [
+    (["--kind", "unconstrained", "--closing-speed", "0:2"], "--closing-speed"),
+    (["--kind", "unconstrained", "--closing-speed", "2:1"], "--closing-speed"),
+    (["--kind", "unconstrained", "--closing-speed", "fast"], "--closing-speed"),
+    (["--kind", "unconstrained", "--closing-speed", "1:9"], "--closing-speed"),
+    (["--kind", "constrained", "--closing-speed", "0.5:1"], "--closing-speed"),
+    (["--kind", "unconstrained", "--ft-range", "10"], "--ft-range"),
+    (["--kind", "unconstrained", "--ft-range", "nan"], "--ft-range"),
+    (["--kind", "constrained", "--ft-range", "1e6"], "--ft-range"),
+    (["--kind", "trajectory", "--ft-range", "580"], "--ft-range"),
+])
+def test_bad_closing_speed_or_sensor_range(tmp_path, args, needle):
+    out = tmp_path / "x.mcap"
+    r = nmrf("simulate", *args, "--cases", "2", "--out", str(out), "--truth", str(tmp_path / "t.json"))
+    one_line_error(r, needle)
+    assert not out.exists() and not (tmp_path / "t.json").exists()
+
+
+def test_closing_speed_range_and_a_larger_sensor():
+    """--closing-speed: the closing speed at the onset (robot minus hand velocity along the normal,
+    from the truth's states) comes from the range asked for, not the samples' 0.12..0.95 m/s; the hand
+    makes it up. --ft-range: fast strikes on stiff tissue exceed the default 290 N per axis, and the
+    larger sensor logs them unclipped (ingest would reject a saturated case)."""
+    from nmrf.pipeline.simulation.sessions import FT_RANGE, simulate_session
+    ses = simulate_session("unconstrained", 8, 5, closing_speed=(1.6, 2.2), ft_range_N=600.0)
+    closing = [c["v_r0"] - c["v_h0"] for c in ses.truth["cases"]]
+    # the controller and the tangential hand motion move the onset a little from the plan
+    assert all(1.4 < v < 2.3 for v in closing), closing
+    assert ses.truth["closing_speed_mps"] == [1.6, 2.2] and ses.truth["sensor"]["range_force_N"] == 600.0
+    f = ses.recordings[0].streams[0].values[:, :3]
+    assert np.abs(f).max() > FT_RANGE and np.abs(f).max() <= 600.0
+    default = simulate_session("unconstrained", 8, 5)
+    slow = [c["v_r0"] - c["v_h0"] for c in default.truth["cases"]]
+    assert max(slow) < 1.0 and "closing_speed_mps" not in default.truth
+
+
 def test_unwritable_output(tmp_path):
     r = nmrf("simulate", "--kind", "constrained", "--cases", "1", "--out", str(tmp_path / "nope" / "x.mcap"))
     assert r.returncode == 2 and "--out" in r.stderr

@@ -50,6 +50,7 @@ from typing import Any, cast
 import numpy as np
 
 from nmrf.conventions import GRAVITY_MPS2, TOPIC_HAND, TOPIC_JOINTS
+from nmrf.errors import InputError
 
 from ...models.collision import RobotImpedance
 from ...models.lwa4p import DEFAULT_TOOL_M, LWA4P
@@ -59,8 +60,8 @@ from ..verification.online import OnlineVerifier
 from ..verification.path import PathKinematics
 from ..verification.settings import VerifySettings
 from ..verification.verifier import Verifier
-from .person import V_HAND_LIMIT_MPS, Person, TissueTruth, Workspace
-from .sessions import (ARM_RANGES, EPOCH_NS, FT_LSB, FT_RANGE, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream,
+from .person import STRIKE_CLOSING_MPS, V_HAND_LIMIT_MPS, Person, TissueTruth, Workspace
+from .sessions import (ARM_RANGES, EPOCH_NS, FT_LSB, FT_RANGE, HC_FADE_M, HC_REF_DEPTH_M, IMPACTOR_RADIUS, TOOL_MASS, TORQUE_LSB, Stream,
                        _arm_params, _stream)
 from .trajectories import PAUSE_S, Q1, Q2, TOOL_OFFSET_M, poses_for, trapezoid
 
@@ -109,6 +110,19 @@ class Setup:
     compare: bool = True            # also run each episode with tracking switched the other way
     #: the controller's tracking-error bound (m, m/s); None: ``tracking_error_bound`` of the simulated arm
     tracking_error: tuple[float, float] | None = None
+    #: the hand speed both sides assume [m/s]: the person never moves a hand faster of its own accord,
+    #: and the controller's occupancy (and, unless ``v_hand_impact``, its force model) use it. The
+    #: default is ISO 13855's 2 m/s; a lower value is a stated assumption about the person
+    v_hand_max: float = V_HAND_LIMIT_MPS
+
+
+def check_setup(setup: Setup) -> None:
+    """Refuse, in one line, a setup no episode can be run with (before any work)."""
+    lo = STRIKE_CLOSING_MPS[0]
+    v = setup.v_hand_max
+    if not (isinstance(v, int | float) and math.isfinite(v) and lo < v <= V_HAND_LIMIT_MPS):
+        raise InputError(f"{{option}}: must be a hand speed above {lo:g} (the slowest strike) and at most "
+                         f"{V_HAND_LIMIT_MPS:g} m/s (ISO 13855, the person's own bound), got {v}", option="v_hand_max")
 
 
 # ---------------------------------------------------------------- shared, built once per process
@@ -171,7 +185,8 @@ def shared(setup_key: tuple) -> _Shared:
     verifiers, settings = {}, {}
     for tracking in (True, False):
         s = VerifySettings(cycle_s=setup.cycle_s, tracking=tracking, f_tra_lim=setup.f_tra_lim, f_qs_lim=setup.f_qs_lim,
-                           limit_speed=True, v_hand_impact=setup.v_hand_impact, e_pos=e_pos, e_vel=e_vel)
+                           limit_speed=True, v_hand_impact=setup.v_hand_impact, e_pos=e_pos, e_vel=e_vel,
+                           v_hand_max=setup.v_hand_max)
         settings[tracking] = s
         v = Verifier(path, mf, s, None, model_name=setup.model)
         if tracking:             # a streaming monitor: ``OnlineVerifier.from_parts`` then takes hand frames
@@ -186,7 +201,7 @@ def shared(setup_key: tuple) -> _Shared:
 
 def setup_key(setup: Setup) -> tuple:
     return (setup.robot, setup.tip_link, setup.model, setup.tissue, setup.tracking, setup.f_tra_lim, setup.f_qs_lim,
-            setup.cycle_s, setup.v_hand_impact, setup.compare, setup.tracking_error)
+            setup.cycle_s, setup.v_hand_impact, setup.compare, setup.tracking_error, setup.v_hand_max)
 
 
 def impedance_lag(impactor, path: PathKinematics, robot: RobotImpedance, arm_truths: list[dict],
@@ -279,6 +294,7 @@ class EpisodeResult:
     failsafe_activations: int = 0
     max_tracking_error_m: float = 0.0
     max_tracking_error_mps: float = 0.0
+    max_hand_speed_mps: float = 0.0                       # the hand's largest speed outside contact
 
 
 class _Sensor:
@@ -348,7 +364,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     tissue = (setup.tissue or default_tissue()).draw(r_tissue)
     arm_t = _arm_params(r_arm)
     sensor = _Sensor(r_ft)
-    person = Person(r_person, sh.ws)
+    person = Person(r_person, sh.ws, setup.v_hand_max)
     rob = sh.model_robot                       # target impedance m_r, d_r, k_r
     mr, dr, kr = rob.m_r, rob.d_r, rob.k_r
     Ma = arm_t["apparent_mass_kg"]
@@ -360,9 +376,9 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     mh, ka, da = tissue["hand_mass_kg"], tissue["arm_stiffness_N_per_m"], tissue["arm_damping_Ns_per_m"]
     t_react, v_ret_rel = tissue["reaction_time_s"], tissue["retreat_speed_rel_mps"]
     hc_p = tissue["exponent"]
-    hc_k = tissue["k_eq_N_per_m_at_3mm"] * 0.003 ** (1.0 - hc_p)
+    hc_k = tissue["k_eq_N_per_m_at_3mm"] * HC_REF_DEPTH_M ** (1.0 - hc_p)
     hc_c, hc_b = tissue["hc_damping_s_per_m"], tissue["viscous_damping_Ns_per_m"]
-    fade = 1.0 / 0.0005
+    fade = 1.0 / HC_FADE_M
     dt = settings.cycle_s
     cap = CAP_FACTOR * path.T + CAP_EXTRA_S
     n_ticks = int(round(dt / FINE_H))
@@ -425,6 +441,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
     lag_ok = True                                 # the arm is within the assumed tracking error of its command
     e_pos_ok, e_vel_ok = settings.e_pos, settings.e_vel
     f_meas_mag = 0.0
+    max_hand_sq = 0.0                             # squared, of the free hand at the 1 kHz updates
     n_ft_done = 0
     k = 0
     while True:
@@ -541,6 +558,9 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                 if dyn is None:                   # the person's intended hand motion, at 1 kHz
                     hp_a, hv_a = person.intended(ts_ + COARSE_H, COARSE_H, np.array([x0, x1, x2]), np.array([v0, v1, v2]))
                     u0, u1, u2 = ((hp_a - np.array([h0, h1, h2])) / COARSE_H).tolist()
+                    sp_h = u0 * u0 + u1 * u1 + u2 * u2
+                    if sp_h > max_hand_sq:
+                        max_hand_sq = sp_h
             a0 = (fc0 - b_fr * v0 + fx) / Ma
             a1 = (fc1 - b_fr * v1 + fy) / Ma
             a2 = (fc2 - b_fr * v2 + fz) / Ma
@@ -553,7 +573,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                         n_ = dyn["n"]
                         ret = [v0 + v_ret_rel * n_[0], v1 + v_ret_rel * n_[1], v2 + v_ret_rel * n_[2]]
                         sp = math.sqrt(sum(c * c for c in ret))
-                        sc = V_HAND_LIMIT_MPS / sp if sp > V_HAND_LIMIT_MPS else 1.0
+                        sc = setup.v_hand_max / sp if sp > setup.v_hand_max else 1.0
                         dyn["ret"] = [c * sc for c in ret]
                     bl = min(1.0, (tr - t_react) / 0.1)
                     av = [(1 - bl) * dyn["avel0"][i] + bl * dyn["ret"][i] for i in range(3)]
@@ -657,7 +677,7 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                      "tracking_error_at_onset_m": c["e_onset"]})
     res = EpisodeResult(index, tracking, completed, t_done if completed else math.nan, path.T, cols, rows,
                         failsafe_activations=ctl.failsafe_activations, max_tracking_error_m=max_e,
-                        max_tracking_error_mps=max_de)
+                        max_tracking_error_mps=max_de, max_hand_speed_mps=math.sqrt(max_hand_sq))
     res.force_trace = (trace_t, np.asarray(trace_true), meas)
     res.contact_states = np.array(cstates, dtype=float).reshape(-1, 13)
     res.truth = {"tissue": tissue, "arm": arm_t, "sensor": sensor.info(), "person": person.log,

@@ -19,11 +19,13 @@ import numpy as np
 from nmrf.errors import InputError
 
 from .closed_loop import EpisodeResult, Setup, iso_completion_s, run_episode, setup_key, shared
+from .person import V_HAND_LIMIT_MPS
 
 EPISODE_COLUMNS = ["episode", "completion_s", "nominal_s", "collisions", "completed", "tracking", "above_bound_verified",
                    "above_limit", "max_f_true_N", "failsafe_activations", "verified_share", "completion_s_switched",
                    "tracking_switched", "max_tracking_error_m", "max_tracking_error_mps", "assumed_tracking_error_m",
-                   "assumed_tracking_error_mps", "tracking_error_exceeded"]
+                   "assumed_tracking_error_mps", "tracking_error_exceeded", "assumed_v_hand_max_mps",
+                   "max_hand_speed_mps"]
 COLLISION_COLUMNS = ["episode", "t_s", "closing_speed_mps", "f_true_peak_N", "f_meas_peak_N", "f_tra_pred_N", "verified",
                      "within_bound", "mode", "activity", "robot_speed_mps", "hand_speed_mps", "duration_s",
                      "tracking_error_at_onset_m"]
@@ -104,7 +106,8 @@ def episode_rows(results: list[EpisodeResult], setup: Setup) -> list[dict]:
                      "tracking_switched": cp.get("tracking"),
                      "max_tracking_error_m": r.max_tracking_error_m, "max_tracking_error_mps": r.max_tracking_error_mps,
                      "assumed_tracking_error_m": s.e_pos, "assumed_tracking_error_mps": s.e_vel,
-                     "tracking_error_exceeded": bool(r.max_tracking_error_m > s.e_pos or r.max_tracking_error_mps > s.e_vel)})
+                     "tracking_error_exceeded": bool(r.max_tracking_error_m > s.e_pos or r.max_tracking_error_mps > s.e_vel),
+                     "assumed_v_hand_max_mps": s.v_hand_max, "max_hand_speed_mps": r.max_hand_speed_mps})
     return rows
 
 
@@ -139,7 +142,18 @@ def summary(results: list[EpisodeResult], setup: Setup, seed: int, workers_note:
         "model": setup.model, "robot": setup.robot,
         "tissue": (setup.tissue.as_dict() if setup.tissue else None) or "defaults (person.TISSUE_DEFAULTS)",
         "limits": {"f_tra_lim_N": setup.f_tra_lim, "f_qs_lim_N": setup.f_qs_lim, "body_region": region.key,
-                   "cycle_s": setup.cycle_s, "v_hand_impact_mps": v0.v_hand_impact},
+                   "cycle_s": setup.cycle_s, "v_hand_max_mps": v0.s.v_hand_max, "v_hand_impact_mps": v0.v_hand_impact},
+        "hand_speed_assumption": {
+            "v_hand_max_mps": v0.s.v_hand_max,
+            "max_hand_speed_mps": max((e["max_hand_speed_mps"] for e in ep), default=0.0),
+            "note": ("the person never moves a hand faster than v_hand_max of its own accord (free motion, strikes, "
+                     "the reflex pulling back), and the controller assumes the same: its occupancy grows at v_hand_max "
+                     "and its force model takes hand speeds of +-v_hand_impact_mps at the impact; in contact the hand "
+                     "moves as the contact pushes it. "
+                     + ("ISO 13855's 2 m/s" if v0.s.v_hand_max >= V_HAND_LIMIT_MPS else
+                        "below ISO 13855's 2 m/s: an assumption about this person (a slower co-worker), not a "
+                        "property of people in general; the verdicts hold for hands within it only")),
+        },
         "standstill_forces_N": {"f_tra": f_tra0, "f_qs": f_qs0,
                                 "note": "the bound at rest within the tracking errors with the hand at its impact speed: "
                                         "if above the limits, nothing near the hand can be verified"},

@@ -5,7 +5,8 @@ person present, so the hand has to come from somewhere the controller cannot see
 does what a co-worker at a pick-and-place cell does -- works at a bench beside the workspace,
 reaches into it, rests a hand on the robot's path, and now and then strikes the tool (the paper's
 run 3 of Fig. 4) -- at random times, with hand speeds that keep to the occupancy's assumption
-(never faster than ``V_HAND_LIMIT_MPS``, ISO 13855) while the hand moves freely.
+(never faster than ``V_HAND_LIMIT_MPS``, ISO 13855, or the lower ``v_hand_max`` an experiment
+assumes) while the hand moves freely.
 
 The hand is a kinematic point while it moves freely (its intended motion). In contact it becomes
 the collision simulator's hand (``sessions._integrate``): a mass on a forearm spring-damper whose
@@ -26,25 +27,19 @@ from typing import ClassVar
 
 import numpy as np
 
+from nmrf.conventions import V_HAND_MAX_MPS_DEFAULT
 from nmrf.errors import InputError
 
-from .sessions import TISSUE_RANGES_UNCONSTRAINED
+from .sessions import HAND_RANGES, HC_FADE_M, HC_REF_DEPTH_M, TISSUE_RANGES_UNCONSTRAINED
 
-V_HAND_LIMIT_MPS = 2.0          # ISO 13855: the occupancy's hand speed (free motion keeps below it)
-STRIKE_CLOSING_MPS = (0.2, 2.0)  # closing speed the person aims at, relative to the tool
-HC_FADE_M = 0.0005               # the viscous tissue term fades in over the first 0.5 mm (sessions)
-HC_REF_DEPTH_M = 0.003           # k_eq is the secant stiffness at 3 mm of compression (sessions)
-
-#: the hand and forearm of the collision simulator (``trajectories._simulate_strike``): [lo, hi] each
-HAND_RANGES = {
-    "hand_mass_kg": (0.3, 0.6),
-    "hand_radius_m": (0.035, 0.05),
-    "arm_stiffness_N_per_m": (20.0, 200.0),
-    "arm_damping_Ns_per_m": (4.0, 12.0),
-    "reaction_time_s": (0.1, 0.25),
-    "retreat_speed_rel_mps": (0.15, 0.4),
-}
-#: defaults of the tissue truth: the collision simulator's unconstrained tissue plus its hand
+#: ISO 13855: the occupancy's hand speed, the person's default bound (``Person``'s ``v_hand_max``)
+V_HAND_LIMIT_MPS = V_HAND_MAX_MPS_DEFAULT
+#: closing speed the person aims at, relative to the tool [m/s]; the upper end is the person's
+#: ``v_hand_max`` when that is lower
+STRIKE_CLOSING_MPS = (0.2, 2.0)
+FREE_PEAK_FACTOR = 1.5           # a free-motion leg's peak speed is this × its mean (the cubic)
+FREE_MEAN_SPEED_MPS = (0.4, 1.0)  # mean speeds of free-motion legs at the default bound (peak 1.5 m/s)
+#: defaults of the tissue truth: the collision simulator's unconstrained tissue plus its hand (one home: sessions)
 TISSUE_DEFAULTS: dict[str, tuple[float, float]] = {**TISSUE_RANGES_UNCONSTRAINED, **HAND_RANGES}
 #: what a hand can physically be; a --tissue value outside is refused as absurd (not clipped)
 TISSUE_PLAUSIBLE: dict[str, tuple[float, float]] = {
@@ -149,12 +144,19 @@ class Person:
     Activities: ``bench`` (work beside the workspace), ``reach`` (into the workspace and back),
     ``rest`` (the hand held on the tool's path), ``strike`` (homing on the tool at a chosen closing
     speed). Free motion between points is a cubic with zero end speeds whose peak speed (1.5 × the
-    mean) stays below ``V_HAND_LIMIT_MPS``."""
+    mean) stays below ``v_hand_max``; the hand never moves faster than ``v_hand_max`` [m/s] of its own
+    accord (default ``V_HAND_LIMIT_MPS``, ISO 13855). A lower bound is an assumption about the person
+    (a slower co-worker, or one told to move slowly near the robot) that the controller is then
+    given as its own ``v_hand_max``; with the default the draws are those of the ISO person."""
 
     WEIGHTS: ClassVar[dict[str, float]] = {"bench": 0.3, "reach": 0.25, "rest": 0.15, "strike": 0.3}
 
-    def __init__(self, rng: np.random.Generator, ws: Workspace):
+    def __init__(self, rng: np.random.Generator, ws: Workspace, v_hand_max: float = V_HAND_LIMIT_MPS):
         self.rng, self.ws = rng, ws
+        self.v_hand_max = float(v_hand_max)
+        # free legs: mean speeds scaled down so that the peak stays within the bound (1 at the default)
+        self._leg_scale = min(1.0, self.v_hand_max / (FREE_PEAK_FACTOR * FREE_MEAN_SPEED_MPS[1]))
+        self._strike = (STRIKE_CLOSING_MPS[0], min(STRIKE_CLOSING_MPS[1], self.v_hand_max))
         self.phi = float(rng.uniform(ws.phi_lo + 0.25 * (ws.phi_hi - ws.phi_lo), ws.phi_lo + 0.75 * (ws.phi_hi - ws.phi_lo)))
         self.bench = _cyl(ws.r_path + float(rng.uniform(0.35, 0.5)), self.phi, ws.z_path + float(rng.uniform(-0.05, 0.05)))
         self.p = self.bench.copy()
@@ -169,7 +171,7 @@ class Person:
     # free-motion legs
     def _leg(self, t0: float, p0: np.ndarray, p1: np.ndarray) -> float:
         d = float(np.linalg.norm(p1 - p0))
-        v_mean = float(self.rng.uniform(0.4, 1.0))            # peak 1.5 × mean <= 1.5 m/s
+        v_mean = float(self.rng.uniform(*FREE_MEAN_SPEED_MPS)) * self._leg_scale   # peak 1.5 × mean
         T = max(0.25, d / v_mean)
         self.moves.append((t0, t0 + T, p0.copy(), p1.copy()))
         return t0 + T
@@ -214,7 +216,7 @@ class Person:
             self.moves.append((t1, t2, target.copy(), target.copy()))
             self.t_until = self._leg(t2, target, self.bench)
         else:
-            self.strike_speed = float(rng.uniform(*STRIKE_CLOSING_MPS))
+            self.strike_speed = float(rng.uniform(*self._strike))
             self.strike_deadline = t + 1.5
             self.t_until = math.inf
         self.activity = act
@@ -233,8 +235,8 @@ class Person:
                 u /= max(float(np.linalg.norm(u)), 1e-9)
                 v = v_tool + self.strike_speed * u
                 n = float(np.linalg.norm(v))
-                if n > V_HAND_LIMIT_MPS:
-                    v *= V_HAND_LIMIT_MPS / n
+                if n > self.v_hand_max:
+                    v *= self.v_hand_max / n
                 # a hand accelerates within ~50 ms, not instantly
                 a = min(1.0, dt / 0.05)
                 self.v = (1 - a) * self.v + a * v

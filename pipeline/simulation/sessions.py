@@ -183,12 +183,31 @@ def _arm_params(rng):
 
 
 #: the free hand's tissue [lo, hi]: k_eq N/m at 3 mm (ISO/TS 15066 hand 75 N/mm × 0.5..1.5), Hunt–Crossley
-#: exponent p and damping c [s/m], viscous damping b [N·s/m]; the closed-loop person draws from the same
+#: exponent p and damping c [s/m], viscous damping b [N·s/m]. One home: the closed-loop person's tissue
+#: truth (``person.TISSUE_DEFAULTS``) is this dict plus ``HAND_RANGES``, so a model identified from these
+#: experiments belongs to the closed loop's default truth.
 K_EQ_ISO_HAND = 75e3
 K_EQ_SPREAD = (0.5, 1.5)
 TISSUE_RANGES_UNCONSTRAINED = {"k_eq_N_per_m_at_3mm": (K_EQ_SPREAD[0] * K_EQ_ISO_HAND, K_EQ_SPREAD[1] * K_EQ_ISO_HAND),
                                "exponent": (1.2, 1.6), "hc_damping_s_per_m": (0.8, 3.0),
                                "viscous_damping_Ns_per_m": (20.0, 80.0)}
+#: the free hand and its forearm [lo, hi]: mass, sphere radius, the forearm's spring and damper, the
+#: reaction time after which the forearm pulls back, and how much faster than the robot it retreats
+#: (along the contact normal) [kg, m, N/m, N·s/m, s, m/s]; the closed-loop person draws from the same
+HAND_RANGES = {
+    "hand_mass_kg": (0.3, 0.6),
+    "hand_radius_m": (0.035, 0.05),
+    "arm_stiffness_N_per_m": (20.0, 200.0),
+    "arm_damping_Ns_per_m": (4.0, 12.0),
+    "reaction_time_s": (0.1, 0.25),
+    "retreat_speed_rel_mps": (0.15, 0.4),
+}
+HC_FADE_M = 0.0005          # the viscous tissue term fades in over the first 0.5 mm of compression
+HC_REF_DEPTH_M = 0.003      # k_eq is the secant stiffness at 3 mm of compression
+#: the default closing speeds of a free-hand collision: drawn hand speeds along the normal [m/s] (negative:
+#: towards the robot), redrawn until the closing speed exceeds CLOSING_MIN_MPS
+HAND_NORMAL_SPEED_MPS = (-0.45, 0.3)
+CLOSING_MIN_MPS = 0.12
 
 
 def _tissue_params(rng, kind):
@@ -227,10 +246,14 @@ def _free_approach(prof: Profile, arm: dict, t_end: float) -> tuple[np.ndarray, 
 
 
 def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=None,
-                  resting: bool = False) -> CaseResult:
+                  resting: bool = False, closing_speed: tuple[float, float] | None = None) -> CaseResult:
     """One collision. ``resting`` (free hand only): after the reaction time the forearm stops
     instead of retreating, so the hand stays on the impactor, pressed by its arm, until the
-    robot stops and beyond (a hand resting on the impactor after the impact)."""
+    robot stops and beyond (a hand resting on the impactor after the impact). ``closing_speed``
+    (free hand only) [lo, hi] m/s: the planned closing speed along the contact normal is drawn
+    from it and the hand moves to make it up (towards the robot at up to hi plus the robot's
+    approach speed); None: the hand's own speed along the normal is drawn from
+    ``HAND_NORMAL_SPEED_MPS`` (the sample recordings)."""
     arm = _arm_params(rng)
     tissue = _tissue_params(rng, kind)
     horizon = HORIZON_S[kind]
@@ -263,21 +286,26 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=
 
     hand = {}
     if kind == "unconstrained":
-        m_h = float(rng.uniform(0.3, 0.6))
-        r_h = float(rng.uniform(0.035, 0.05))
+        hr = HAND_RANGES
+        m_h = float(rng.uniform(*hr["hand_mass_kg"]))
+        r_h = float(rng.uniform(*hr["hand_radius_m"]))
         vr_n = v_d * float(approach @ normal)
-        while True:
-            vh_n = float(rng.uniform(-0.45, 0.3))         # negative: hand moves towards robot
-            if vr_n - vh_n > 0.12:
-                break
+        if closing_speed is None:
+            while True:
+                vh_n = float(rng.uniform(*HAND_NORMAL_SPEED_MPS))   # negative: hand moves towards robot
+                if vr_n - vh_n > CLOSING_MIN_MPS:
+                    break
+        else:                                             # the closing speed asked for, the hand makes it up
+            vh_n = vr_n - float(rng.uniform(*closing_speed))
         tang = np.cross(normal, _random_unit(rng))
         vh = vh_n * normal + rng.uniform(0, 0.2) * _unit(tang)
         R = IMPACTOR_RADIUS + r_h
         xh_contact = p_contact_r + normal * R
         xh0 = xh_contact - vh * t_contact
-        hand = {"mass_kg": m_h, "radius_m": r_h, "arm_stiffness_N_per_m": float(rng.uniform(20, 200)),
-                "arm_damping_Ns_per_m": float(rng.uniform(4, 12)), "reaction_time_s": float(rng.uniform(0.1, 0.25)),
-                "retreat_speed_mps": vr_n + float(rng.uniform(0.15, 0.4))}   # outruns the robot
+        hand = {"mass_kg": m_h, "radius_m": r_h, "arm_stiffness_N_per_m": float(rng.uniform(*hr["arm_stiffness_N_per_m"])),
+                "arm_damping_Ns_per_m": float(rng.uniform(*hr["arm_damping_Ns_per_m"])),
+                "reaction_time_s": float(rng.uniform(*hr["reaction_time_s"])),
+                "retreat_speed_mps": vr_n + float(rng.uniform(*hr["retreat_speed_rel_mps"]))}   # outruns the robot
         if resting:
             hand["retreat_speed_mps"] = 0.0
             hand["resting"] = True
@@ -331,7 +359,7 @@ def _free_hand_contact(tissue: dict, hand: dict):
     with F [N] the magnitude and f the force on the impactor (world)."""
     p, k, c, bt = _tissue_law(tissue)
     R = IMPACTOR_RADIUS + hand["radius_m"]
-    fade = 1.0 / 0.0005
+    fade = 1.0 / HC_FADE_M
 
     def force(x, y, z, u, v, w, hx, hy, hz, hu, hv, hw):
         dx, dy, dz = hx - x, hy - y, hz - z
@@ -353,7 +381,7 @@ def _clamped_contact(tissue: dict, normal: np.ndarray, surface: np.ndarray):
     """Contact law between the impactor and a hand lying on a rigid table (the tissue stiffens
     towards the bone): ``force(robot, hand) -> F, f`` as ``_free_hand_contact``."""
     p, k, c, bt = _tissue_law(tissue)
-    fade = 1.0 / 0.0005
+    fade = 1.0 / HC_FADE_M
     thick = tissue["thickness_m"]
     kb = tissue["bone_stiffness_N_per_m2"]
     nx, ny, nz = (-normal).tolist()                  # hand surface normal (up, out of the hand)
@@ -377,7 +405,7 @@ def _clamped_contact(tissue: dict, normal: np.ndarray, surface: np.ndarray):
 def _tissue_law(tissue: dict) -> tuple[float, float, float, float]:
     """Hunt–Crossley exponent p, stiffness k [N/m^p], damping c [s/m] and viscous damping [N·s/m]."""
     p = tissue["exponent"]
-    k = tissue["k_eq_N_per_m_at_3mm"] * 0.003 ** (1.0 - p)
+    k = tissue["k_eq_N_per_m_at_3mm"] * HC_REF_DEPTH_M ** (1.0 - p)
     return p, k, tissue["hc_damping_s_per_m"], tissue["viscous_damping_Ns_per_m"]
 
 
@@ -632,7 +660,8 @@ PACES = {"lab": LAB, "brisk": BRISK}
 def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recording: str = "continuous",
                      retare: bool = False, resting_fraction: float = 0.0, clock: str = "synced",
                      early_end_fraction: float = 0.0, pace: Pace = LAB,
-                     wrench_period_ms: int = WRENCH_PERIOD_MS, desired_period_ms: int = DESIRED_PERIOD_MS) -> Session:
+                     wrench_period_ms: int = WRENCH_PERIOD_MS, desired_period_ms: int = DESIRED_PERIOD_MS,
+                     closing_speed: tuple[float, float] | None = None, ft_range_N: float = FT_RANGE) -> Session:
     """All collisions of one recording, as sensor streams plus the ground truth.
 
     recording: ``continuous`` (one log of the whole session), ``paused`` (the recorder runs from a
@@ -645,25 +674,31 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     per-trial windows that stop 30–200 ms after the horizon, while the force has not vanished.
     pace: the contact-free time (``Pace``); wrench_period_ms, desired_period_ms: periods of the F/T
     readings and of the desired pose [ms] (the sensor and controller still run at 1 kHz inside).
+    closing_speed (unconstrained only) [lo, hi] m/s: the closing speeds of the collisions
+    (``simulate_case``); ft_range_N: the F/T sensor's range per force axis [N] (a lab striking at
+    2 m/s fits a sensor of a larger range than the Mini45 SI-290-10 of the default; ingest rejects
+    cases whose force saturates the sensor).
     With the defaults, the same seed gives the same session as before these options existed.
     """
     if kind not in HORIZON_S:
         raise ValueError(f"unknown kind {kind!r}")
     if recording not in RECORDING_STYLES:
         raise ValueError(f"unknown recording style {recording!r}")
+    if closing_speed is not None and kind != "unconstrained":
+        raise ValueError("a closing-speed range is for free-hand (unconstrained) collisions only")
     rng = np.random.default_rng(seed)
     srng = np.random.default_rng([seed, 12])            # style draws: the default session is unchanged
     stamp_epoch, log_offset = CLOCKS[clock]
     sensor = _sensor_params(rng)
     filt = scipy.signal.butter(2, sensor["bandwidth_Hz"], fs=1.0 / H)
     resting = srng.random(n_cases) < resting_fraction if kind == "unconstrained" else np.zeros(n_cases, bool)
-    cases = _simulate_cases(rng, kind, n_cases, resting, progress)
+    cases = _simulate_cases(rng, kind, n_cases, resting, progress, closing_speed)
     tl = _timeline(cases, rng, srng, recording, stamp_epoch, filt, pace)
 
     def stream(name, t_s, values, latency_ms):
         return _stream(name, t_s, values, rng, latency_ms, stamp_epoch, log_offset)
 
-    t_w, wrench, tares = _wrench(tl, sensor, rng, srng, retare, stamp_epoch, wrench_period_ms)
+    t_w, wrench, tares = _wrench(tl, sensor, rng, srng, retare, stamp_epoch, wrench_period_ms, ft_range_N)
     streams = [stream("wrench", t_w, wrench, latency_ms=(0.3, 0.7))]
     streams += _vicon(tl, sensor, rng, stamp_epoch, stream)
     t_d = np.arange(tl.total_ms // desired_period_ms) * desired_period_ms * 1e-3
@@ -684,6 +719,10 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
                               "windows_ns": [list(w) for r in recordings for w in r.windows]}
         if tares:
             truth["sensor"]["tares"] = tares
+    if closing_speed is not None:
+        truth["closing_speed_mps"] = [float(closing_speed[0]), float(closing_speed[1])]
+    if ft_range_N != FT_RANGE:
+        truth["sensor"]["range_force_N"] = float(ft_range_N)
     if pace != LAB or (wrench_period_ms, desired_period_ms) != (WRENCH_PERIOD_MS, DESIRED_PERIOD_MS):
         truth["timing"] = {"pace": next((k for k, v in PACES.items() if v == pace), None),
                            "contact_free_ms": asdict(pace),
@@ -706,14 +745,14 @@ def _sensor_params(rng) -> dict:
             "vicon_noise_m": 0.00025}
 
 
-def _simulate_cases(rng, kind, n_cases, resting, progress) -> list[CaseResult]:
+def _simulate_cases(rng, kind, n_cases, resting, progress, closing_speed=None) -> list[CaseResult]:
     """Every collision of the session, each from its own home position near the base point."""
     base = np.array([0.55, 0.0, 0.35])
     cases = []
     prev_R = None
     for i in range(n_cases):
         home = base + rng.uniform(-0.08, 0.08, 3)
-        case = simulate_case(rng, kind, home, prev_R, resting=bool(resting[i]))
+        case = simulate_case(rng, kind, home, prev_R, resting=bool(resting[i]), closing_speed=closing_speed)
         prev_R = case.R_tool
         cases.append(case)
         if progress is not None:
@@ -781,7 +820,8 @@ def _timeline(cases, rng, srng, recording, stamp_epoch, filt, pace: Pace) -> _Ti
     return _Timeline(segments, truth, starts_ms, ends_ms, t_ms + pace.last_ms)
 
 
-def _wrench(tl: _Timeline, sensor, rng, srng, retare, stamp_epoch, period_ms) -> tuple[np.ndarray, np.ndarray, list]:
+def _wrench(tl: _Timeline, sensor, rng, srng, retare, stamp_epoch, period_ms,
+            ft_range_N: float = FT_RANGE) -> tuple[np.ndarray, np.ndarray, list]:
     """F/T readings every ``period_ms`` (times [s], values): the segments' wrench plus bias (new at
     each tare), noise, quantisation and the sensor's range; and the tares."""
     t_w = np.arange(tl.total_ms // period_ms) * period_ms * 1e-3
@@ -801,7 +841,7 @@ def _wrench(tl: _Timeline, sensor, rng, srng, retare, stamp_epoch, period_ms) ->
         bias_f, bias_t = np.asarray(sensor["bias_force_N"]), np.asarray(sensor["bias_torque_Nm"])
     w[:, :3] += bias_f + rng.normal(0, sensor["noise_force_N"], (t_w.size, 3))
     w[:, 3:] += bias_t + rng.normal(0, sensor["noise_torque_Nm"], (t_w.size, 3))
-    w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -FT_RANGE, FT_RANGE)
+    w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -ft_range_N, ft_range_N)
     w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
     return t_w, w, tares
 

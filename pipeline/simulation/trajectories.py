@@ -49,6 +49,7 @@ from .sessions import (
     EPOCH_NS,
     FT_LSB,
     FT_RANGE,
+    HAND_RANGES,
     IMPACTOR_RADIUS,
     ROBOT,
     TOOL_MASS,
@@ -222,10 +223,12 @@ def _simulate_strike(rng, plan, nominal, impactor: LWA4P):
     arm = _arm_params(rng)
     tissue = _tissue_params(rng, "unconstrained")
     v_tool = _impactor_velocity(impactor, nominal, t_s)
-    hand = {"mass_kg": float(rng.uniform(0.3, 0.6)), "radius_m": float(rng.uniform(0.035, 0.05)),
-            "arm_stiffness_N_per_m": float(rng.uniform(20, 200)), "arm_damping_Ns_per_m": float(rng.uniform(4, 12)),
-            "reaction_time_s": float(rng.uniform(0.1, 0.25)),
-            "retreat_speed_rel_mps": float(rng.uniform(0.15, 0.4))}
+    hr = HAND_RANGES
+    hand = {"mass_kg": float(rng.uniform(*hr["hand_mass_kg"])), "radius_m": float(rng.uniform(*hr["hand_radius_m"])),
+            "arm_stiffness_N_per_m": float(rng.uniform(*hr["arm_stiffness_N_per_m"])),
+            "arm_damping_Ns_per_m": float(rng.uniform(*hr["arm_damping_Ns_per_m"])),
+            "reaction_time_s": float(rng.uniform(*hr["reaction_time_s"])),
+            "retreat_speed_rel_mps": float(rng.uniform(*hr["retreat_speed_rel_mps"]))}
     # after the reaction time the forearm pulls the hand back off the tool: away along the normal,
     # relative to the moving tool (the collision simulator's retreat, in the tool's frame)
     v_ret = v_tool + hand["retreat_speed_rel_mps"] * n_face
