@@ -138,6 +138,79 @@ def test_the_shipped_model_says_how_it_was_made():
     made = mf.extra["made_by"]
     assert any("nmrf identify" in c for c in made["commands"])
     assert mf.unconstrained is not None and mf.constrained is not None
+    # identified where the closed loop asks it: collisions up to the person's strike speeds
+    lo, hi = mf.validity["unconstrained"].v_h0_mps
+    assert lo < -person.V_HAND_LIMIT_MPS
+
+
+def _without_run_details(doc: dict) -> dict:
+    """The model file less what differs between two runs of the same commands (the fit's seconds)
+    and the two fields added to identify's output (description, made_by)."""
+    doc = {k: v for k, v in doc.items() if k not in ("description", "made_by")}
+    for kind in doc.get("fit", {}).values():
+        kind.pop("seconds", None)
+    return doc
+
+
+@pytest.mark.slow     # simulate, ingest and identify: about 2 minutes on a quiet 2-core machine
+def test_the_shipped_model_is_what_its_commands_make(tmp_path):
+    """Provenance: the commands in the shipped model's made_by, run from a directory laid out as the
+    repository root, make the same model (all but the run's seconds)."""
+    import shlex
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    shipped = json.loads((root / "models" / "data" / cl.DEFAULT_MODEL).read_text())
+    (tmp_path / "datasets" / "sample").mkdir(parents=True)
+    (tmp_path / "datasets" / "sample" / "constrained.mcap").symlink_to(root / "datasets" / "sample" / "constrained.mcap")
+    (tmp_path / "build" / "closed_loop_model").mkdir(parents=True)
+    out = None
+    for cmd in shipped["made_by"]["commands"]:
+        argv = shlex.split(cmd)
+        assert argv[0] == "nmrf"
+        r = nmrf(*argv[1:], cwd=tmp_path)
+        assert r.returncode == 0, (cmd, r.stderr)
+        out = argv[argv.index("--out") + 1]
+    made = json.loads((tmp_path / out).read_text())
+    assert _without_run_details(made) == _without_run_details(shipped)
+
+
+def test_a_slower_person_keeps_to_the_hand_speed_it_is_given():
+    """--v-hand-max below 2 m/s is an assumption about the person: its hand never moves faster of its
+    own accord (free legs, strikes at a moving tool); at the default its draws are the ISO person's."""
+    ws = person.Workspace(0.5, 0.4, -1.0, 1.0)
+    for v_max in (1.0, person.V_HAND_LIMIT_MPS):
+        p = person.Person(np.random.default_rng(3), ws, v_max)
+        x_prev, top, strikes = None, 0.0, 0
+        dt = 1e-3
+        for k in range(40000):
+            t = k * dt
+            tool = np.array([0.5 * math.cos(0.8 * t), 0.5 * math.sin(0.8 * t), 0.4])       # 0.4 m/s
+            v_tool = 0.4 * np.array([-math.sin(0.8 * t), math.cos(0.8 * t), 0.0])
+            x, v = p.intended(t, dt, tool, v_tool)
+            if x_prev is not None:
+                top = max(top, float(np.linalg.norm(x - x_prev)) / dt)
+            x_prev = x
+            if p.activity == "strike" and np.linalg.norm(x - tool) < 0.08:
+                p.after_contact(t, x, v)            # as the closed loop does after a contact
+                x_prev, strikes = None, strikes + 1
+        assert strikes > 0 and top <= v_max * (1 + 1e-6), (v_max, top)
+    a = person.Person(np.random.default_rng(5), ws)
+    b = person.Person(np.random.default_rng(5), ws, person.V_HAND_LIMIT_MPS)
+    for k in range(5000):
+        t = k * 1e-3
+        assert np.array_equal(a.intended(t, 1e-3, np.zeros(3), np.zeros(3))[0],
+                              b.intended(t, 1e-3, np.zeros(3), np.zeros(3))[0])
+
+
+@pytest.mark.parametrize("value", ["0", "0.1", "3", "nan", "-1"])
+def test_a_hand_speed_bound_outside_the_persons_is_refused(tmp_path, value):
+    out = tmp_path / "out"
+    r = nmrf("simulate", "--kind", "closed-loop", "--episodes", "1", "--out", out, "--v-hand-max", value)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "--v-hand-max" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    r = nmrf("simulate", "--kind", "unconstrained", "--cases", "1", "--out", tmp_path / "x.mcap", "--v-hand-max", "1")
+    assert r.returncode == 2 and "--v-hand-max" in r.stderr and "closed-loop" in r.stderr
 
 
 @pytest.mark.parametrize("doc, words", [

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS
+from nmrf.conventions import TOPIC_HAND, TOPIC_JOINTS, V_HAND_MAX_MPS_DEFAULT
 from nmrf.errors import InputError
 
 from ...models.lwa4p import DEFAULT_TOOL_M, JOINT_NAMES, LWA4P
@@ -76,7 +76,7 @@ STRIKE_POST_S = 0.6             # and after it (the arm's impedance settles, the
 STRIKE_SPACING_S = 1.3          # between planned contacts: the hand must get back at < 2 m/s
 HAND_STRIKE_SPEED_MPS = (0.3, 1.2)
 MAX_STRIKES = 3
-V_HAND_LIMIT_MPS = 2.0          # ISO 13855, the occupancy's assumption
+V_HAND_LIMIT_MPS = V_HAND_MAX_MPS_DEFAULT   # ISO 13855, the occupancy's assumption
 HAND_RADIUS_MAX_M = 0.05        # largest hand sphere of the collision simulator
 PLAN_ATTEMPTS = 40
 SETTLE_S = 3.0                  # after a strike window, the arm's return to the path is followed this long
