@@ -344,3 +344,12 @@ def test_no_verdict_rests_on_an_arm_farther_from_its_command_than_assumed(episod
                 verified += 1
                 assert c["tracking_error_at_onset_m"] <= s.e_pos
     assert verified > 0
+
+
+def test_the_free_hand_never_outruns_the_assumed_hand_speed():
+    """The episode (seed 0, episode 18, default model) where the hand, let go by the reflex after a
+    contact, ran on at the reflex's speed to the next 1 kHz update and was snapped onto the person's
+    next leg: one millisecond at 2.29 m/s, above the 2 m/s the controller assumes."""
+    seq = episode_seeds(0, 19)[18]
+    r = cl.run_episode(cl.Setup(compare=False), 18, seq, False)
+    assert r.collisions and 1.5 < r.max_hand_speed_mps <= person.V_HAND_LIMIT_MPS * (1 + 1e-9)

@@ -13,7 +13,11 @@ the recorded motion was not the verified one. Here every episode closes the loop
   apparent mass, mass-estimate error, force feedback one or two 1 kHz cycles late, friction), so
   it lags the command by a tracking error and yields to contact forces;
 * a person (``person.Person``) works beside it, reaches in, rests a hand on the path and strikes
-  the tool with closing speeds up to 2 m/s; the hand is tracked at ``MOCAP_HZ`` with noise,
+  the tool with closing speeds up to 2 m/s, its hand never faster than ``Setup.v_hand_max`` (ISO
+  13855's 2 m/s by default; a lower value is an assumption about the person that the controller
+  then shares, since at 2 m/s the tissue truth alone exceeds the hands' 280 N against an arm at
+  rest, so that no sound verifier verifies anything within a 2 m/s hand's reach); the hand is
+  tracked at ``MOCAP_HZ`` with noise,
   latency and dropouts; contact forces come from the Hunt–Crossley tissue truth and are measured
   by a simulated F/T sensor (bias, noise, low-pass, quantisation, range);
 * a detected collision (the F/T force less the known tool weight above ``DETECT_N``) makes the
@@ -591,6 +595,10 @@ def _episode(setup: Setup, index: int, seq: np.random.SeedSequence, tracking: bo
                     if ts_ - dyn["free_since"] > 0.1 and dist - R_sum > 0.01:
                         person.after_contact(ts_ + h, np.array([h0, h1, h2]), np.array([u0, u1, u2]))
                         dyn = None
+                        # the person's next leg starts at rest from here: the hand must not run on at the
+                        # reflex's speed to the next 1 kHz update, which would then snap it back onto the
+                        # leg (a one-tick speed above v_hand_max)
+                        u0 = u1 = u2 = 0.0
                 else:
                     dyn["free_since"] = None
             v0 += a0 * h
