@@ -19,7 +19,7 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
                 scheduler: str | None, hand_impact_speed: float | None = None, v_hand_max: float | None = None) -> None:
     from ..pipeline.simulation.closed_loop import Setup, check_setup, model_source, resolve_arm, setup_key, shared
     from ..pipeline.simulation.montecarlo import connect, run_dask, run_local, summary, write_outputs
-    from ..pipeline.simulation.person import load_tissue
+    from ..pipeline.simulation.person import V_HAND_LIMIT_MPS, load_tissue
 
     if episodes is None:
         raise InputError("--episodes: required for --kind closed-loop")
@@ -30,7 +30,7 @@ def closed_loop(*, episodes: int | None, seed: int, out: Path, robot: str | None
     truth = load_tissue(tissue)
     setup = Setup(robot=robot or "lwa4p", tip_link=tip_link, model=model or "default", tissue=truth if tissue else None,
                   tracking=not no_tracking, v_hand_impact=hand_impact_speed,
-                  **({} if v_hand_max is None else {"v_hand_max": v_hand_max}))
+                  v_hand_max=V_HAND_LIMIT_MPS if v_hand_max is None else v_hand_max)
     check_setup(setup)
     resolve_arm(setup.robot, setup.tip_link)          # unknown robot / bad URDF: refused before any work
     model_source(setup.model)

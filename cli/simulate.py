@@ -74,7 +74,7 @@ def simulate(
     nmrf.experiment (kind, m_r, d_r, k_r).
     """
     from ..pipeline.recordings.mcaplog import write_bag, write_streams
-    from ..pipeline.simulation.sessions import PACES, simulate_session
+    from ..pipeline.simulation.sessions import FT_RANGE, PACES, simulate_session
 
     closed = {"--episodes": episodes, "--model": model, "--tissue": tissue, "--workers": workers,
               "--scheduler": scheduler, "--no-tracking": no_tracking or None, "--hand-impact-speed": hand_impact_speed,
@@ -125,7 +125,7 @@ def simulate(
                                    early_end_fraction=0.0 if recording == "continuous" else 0.3,
                                    pace=PACES[pace], wrench_period_ms=1000 // wrench_rate,
                                    desired_period_ms=1000 // desired_rate, closing_speed=closing,
-                                   **({} if ft_range is None else {"ft_range_N": ft_range}))
+                                   ft_range_N=FT_RANGE if ft_range is None else ft_range)
 
     if poses_on_tf:
         from ..pipeline.simulation.variants import poses_on_tf as to_tf

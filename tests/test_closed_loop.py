@@ -353,3 +353,28 @@ def test_the_free_hand_never_outruns_the_assumed_hand_speed():
     seq = episode_seeds(0, 19)[18]
     r = cl.run_episode(cl.Setup(compare=False), 18, seq, False)
     assert r.collisions and 1.5 < r.max_hand_speed_mps <= person.V_HAND_LIMIT_MPS * (1 + 1e-9)
+
+
+def test_a_2_mps_strike_on_the_arm_at_rest_exceeds_the_hand_limit_on_the_default_tissue():
+    """Why a verifier cannot verify near a 2 m/s hand on this tissue, whatever its model: the tissue
+    truth at its mid values, struck at 2 m/s by the hand on an arm at rest, already feels more than
+    the hands' 280 N (ISO/TS 15066's body model says ~400 N), and at the stiff corner of the ranges
+    far more; at 1 m/s the mid tissue stays well below the limit (docs/results.md)."""
+    from nmrf.pipeline.simulation.sessions import ARM_RANGES, HAND_RANGES, TISSUE_RANGES_UNCONSTRAINED, strike_at_rest_peak
+
+    def corner(f):       # every range at the fraction f of its way from lo to hi
+        pick = {k: lo + f * (hi - lo) for k, (lo, hi) in {**TISSUE_RANGES_UNCONSTRAINED, **HAND_RANGES}.items()}
+        tissue = {k: pick[k] for k in TISSUE_RANGES_UNCONSTRAINED}
+        hand = {"mass_kg": pick["hand_mass_kg"], "radius_m": pick["hand_radius_m"],
+                "arm_stiffness_N_per_m": pick["arm_stiffness_N_per_m"], "arm_damping_Ns_per_m": pick["arm_damping_Ns_per_m"],
+                "reaction_time_s": pick["reaction_time_s"], "retreat_speed_mps": pick["retreat_speed_rel_mps"]}
+        lo, hi = ARM_RANGES["apparent_mass_kg"]
+        arm = {"apparent_mass_kg": lo + f * (hi - lo), "mass_estimate_error": 0.0, "delay_cycles": 1,
+               "joint_friction_Ns_per_m": 0.0}
+        return tissue, hand, arm
+    mid, stiff = corner(0.5), corner(1.0)
+    f2, f1 = strike_at_rest_peak(2.0, *mid), strike_at_rest_peak(1.0, *mid)
+    assert f2 > 280.0 and strike_at_rest_peak(2.0, *stiff) > 1.5 * 280.0
+    assert f1 < 0.75 * 280.0 < f2
+    # the force grows with the closing speed (the hand's momentum into a stiffening tissue)
+    assert strike_at_rest_peak(1.5, *mid) > f1

@@ -354,6 +354,22 @@ def simulate_case(rng: np.random.Generator, kind: str, home: np.ndarray, prev_R=
     return CaseResult(tt, xr, vr, ar, xh, fext, xd, R_tool, truth)
 
 
+def strike_at_rest_peak(closing_mps: float, tissue: dict, hand: dict, arm: dict, window_s: float = 0.15) -> float:
+    """True peak contact force [N] of a free hand striking the impactor of an arm at rest (x_d held
+    still) head-on at ``closing_mps``: the physics of ``simulate_case`` (``_integrate``; tissue and arm
+    as ``_tissue_params`` / ``_arm_params`` draw them, ``hand`` as ``simulate_case`` builds it). What a
+    verifier's bound at standstill must cover for a hand of that speed: ISO/TS 15066's own body model
+    (a 2 m/s hand, 75 kN/m, ~5 kg robot) gives ~400 N."""
+    K = int(round(window_s / H)) + 1
+    n = np.array([1.0, 0.0, 0.0])
+    still = np.zeros((K, 3))
+    gap = 0.001                                    # the hand starts 1 mm off the impactor
+    xh0 = n * (IMPACTOR_RADIUS + hand["radius_m"] + gap)
+    res = _integrate("unconstrained", K, np.zeros(3), still, still, still, arm, tissue, hand, xh0,
+                     -closing_mps * n, n)
+    return float(np.linalg.norm(res[5], axis=1).max())
+
+
 def _free_hand_contact(tissue: dict, hand: dict):
     """Contact law between the impactor and a free hand sphere: ``force(robot, hand) -> F, f``
     with F [N] the magnitude and f the force on the impactor (world)."""
