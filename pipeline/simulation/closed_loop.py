@@ -178,6 +178,7 @@ class _Shared:
 @lru_cache(maxsize=4)
 def shared(setup_key: tuple) -> _Shared:
     setup = Setup(*setup_key)
+    check_setup(setup)
     arm = resolve_arm(setup.robot, setup.tip_link)
     mf = model_source(setup.model)
     t, q = pick_and_place(arm)
