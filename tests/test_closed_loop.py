@@ -378,3 +378,19 @@ def test_a_2_mps_strike_on_the_arm_at_rest_exceeds_the_hand_limit_on_the_default
     assert f1 < 0.75 * 280.0 < f2
     # the force grows with the closing speed (the hand's momentum into a stiffening tissue)
     assert strike_at_rest_peak(1.5, *mid) > f1
+
+
+def test_the_closed_loops_contact_law_is_the_collision_simulators():
+    """The model is identified on the collision simulator's contact force and checked against the
+    closed loop's (``person.hunt_crossley``, which the episodes' peaks are recomputed with above): the
+    two laws must give the same force for the same tissue, compression and compression rate."""
+    from nmrf.pipeline.simulation.sessions import IMPACTOR_RADIUS, _free_hand_contact
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        tissue = person.default_tissue().draw(rng)
+        law = _free_hand_contact(tissue, {"radius_m": tissue["hand_radius_m"]})
+        R = IMPACTOR_RADIUS + tissue["hand_radius_m"]
+        for delta in (-1e-3, 2e-4, 1e-3, 4e-3):
+            v_r, v_h = float(rng.uniform(-0.5, 2.0)), float(rng.uniform(-2.0, 0.5))
+            F, *_ = law(0.0, 0.0, 0.0, v_r, 0.0, 0.0, R - delta, 0.0, 0.0, v_h, 0.0, 0.0)
+            assert F == pytest.approx(person.hunt_crossley(delta, v_r - v_h, tissue), rel=1e-12, abs=1e-12)
