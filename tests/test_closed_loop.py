@@ -138,6 +138,79 @@ def test_the_shipped_model_says_how_it_was_made():
     made = mf.extra["made_by"]
     assert any("nmrf identify" in c for c in made["commands"])
     assert mf.unconstrained is not None and mf.constrained is not None
+    # identified where the closed loop asks it: collisions up to the person's strike speeds
+    lo, hi = mf.validity["unconstrained"].v_h0_mps
+    assert lo < -person.V_HAND_LIMIT_MPS
+
+
+def _without_run_details(doc: dict) -> dict:
+    """The model file less what differs between two runs of the same commands (the fit's seconds)
+    and the two fields added to identify's output (description, made_by)."""
+    doc = {k: v for k, v in doc.items() if k not in ("description", "made_by")}
+    for kind in doc.get("fit", {}).values():
+        kind.pop("seconds", None)
+    return doc
+
+
+@pytest.mark.slow     # simulate, ingest and identify: about 2 minutes on a quiet 2-core machine
+def test_the_shipped_model_is_what_its_commands_make(tmp_path):
+    """Provenance: the commands in the shipped model's made_by, run from a directory laid out as the
+    repository root, make the same model (all but the run's seconds)."""
+    import shlex
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    shipped = json.loads((root / "models" / "data" / cl.DEFAULT_MODEL).read_text())
+    (tmp_path / "datasets" / "sample").mkdir(parents=True)
+    (tmp_path / "datasets" / "sample" / "constrained.mcap").symlink_to(root / "datasets" / "sample" / "constrained.mcap")
+    (tmp_path / "build" / "closed_loop_model").mkdir(parents=True)
+    out = None
+    for cmd in shipped["made_by"]["commands"]:
+        argv = shlex.split(cmd)
+        assert argv[0] == "nmrf"
+        r = nmrf(*argv[1:], cwd=tmp_path)
+        assert r.returncode == 0, (cmd, r.stderr)
+        out = argv[argv.index("--out") + 1]
+    made = json.loads((tmp_path / out).read_text())
+    assert _without_run_details(made) == _without_run_details(shipped)
+
+
+def test_a_slower_person_keeps_to_the_hand_speed_it_is_given():
+    """--v-hand-max below 2 m/s is an assumption about the person: its hand never moves faster of its
+    own accord (free legs, strikes at a moving tool); at the default its draws are the ISO person's."""
+    ws = person.Workspace(0.5, 0.4, -1.0, 1.0)
+    for v_max in (1.0, person.V_HAND_LIMIT_MPS):
+        p = person.Person(np.random.default_rng(3), ws, v_max)
+        x_prev, top, strikes = None, 0.0, 0
+        dt = 1e-3
+        for k in range(40000):
+            t = k * dt
+            tool = np.array([0.5 * math.cos(0.8 * t), 0.5 * math.sin(0.8 * t), 0.4])       # 0.4 m/s
+            v_tool = 0.4 * np.array([-math.sin(0.8 * t), math.cos(0.8 * t), 0.0])
+            x, v = p.intended(t, dt, tool, v_tool)
+            if x_prev is not None:
+                top = max(top, float(np.linalg.norm(x - x_prev)) / dt)
+            x_prev = x
+            if p.activity == "strike" and np.linalg.norm(x - tool) < 0.08:
+                p.after_contact(t, x, v)            # as the closed loop does after a contact
+                x_prev, strikes = None, strikes + 1
+        assert strikes > 0 and top <= v_max * (1 + 1e-6), (v_max, top)
+    a = person.Person(np.random.default_rng(5), ws)
+    b = person.Person(np.random.default_rng(5), ws, person.V_HAND_LIMIT_MPS)
+    for k in range(5000):
+        t = k * 1e-3
+        assert np.array_equal(a.intended(t, 1e-3, np.zeros(3), np.zeros(3))[0],
+                              b.intended(t, 1e-3, np.zeros(3), np.zeros(3))[0])
+
+
+@pytest.mark.parametrize("value", ["0", "0.1", "3", "nan", "-1"])
+def test_a_hand_speed_bound_outside_the_persons_is_refused(tmp_path, value):
+    out = tmp_path / "out"
+    r = nmrf("simulate", "--kind", "closed-loop", "--episodes", "1", "--out", out, "--v-hand-max", value)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "--v-hand-max" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    r = nmrf("simulate", "--kind", "unconstrained", "--cases", "1", "--out", tmp_path / "x.mcap", "--v-hand-max", "1")
+    assert r.returncode == 2 and "--v-hand-max" in r.stderr and "closed-loop" in r.stderr
 
 
 @pytest.mark.parametrize("doc, words", [
@@ -271,3 +344,53 @@ def test_no_verdict_rests_on_an_arm_farther_from_its_command_than_assumed(episod
                 verified += 1
                 assert c["tracking_error_at_onset_m"] <= s.e_pos
     assert verified > 0
+
+
+def test_the_free_hand_never_outruns_the_assumed_hand_speed():
+    """The episode (seed 0, episode 18, default model) where the hand, let go by the reflex after a
+    contact, ran on at the reflex's speed to the next 1 kHz update and was snapped onto the person's
+    next leg: one millisecond at 2.29 m/s, above the 2 m/s the controller assumes."""
+    seq = episode_seeds(0, 19)[18]
+    r = cl.run_episode(cl.Setup(compare=False), 18, seq, False)
+    assert r.collisions and 1.5 < r.max_hand_speed_mps <= person.V_HAND_LIMIT_MPS * (1 + 1e-9)
+
+
+def test_a_2_mps_strike_on_the_arm_at_rest_exceeds_the_hand_limit_on_the_default_tissue():
+    """Why a verifier cannot verify near a 2 m/s hand on this tissue, whatever its model: the tissue
+    truth at its mid values, struck at 2 m/s by the hand on an arm at rest, already feels more than
+    the hands' 280 N (ISO/TS 15066's body model says ~400 N), and at the stiff corner of the ranges
+    far more; at 1 m/s the mid tissue stays well below the limit (docs/results.md)."""
+    from nmrf.pipeline.simulation.sessions import ARM_RANGES, HAND_RANGES, TISSUE_RANGES_UNCONSTRAINED, strike_at_rest_peak
+
+    def corner(f):       # every range at the fraction f of its way from lo to hi
+        pick = {k: lo + f * (hi - lo) for k, (lo, hi) in {**TISSUE_RANGES_UNCONSTRAINED, **HAND_RANGES}.items()}
+        tissue = {k: pick[k] for k in TISSUE_RANGES_UNCONSTRAINED}
+        hand = {"mass_kg": pick["hand_mass_kg"], "radius_m": pick["hand_radius_m"],
+                "arm_stiffness_N_per_m": pick["arm_stiffness_N_per_m"], "arm_damping_Ns_per_m": pick["arm_damping_Ns_per_m"],
+                "reaction_time_s": pick["reaction_time_s"], "retreat_speed_mps": pick["retreat_speed_rel_mps"]}
+        lo, hi = ARM_RANGES["apparent_mass_kg"]
+        arm = {"apparent_mass_kg": lo + f * (hi - lo), "mass_estimate_error": 0.0, "delay_cycles": 1,
+               "joint_friction_Ns_per_m": 0.0}
+        return tissue, hand, arm
+    mid, stiff = corner(0.5), corner(1.0)
+    f2, f1 = strike_at_rest_peak(2.0, *mid), strike_at_rest_peak(1.0, *mid)
+    assert f2 > 280.0 and strike_at_rest_peak(2.0, *stiff) > 1.5 * 280.0
+    assert f1 < 0.75 * 280.0 < f2
+    # the force grows with the closing speed (the hand's momentum into a stiffening tissue)
+    assert strike_at_rest_peak(1.5, *mid) > f1
+
+
+def test_the_closed_loops_contact_law_is_the_collision_simulators():
+    """The model is identified on the collision simulator's contact force and checked against the
+    closed loop's (``person.hunt_crossley``, which the episodes' peaks are recomputed with above): the
+    two laws must give the same force for the same tissue, compression and compression rate."""
+    from nmrf.pipeline.simulation.sessions import IMPACTOR_RADIUS, _free_hand_contact
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        tissue = person.default_tissue().draw(rng)
+        law = _free_hand_contact(tissue, {"radius_m": tissue["hand_radius_m"]})
+        R = IMPACTOR_RADIUS + tissue["hand_radius_m"]
+        for delta in (-1e-3, 2e-4, 1e-3, 4e-3):
+            v_r, v_h = float(rng.uniform(-0.5, 2.0)), float(rng.uniform(-2.0, 0.5))
+            F, *_ = law(0.0, 0.0, 0.0, v_r, 0.0, 0.0, R - delta, 0.0, 0.0, v_h, 0.0, 0.0)
+            assert F == pytest.approx(person.hunt_crossley(delta, v_r - v_h, tissue), rel=1e-12, abs=1e-12)
