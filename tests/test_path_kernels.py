@@ -220,3 +220,34 @@ def test_coarse_joint_ratio_decides_as_the_interval_bound_and_bounds_it(path):
             assert floor <= exact
             refused += floor > JOINT_TOL
     assert refused > 20
+
+
+def test_a_nan_in_the_tables_is_never_read_as_within_the_limits():
+    """A NaN in the per-cell intervals (a numerical fault; a valid path has none) makes every
+    maneuver over that cell infeasible and every brake over it unproven, never the opposite: the
+    kernels' reductions keep NaN where Python's max would drop it."""
+    from nmrf.models.lwa4p import DEFAULT_TOOL_M, LWA4P
+    from nmrf.pipeline.recordings.trajectory import read_trajectory
+    from nmrf.pipeline.verification.path import PathKinematics
+    tr = read_trajectory(RUNS)
+    p = PathKinematics(tr.t, tr.q, LWA4P().with_tool(*DEFAULT_TOOL_M))
+    sig = 0.5 * p.T
+    c = p.cell(sig)                         # every maneuver and brake from sig passes the cells c, c + 1
+    for table in (p.q1_lo, p.q1_hi, p.q2_lo, p.q2_hi):
+        table[c:c + 2, 2] = np.nan
+    p.need_acc1[c:c + 2] = p.need_acc2[c:c + 2] = p.need_vel[c:c + 2] = np.nan
+    p._finite_q = False
+    p.ddq[c + 1, :] = np.nan
+    for sd in (0.3, 0.7, 1.0):
+        brake = Maneuver(0.0, sig, sd, sd, 0.01, 0.5, math.inf)
+        coast = Maneuver(0.0, sig, sd, sd, 0.01, 1e-3, sig + 0.2)
+        for man in (brake, coast):
+            assert not p.joint_ratio(man) <= JOINT_TOL
+            assert not p.joint_ratio(man, coarse=False) <= JOINT_TOL
+        try:
+            beta, proven = p.brake_plan(sig, 1.0 + sd)        # above the tables: the iteration
+        except ValueError:
+            proven = False
+        assert not proven
+        lo, hi = p.accel_range(p.sg[c], sd, ahead=False, span=0.01)
+        assert math.isnan(lo) and math.isnan(hi)
