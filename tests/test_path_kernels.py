@@ -146,11 +146,13 @@ def test_brake_plan_iteration_is_the_array_computation(path):
             except ValueError:                   # the reference fails (a brake ending before it starts)
                 with pytest.raises(ValueError):
                     _k_brake(path.sg, path.q1_lo, path.q1_hi, path.q2_lo, path.q2_hi, neg, neg_div, pos, pos_div,
-                             path.qdd_max, path.qd_max, path.T, path.inv_h, sig, sd, beta, JOINT_TOL, BETA_MAX, True)
+                             path.qdd_max, path.qd_max, path.T, path.inv_h, sig, sd, beta, JOINT_TOL, BETA_MAX, True,
+                             path._brake_lb)
                 outcomes.add("error")
                 continue
             got = _k_brake(path.sg, path.q1_lo, path.q1_hi, path.q2_lo, path.q2_hi, neg, neg_div, pos, pos_div,
-                           path.qdd_max, path.qd_max, path.T, path.inv_h, sig, sd, beta, JOINT_TOL, BETA_MAX, True)
+                           path.qdd_max, path.qd_max, path.T, path.inv_h, sig, sd, beta, JOINT_TOL, BETA_MAX, True,
+                           path._brake_lb)
             assert (float(got[0]), bool(got[1])) == want
             outcomes.add(("proven" if want[1] else "refused", want[0] == 1e-3))
     assert {("proven", False), ("refused", False), ("refused", True)} <= outcomes

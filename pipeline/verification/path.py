@@ -172,14 +172,18 @@ def _k_brake_lookup(tables, speeds, i, sig, sdot, T):
 
 @njit(cache=True)
 def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_max, T, inv_h,
-             sig, sdot, beta, joint_tol, beta_max, finite):
+             sig, sdot, beta, joint_tol, beta_max, finite, lb):
     """``brake_plan``'s iteration from the first guess β (see there): (β, proven).
 
-    An exact shortcut where the tables are ``finite``: once the running minimum of an iteration's
-    bounds is below ``cut`` = 1e-3 (1 - 1e-9), that iteration's β is too (a minimum only falls), so
-    it cannot be accepted (β >= 1e-3 there) and the next β is below 1e-3: the answer is (1e-3, False)
-    whatever the remaining cells hold. Where the recorded motion needs the limits all along, β falls
-    so far that the brake reaches the path's end: thousands of cells per iteration without it."""
+    Two exact shortcuts where the tables are ``finite``. (1) Once the running minimum of an
+    iteration's bounds is below ``cut`` = 1e-3 (1 - 1e-9), that iteration's β is too (a minimum
+    only falls), so it cannot be accepted (β >= 1e-3 there) and the next β is below 1e-3: the answer
+    is (1e-3, False) whatever the remaining cells hold. Where the recorded motion needs the limits
+    all along, β falls so far that the brake reaches the path's end: thousands of cells per
+    iteration without it. (2) A cell is skipped where σ'² <= 1 at both its ends and ``lb`` (the
+    cell's bound at speed 1, ``PathKinematics._brake_cells``) is not below the running minimum:
+    with e <= 1, q''_hi e <= max(q''_hi, 0) and q''_lo e >= min(q''_lo, 0) in floating point too
+    (rounding is monotone), so each of the cell's bounds is >= lb and none can lower the minimum."""
     top = sg.size - 2
     nj = a.size
     s2 = sdot * sdot
@@ -196,6 +200,8 @@ def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_m
         for c in range(i0, i1 + 1):
             e1 = _nan_max(s2 - 2 * beta * (_nan_max(sg[c], sig) - sig), 0.0)
             e2 = _nan_max(s2 - 2 * beta * (_nan_min(sg[c + 1], end) - sig), 0.0)
+            if finite and e1 <= 1.0 and e2 <= 1.0 and lb[c] >= b_new:
+                continue
             for q in range(nj):
                 if neg[c, q]:
                     up = _nan_max(q2_hi[c, q] * e1, q2_hi[c, q] * e2)
@@ -457,7 +463,8 @@ def _check_ends(spline: JointPath, sig, arm, source: str) -> None:
 #: bytes the path tables and the verification rows take per grid point (GRID_S of recorded time),
 #: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB;
 #: +~330 B since the control cycle's tables (axis lengths, accel_range's and brake_plan's per-cell
-#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc
+#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc (+8 B
+#: since brake_plan's per-cell lower bounds)
 BYTES_PER_GRID_POINT = 2432
 
 
@@ -590,6 +597,7 @@ class PathKinematics:
         self._accel_t: tuple | None = None       # ``_accel_tables``
         self.brake_tables = np.array([self._brake_table(v) for v in BRAKE_SPEEDS])     # (buckets, n-1)
         self._brake_speeds = np.array(BRAKE_SPEEDS)
+        self._brake_lb = self._brake_cells(1.0)[0]      # ``_k_brake``'s per-cell lower bounds (speed 1)
         self.brake_table = self.brake_tables[0]
         self.warm()
 
@@ -613,6 +621,22 @@ class PathKinematics:
         except (ValueError, ArithmeticError):   # fails the same way in a cycle, which then is not verified
             pass
 
+    def _brake_cells(self, s_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per cell, for a brake passing it at any σ'² = e in [0, s_max²] (``_brake_table``): the
+        smallest over joints of the bounds (a - max(q''_hi s², 0)) / -q'_lo and (a + min(q''_lo s², 0))
+        / q'_hi on β (inf where no joint bounds it), and whether the cell fits at all."""
+        a = self.qdd_max
+        lo1, hi1, lo2, hi2 = self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi
+        s2 = s_max * s_max
+        up, dn = np.maximum(hi2 * s2, 0.0), np.minimum(lo2 * s2, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b_up = np.where(lo1 < -1e-12, (a - up) / np.where(lo1 < -1e-12, -lo1, 1.0), np.inf)
+            b_dn = np.where(hi1 > 1e-12, (a + dn) / np.where(hi1 > 1e-12, hi1, 1.0), np.inf)
+        b = np.minimum(b_up, b_dn).min(axis=1)
+        fits = np.all(up <= a, axis=1) & np.all(dn >= -a, axis=1)
+        fits &= np.all(np.maximum(np.abs(lo1), np.abs(hi1)) * s_max <= JOINT_TOL * self.qd_max, axis=1)
+        return b, fits
+
     def _brake_table(self, s_max: float = 1.0) -> np.ndarray:
         """β_i [1/s] per cell i: a constant path deceleration proven within the joint limits for a
         brake that starts anywhere in cell i at any path speed σ' <= s_max, or 0 where none is proven.
@@ -626,17 +650,9 @@ class PathKinematics:
         ends within s_max²/(2β) of σ past the cell, so β is proven if it is below that bound on every
         cell up to there. The largest such β of a geometric ladder (<= 4 % below the supremum) is kept.
         """
-        a = self.qdd_max
-        lo1, hi1, lo2, hi2 = self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi
-        s2 = s_max * s_max
-        up, dn = np.maximum(hi2 * s2, 0.0), np.minimum(lo2 * s2, 0.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            b_up = np.where(lo1 < -1e-12, (a - up) / np.where(lo1 < -1e-12, -lo1, 1.0), np.inf)
-            b_dn = np.where(hi1 > 1e-12, (a + dn) / np.where(hi1 > 1e-12, hi1, 1.0), np.inf)
-        b = np.minimum(b_up, b_dn).min(axis=1)
-        fits = np.all(up <= a, axis=1) & np.all(dn >= -a, axis=1)
-        fits &= np.all(np.maximum(np.abs(lo1), np.abs(hi1)) * s_max <= JOINT_TOL * self.qd_max, axis=1)
+        b, fits = self._brake_cells(s_max)
         b = np.where(fits, np.maximum(b, 0.0), 0.0)                 # (n-1,), per cell
+        s2 = s_max * s_max
         m = b.size
         # sparse table of forward minima: lev[k][i] = min(b[i : i + 2^k]) (inf past the end)
         lev = [np.concatenate([b, [np.inf]])]
@@ -746,7 +762,7 @@ class PathKinematics:
         neg, neg_div, pos, pos_div = self._brake_masks()
         b, proven = _k_brake(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, neg, neg_div, pos, pos_div,
                              self.qdd_max, self.qd_max, self.T, self.inv_h, float(sig), float(sdot), float(beta),
-                             JOINT_TOL, BETA_MAX, self._finite_q)
+                             JOINT_TOL, BETA_MAX, self._finite_q, self._brake_lb)
         return float(b), bool(proven)
 
     def _brake_masks(self) -> tuple:
