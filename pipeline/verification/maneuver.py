@@ -89,10 +89,12 @@ class Maneuver:
     def sig_samples(self, tau: np.ndarray) -> np.ndarray:
         """σ at the instants tau (sorted, from 0) [s]: ``state(tau)[0]``, the same expressions in a
         compiled loop (the same numbers: tests/test_maneuver.py)."""
-        return _k_sig_samples(np.asarray(tau, dtype=float), float(self.cycle), float(self.sig0), float(self.sd0),
-                              float(0.5 * self._acc), float(self._sig_c), float(self.sd1), float(self._t_stop),
-                              bool(self._coast), float(self._t_coast),
-                              float(0.5 * (self.sd1 / COAST_STOP_S) if self._coast else 0.5 * self.beta))
+        tau = np.asarray(tau, dtype=float)
+        out = np.empty(tau.size)          # allocated here: an array made in a kernel costs ~2 µs to hand back
+        _k_sig_samples(tau, out, float(self.cycle), float(self.sig0), float(self.sd0), float(0.5 * self._acc),
+                       float(self._sig_c), float(self.sd1), float(self._t_stop), bool(self._coast),
+                       float(self._t_coast), float(0.5 * (self.sd1 / COAST_STOP_S) if self._coast else 0.5 * self.beta))
+        return out
 
     @property
     def duration(self) -> float:
@@ -125,10 +127,10 @@ class Maneuver:
 
 
 @njit(cache=True)
-def _k_sig_samples(tau, c, s0, v0, a_half, sig_c, sd1, t_stop, coast, t_coast, d_half):
-    """``Maneuver.sig_samples``: on the ramp (tau < c) s0 + v0 τ + a_half τ², after it sig_c + sd1 t_b
-    - d_half t², t_b = min(τ - c, t_stop), t = t_b (brake) or max(t_b - t_coast, 0) (a coast's stop)."""
-    out = np.empty(tau.size)
+def _k_sig_samples(tau, out, c, s0, v0, a_half, sig_c, sd1, t_stop, coast, t_coast, d_half):
+    """``Maneuver.sig_samples`` into ``out``: on the ramp (tau < c) s0 + v0 τ + a_half τ², after it
+    sig_c + sd1 t_b - d_half t², t_b = min(τ - c, t_stop), t = t_b (brake) or max(t_b - t_coast, 0)
+    (a coast's stop)."""
     for j in range(tau.size):
         tr = tau[j]
         if tr < c:
@@ -143,7 +145,6 @@ def _k_sig_samples(tau, c, s0, v0, a_half, sig_c, sd1, t_stop, coast, t_coast, d
                 if not ts >= 0.0:         # np.maximum(ts, 0.0)
                     ts = 0.0 if ts == ts else ts
             out[j] = sig_c + sd1 * tb - d_half * ts * ts
-    return out
 
 
 def _candidate(path: PathKinematics, t: float, sig: float, sd: float, sd1: float, dt: float) -> Maneuver:

@@ -274,14 +274,14 @@ def _k_phase_need(sg, q1_lo, q1_hi, q2_lo, q2_hi, qdd_max, qd_max, inv_h, a, b, 
 
 
 @njit(cache=True)
-def _k_joint_at(xs, c0, d, a1, tau, qk, vk, a2, x):
-    """``JointPath.at`` at one x strictly inside (x_0, x_K): (q, q')."""
+def _k_joint_at(xs, c0, d, a1, tau, qk, vk, a2, x, out):
+    """``JointPath.at`` at one x strictly inside (x_0, x_K): q and q' into out[0], out[1]."""
     i = np.searchsorted(xs, x, side="right") - 1
     i = min(max(i, 0), xs.size - 2)
     s = x - xs[i]
     n = c0.shape[1]
-    q = np.empty(n)
-    dq = np.empty(n)
+    q = out[0]
+    dq = out[1]
     for j in range(n):
         if s < tau[i, j]:
             q[j] = c0[i, j] + d[i, j] * s + 0.5 * a1[i, j] * s * s
@@ -290,7 +290,6 @@ def _k_joint_at(xs, c0, d, a1, tau, qk, vk, a2, x):
             u = s - tau[i, j]
             q[j] = qk[i, j] + vk[i, j] * u + 0.5 * a2[i, j] * u * u
             dq[j] = vk[i, j] + a2[i, j] * u
-    return q, dq
 
 
 class JointPath:
@@ -363,8 +362,10 @@ class JointPath:
         if not (x > xs[0] and x < xs[-1]):
             q_end, dq_end = self.at(x)
             return q_end.tolist(), dq_end.tolist()
-        q, dq = _k_joint_at(xs, self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2, float(x))
-        return q.tolist(), dq.tolist()
+        out = np.empty((2, self.c0.shape[1]))     # allocated here: cheaper than an array made in the kernel
+        _k_joint_at(xs, self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2, float(x), out)
+        q, dq = out.tolist()
+        return q, dq
 
     def cell_bounds(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q'_lo, q'_hi, q''_lo, q''_hi), each (n-1, joints): exact bounds of q' and q'' over every
