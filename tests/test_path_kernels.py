@@ -253,3 +253,15 @@ def test_a_nan_in_the_tables_is_never_read_as_within_the_limits():
         assert not proven
         lo, hi = p.accel_range(p.sg[c], sd, ahead=False, span=0.01)
         assert math.isnan(lo) and math.isnan(hi)
+
+
+def test_kernels_never_read_the_tables_from_their_end(path):
+    """A σ before the path (a caller's fault) is an error, never a bound read from the tables'
+    other end (numba, like numpy, wraps negative indices)."""
+    with pytest.raises(ValueError):
+        path.accel_range(-5.0 * path.h, 0.5, ahead=False, span=0.01)
+    with pytest.raises(ValueError):
+        path.range_max(path.need_vel, -3, 2)
+    man = Maneuver(0.0, -5.0 * path.h, 0.5, 0.5, 0.01, 1.0, math.inf, True)
+    with pytest.raises(ValueError):
+        path.joint_ratio(man)

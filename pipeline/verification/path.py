@@ -721,6 +721,8 @@ class PathKinematics:
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
         h, size = self.h, self.n_cells + 1
         i = min(int(sig / h), size - 1)
+        if i < 0:              # the kernel would read the tables from their end
+            raise ValueError(f"accel_range: σ = {sig!r} lies before the path")
         j = min(size, i + (self.window if ahead else int(math.ceil(span / h)) + 2))
         moving_rows, moving, d1, c34lo, c34hi = self._accel_t or self._accel_tables()
         return _k_accel_range(self.ddq, moving_rows, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max,
