@@ -7,6 +7,15 @@ sessions of 10 (each session draws its own sensor bias, noise and bandwidth, eac
 own tissue), and checks every calibrated model on the same unseen collisions of
 ``test_bench_identify_unseen.py`` (5 sessions of 40 per kind, ``NMRF_BENCH_UNSEEN_SESSIONS``).
 
+Contact class: ``nmrf identify``'s default (``nmrf.conventions.CONTACT_DEFAULT``, the Zener class), which
+is what a user gets; ``NMRF_BENCH_CONTACT=kelvin`` runs the paper's class (the estimator's own default).
+
+Development draws: ``NMRF_BENCH_DEVELOPMENT=1`` runs other seeds, used by no benchmark table, on which a
+calibration method is chosen before the benchmark draws are run (training draws 50, 51, ... of
+``NMRF_BENCH_DRAWS``, default 8 there; unseen sessions ``UNSEEN_SEED + 50 + j`` of
+``NMRF_BENCH_UNSEEN_SESSIONS``, default 4 there). Never choose a method, or a constant of one, on the
+benchmark draws 0, 1, ...
+
 Methods, all with the speed term (the CLI default), 5-fold CV, target 0.95. Two identifications
 per draw, ``split`` and ``cross-fit`` (timed: ``seconds`` wall and ``*_cpu`` CPU of the whole
 ``fit`` including CV); the other rows re-calibrate one of their fit parts (well under a second):
@@ -32,6 +41,7 @@ import time
 
 import numpy as np
 import pytest
+from nmrf.conventions import CONTACT_DEFAULT
 from nmrf.pipeline.stages import conformance
 from nmrf.pipeline.stages.identify import (
     ConformantIdentification,
@@ -52,6 +62,8 @@ from tests.benchmarks.test_bench_identify_unseen import (
 )
 
 COVERAGE = 0.95
+#: first training draw and unseen-session offset of the development draws (NMRF_BENCH_DEVELOPMENT=1)
+DEVELOPMENT_OFFSET = 50
 METHODS = ("split-constant", "split-speed", "recordings-speed", "cross-fit-constant", "cross-fit-speed")
 
 
@@ -77,13 +89,14 @@ def _recalibrated(cal: SplitConformal, tr, scale: str, cross_fit: bool):
     return model
 
 
-def _models(kind: str, tr) -> tuple[dict, dict, dict]:
+def _models(kind: str, tr, contact: str) -> tuple[dict, dict, dict]:
     """(models by method, guarantees by method, seconds by identification)"""
     c0 = time.process_time()
-    split = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="split").fit(tr)
+    split = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="split",
+                                     contact=contact).fit(tr)
     c1 = time.process_time()
     cross = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="cross-fit",
-                                     scale="speed").fit(tr)
+                                     scale="speed", contact=contact).fit(tr)
     c2 = time.process_time()
     s_cal, x_cal = split.calibration_, cross.calibration_
     models = {"split-constant": _recalibrated(s_cal, tr, "constant", False),
@@ -101,19 +114,24 @@ def _models(kind: str, tr) -> tuple[dict, dict, dict]:
 
 @pytest.mark.parametrize("kind", ["unconstrained", "constrained"])
 def test_coverage_per_training_draw(benchmark, tmp_path, kind):
-    draws = int(os.environ.get("NMRF_BENCH_DRAWS", "6"))
+    development = os.environ.get("NMRF_BENCH_DEVELOPMENT", "") not in ("", "0")
+    first = DEVELOPMENT_OFFSET if development else 0
+    draws = int(os.environ.get("NMRF_BENCH_DRAWS", "8" if development else "6"))
     train_sessions = int(os.environ.get("NMRF_BENCH_TRAIN_SESSIONS", "4"))
-    n_unseen = int(os.environ.get("NMRF_BENCH_UNSEEN_SESSIONS", "5"))
-    unseen = _concat([_session_cases(kind, SESSION_CASES, UNSEEN_SEED[kind] + j, tmp_path) for j in range(n_unseen)])
+    n_unseen = int(os.environ.get("NMRF_BENCH_UNSEEN_SESSIONS", "4" if development else "5"))
+    contact = os.environ.get("NMRF_BENCH_CONTACT", CONTACT_DEFAULT)
+    unseen = _concat([_session_cases(kind, SESSION_CASES, UNSEEN_SEED[kind] + first + j, tmp_path)
+                      for j in range(n_unseen)])
     s = closing_speeds(unseen)
     fast = s >= np.quantile(s, 2.0 / 3.0)
-    trainings = [_training(kind, d, train_sessions, tmp_path) for d in range(draws)]
-    fits = benchmark.pedantic(lambda: [_models(kind, tr) for tr in trainings], rounds=1, iterations=1)
+    trainings = [_training(kind, first + d, train_sessions, tmp_path) for d in range(draws)]
+    fits = benchmark.pedantic(lambda: [_models(kind, tr, contact) for tr in trainings], rounds=1, iterations=1)
     rows = []
-    for d, (tr, (models, guarantees, seconds)) in enumerate(zip(trainings, fits)):
+    for d, (tr, (models, guarantees, seconds)) in enumerate(zip(trainings, fits), start=first):
         rows.append({"draw": d, "n_train": tr.m, "seconds": seconds,
                      **{m: {**_figures(models[m], unseen, fast), "guaranteed_coverage": guarantees[m]} for m in METHODS}})
-    summary = {"kind": kind, "coverage_target": COVERAGE, "train_sessions": train_sessions, "n_unseen": unseen.m,
+    summary = {"kind": kind, "contact": contact, "development": development, "coverage_target": COVERAGE,
+               "train_sessions": train_sessions, "n_unseen": unseen.m,
                "fast_third_from_mps": float(np.quantile(s, 2.0 / 3.0)), "draws": rows, "methods": {}}
     for m in METHODS:
         cov = np.array([r[m]["coverage"] for r in rows])
@@ -127,7 +145,8 @@ def test_coverage_per_training_draw(benchmark, tmp_path, kind):
             "guaranteed_coverage": [r[m]["guaranteed_coverage"] for r in rows]}
     summary["seconds"] = {k: [r["seconds"][k] for r in rows] for k in ("split", "cross-fit", "split_cpu", "cross-fit_cpu")}
     benchmark.extra_info.update(json.loads(json.dumps(summary)))
-    print(f"\n{kind}: {unseen.m} unseen collisions, training {train_sessions} sessions x {40 // train_sessions}")
+    print(f"\n{kind} ({contact}{', development draws' if development else ''}): {unseen.m} unseen collisions, "
+          f"training {train_sessions} sessions x {40 // train_sessions}")
     print(f"{'draw':>4} " + " ".join(f"{m:>26}" for m in METHODS))
     for r in rows:
         print(f"{r['draw']:>4} " + " ".join(f"{100 * r[m]['coverage']:5.1f}% {r[m]['worst_miss_N']:5.1f}N "
@@ -137,7 +156,7 @@ def test_coverage_per_training_draw(benchmark, tmp_path, kind):
               f"min {100 * v['min_coverage']:.1f} %, width {v['mean_width_N']:.1f} N "
               f"({v['width_range_N'][0]:.1f}-{v['width_range_N'][1]:.1f}), fast third {100 * v['mean_fast_third_coverage']:.1f} %")
     print("seconds:", summary["seconds"])
-    write_bench_out(kind, summary)
+    write_bench_out(f"{kind}_{contact}" + ("_development" if development else ""), summary)
     for r in rows:
         for m in METHODS:
             assert r[m]["guaranteed_coverage"] >= COVERAGE - 1e-12
