@@ -25,7 +25,7 @@ per draw, ``split`` and ``cross-fit`` (timed: ``seconds`` wall and ``*_cpu`` CPU
 - ``recordings-speed``: calibration cases from recordings the fit part has not seen, speed score,
   δ from the calibration cases alone (what the recording split does by itself),
 - ``cross-fit-constant``, ``cross-fit-speed``: the same split, δ also covering the fit part's
-  held-out scores (``cross-fit-speed`` is the CLI default).
+  held-out scores (``cross-fit-speed`` is what ``--calibration cross-fit`` runs).
 
 Reported per method and kind: per-draw unseen coverage, worst miss [N], mean set width [N] on the
 unseen cases, the share of draws at >= 95 %, the spread of widths, the coverage of the fastest
