@@ -14,9 +14,11 @@ from nmrf.models.modelfile import ModelFile, from_dict, load
 from nmrf.pipeline.stages import conformance
 from nmrf.pipeline.stages.cases import CaseSet
 from nmrf.pipeline.stages.identify import (
+    FITTED_SCALE_FACTORS,
     ConformantIdentification,
     SpeedScale,
     SplitConformal,
+    closing_speeds,
     normalised_scores,
     widen,
 )
@@ -55,10 +57,72 @@ def test_speed_scale_needs_the_speed_term_and_cv_plus_is_gone():
         ConformantIdentification("constrained", coverage=0.9, calibration="bootstrap")
     with pytest.raises(InputError, match="calibration must be one of"):
         ConformantIdentification("constrained", coverage=0.9, calibration="cv-plus")           # removed: unsound
+    with pytest.raises(InputError, match="speed term"):
+        ConformantIdentification("unconstrained", coverage=0.9, scale="fitted")
     assert ConformantIdentification("constrained", speed_term=True).scale == "speed"
     assert ConformantIdentification("unconstrained", speed_term=True).scale == "constant"      # split: measured, no gain
-    assert ConformantIdentification("unconstrained", speed_term=True, calibration="cross-fit").scale == "speed"
+    # cross-fit: chosen on the development draws (DEFAULT_SCALE)
+    assert ConformantIdentification("unconstrained", speed_term=True, calibration="cross-fit").scale == "fitted"
+    assert ConformantIdentification("constrained", speed_term=True, calibration="cross-fit").scale == "constant"
     assert ConformantIdentification("constrained").scale == "constant"
+
+
+def _grid_width(sc: SpeedScale, heldout, shape, speeds) -> float:
+    """The widening that covers every held-out score with scale ``sc``, as a mean over ``speeds`` [N]."""
+    return float(np.max(normalised_scores(*heldout, shape, sc), initial=0.0)) * float(np.mean(sc(speeds)))
+
+
+def test_fitted_scale_follows_how_the_held_out_misses_grow_with_speed():
+    speeds = np.linspace(0.1, 1.0, 10)
+    ref, zero, shape = float(np.mean(speeds)), np.zeros(10), (1.2, 0.8)
+    # misses in proportion to the closing speed: the steepest scale of the grid
+    steep = SpeedScale.fitted(speeds, (4.0 * speeds, zero, speeds), shape)
+    assert steep.s_ref_mps == pytest.approx(min(FITTED_SCALE_FACTORS) * ref) and steep.fitted_from_mps == pytest.approx(ref)
+    # the same miss at every speed: the constant scale (the additive δ)
+    flat = SpeedScale.fitted(speeds, (zero, np.full(10, 3.0), speeds), shape)
+    assert flat.slope_per_mps == 0.0 and np.all(flat(speeds) == 1.0) and flat.fitted_from_mps == pytest.approx(ref)
+    # no held-out miss: nothing to choose by, the speed scale 1 + s/s_mean
+    assert SpeedScale.fitted(speeds, (zero, zero, speeds), shape).s_ref_mps == pytest.approx(ref)
+    # any misses: the least covering width over the grid (brute force), and widening by it covers every miss
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        up = rng.exponential(2.0, 10) * (rng.random(10) < 0.4) * (1.0 + rng.random() * 6.0 * speeds)
+        dn = rng.exponential(1.0, 10) * (rng.random(10) < 0.2)
+        held = (up, dn, speeds)
+        sc = SpeedScale.fitted(speeds, held, shape)
+        grid = [SpeedScale(ref * f, ref) for f in FITTED_SCALE_FACTORS]
+        assert _grid_width(sc, held, shape, speeds) <= min(_grid_width(g, held, shape, speeds) for g in grid) * (1 + 1e-9)
+        delta = float(np.max(normalised_scores(up, dn, speeds, shape, sc)))
+        assert np.all(shape[0] * delta * sc(speeds) >= up - 1e-12) and np.all(shape[1] * delta * sc(speeds) >= dn - 1e-12)
+
+
+def test_fitted_scale_is_chosen_without_the_calibration_cases_and_stated():
+    """The fitted scale is a function of the fit part alone (so the split conformal bound is untouched):
+    pushing the calibration cases' forces far up changes δ, never the scale; the model file and the
+    guarantee say how it was chosen."""
+    cases = _in_recordings(_offset_cases(14, seed=8), [5, 5, 4])
+    kw = dict(folds=0, coverage=0.8, popsize=4, maxiter=4, local_maxfev=30, speed_term=True, calibration="cross-fit",
+              scale="fitted")
+    est = ConformantIdentification("constrained", **kw).fit(cases)
+    cal = est.calibration_
+    by_id = {c: i for i, c in enumerate(cases.case_ids)}
+    F = cases.subset(np.array([by_id[c] for c in cal.fit_ids_]))
+    assert cal.scale_ == SpeedScale.fitted(closing_speeds(F), cal.fit_part_heldout_, cal.shape_)
+    assert cal.scale_.fitted_from_mps == pytest.approx(float(np.mean(closing_speeds(F))))
+    pushed = CaseSet(cases.kind, cases.case_ids, cases.sources, cases.t, cases.f.copy(), cases.u, cases.v_r0,
+                     cases.v_h0, cases.robot)
+    cal_rows = np.array([by_id[c] for c in cal.calibration_ids_])
+    pushed.f[cal_rows] += 40.0
+    other = ConformantIdentification("constrained", **kw).fit(pushed).calibration_
+    assert other.calibration_ids_ == cal.calibration_ids_ and other.fit_ids_ == cal.fit_ids_
+    assert other.scale_ == cal.scale_ and other.delta_N_ > cal.delta_N_ + 1.0
+    assert np.all(conformance.check(est.model_, cases).conformant)           # k = n_c: every case inside
+    rec = est.fit_record(cases)
+    assert rec["calibrated"]["score_scale"]["fitted"]["fit_part_mean_closing_speed_mps"] == pytest.approx(
+        cal.scale_.fitted_from_mps)
+    assert "chosen on the fit part's held-out refit scores alone" in rec["guarantee"]
+    assert f"{cal.rank_}/({cal.n_calibration_}+1)" in rec["guarantee"]
+    assert "fitted on the fit part" in cal.summary_text()
 
 
 def _in_recordings(cases: CaseSet, sizes) -> CaseSet:
@@ -94,7 +158,7 @@ def test_cross_fit_delta_covers_every_held_out_score_and_states_the_split_guaran
     split conformal's k/(n_c + 1) and the model file and summary line say which method it was."""
     cases = _in_recordings(_offset_cases(14, seed=8), [5, 5, 4])
     est = ConformantIdentification("constrained", folds=0, coverage=0.8, popsize=4, maxiter=4, local_maxfev=30,
-                                   speed_term=True, calibration="cross-fit").fit(cases)
+                                   speed_term=True, calibration="cross-fit", scale="speed").fit(cases)
     cal = est.calibration_
     assert est.scale == "speed" and cal.split_by == "source" and cal.cross_fit
     n_c, k = cal.n_calibration_, cal.rank_

@@ -391,7 +391,7 @@ class ConformantIdentification:
         self._scale: str = self.scale
         if self.scale not in SCALES:
             raise InputError(f"{{option}} must be one of {', '.join(SCALES)}, got {self.scale!r}", option="scale")
-        if self.scale == "speed" and not self.speed_term:
+        if self.scale in ("speed", "fitted") and not self.speed_term:
             raise InputError("{option} 'speed' widens V_speed, which needs the speed term", option="scale")
 
     @property
@@ -591,14 +591,21 @@ def _box_dict(b: Box) -> dict:
 
 
 CALIBRATIONS = ("cross-fit", "split")
-SCALES = ("constant", "speed")
+SCALES = ("constant", "speed", "fitted")
+#: s_ref/s_mean factors the fitted score scale chooses from (SpeedScale.fitted), first the speed scale's
+#: own 1; inf is the constant scale. A fixed grid of octaves around the mean speed, not adjusted to any
+#: development or benchmark draw (which pick among the scales, docs/identification.md)
+FITTED_SCALE_FACTORS = (1.0, 0.5, 2.0, 0.25, 4.0, math.inf)
 #: score scale with the speed term, per calibration and kind. split: chosen by the benchmark draws of
-#: tests/benchmarks/test_bench_identify_draws.py in the round before (constrained 5 of 6 draws at >= 95 %
-#: against 3 of 6 with the additive δ; unconstrained no gain). cross-fit: the speed score for both kinds,
-#: chosen on development draws of other seeds than the benchmark's (8 unconstrained draws: 5 of 8 at
-#: >= 95 % against 4 of 8 with the additive δ, at the same width; docs/identification.md)
+#: tests/benchmarks/test_bench_identify_draws.py two rounds before (paper's contact class; constrained 5 of
+#: 6 draws at >= 95 % against 3 of 6 with the additive δ; unconstrained no gain). cross-fit: chosen on the
+#: development draws (NMRF_BENCH_DEVELOPMENT=1, 8 per kind, other seeds than the benchmark's) with the
+#: Zener class that identify fits by default, by a rule fixed before they ran (most draws at >= 95 %, then
+#: the least mean width): unconstrained the fitted scale (6 of 8 draws, 76.9 N; the speed score 6 of 8 at
+#: 78.0 N, the additive δ 4 of 8), constrained the additive δ (8 of 8, 85.4 N; speed score 7 of 8 at
+#: 81.0 N); docs/identification.md, "Coverage per training draw"
 DEFAULT_SCALE = {"split": {"unconstrained": "constant", "constrained": "speed"},
-                 "cross-fit": {"unconstrained": "speed", "constrained": "speed"}}
+                 "cross-fit": {"unconstrained": "fitted", "constrained": "constant"}}
 
 
 def closing_speeds(cases: CaseSet) -> np.ndarray:
@@ -620,9 +627,18 @@ class SpeedScale:
     carry almost no V. σ is affine in s, so the widened sets stay in the model class: δ·σ(s) is δ
     on V and δ/s_ref on V_speed. s_ref = inf is the constant scale σ = 1 (today's additive δ).
     The form is fixed in advance (not fitted to scores), so exchangeability is untouched.
+
+    ``fitted`` (``scale="fitted"``) picks s_ref instead from ``FITTED_SCALE_FACTORS`` times the fit part's
+    mean closing speed, by the fit part's own held-out refit scores: how steeply the misses grow with the
+    speed differs between fits (a Zener fit has no onset jump, a Kelvin fit does), and a fixed 1 + s/s_mean
+    is too steep for some and too flat for others. The calibration cases take no part in the choice, so
+    they stay exchangeable with a new case and every guarantee below holds as stated (the score is a
+    function of the fit part, as in locally weighted split conformal, Lei et al. 2018, Sec. 5.2).
     """
 
     s_ref_mps: float = math.inf
+    #: the fit part's mean closing speed [m/s] that ``fitted`` scaled by a factor; None: not fitted
+    fitted_from_mps: float | None = None
 
     @classmethod
     def of(cls, kind: str, cases: CaseSet) -> SpeedScale:
@@ -636,6 +652,27 @@ class SpeedScale:
         s_mean = float(np.mean(np.abs(np.asarray(speeds_mps, dtype=float))))
         return cls(s_mean) if np.isfinite(s_mean) and s_mean > 0.0 else cls()
 
+    @classmethod
+    def fitted(cls, speeds_mps, heldout, shape) -> SpeedScale:
+        """The scale ``1 + s/(f·s_mean)``, f from ``FITTED_SCALE_FACTORS`` (inf: constant), s_mean the mean
+        of ``speeds_mps`` (the fit part's cases), whose widening covers every held-out score
+        ``heldout`` = (s⁺, s⁻, s) of the fit part's refits at the least mean width over those speeds:
+        δ_F(f)·mean σ_f(s), δ_F(f) the largest held-out score over σ_f. Ties (e.g. no held-out miss)
+        keep the earlier factor, so f = 1 (the speed scale) unless another is strictly narrower."""
+        ref = cls.from_speeds("speed", speeds_mps).s_ref_mps
+        if not math.isfinite(ref):
+            return cls()
+        speeds = np.abs(np.asarray(speeds_mps, dtype=float))
+        best: tuple[float, SpeedScale] | None = None
+        for f in FITTED_SCALE_FACTORS:
+            sc = cls(ref * f, ref)
+            s_up, s_dn, s_held = heldout
+            need = float(np.max(normalised_scores(s_up, s_dn, s_held, shape, sc), initial=0.0)) * float(np.mean(sc(speeds)))
+            if best is None or need < best[0] * (1.0 - 1e-9):
+                best = (need, sc)
+        assert best is not None
+        return best[1]
+
     @property
     def slope_per_mps(self) -> float:
         return 0.0 if not math.isfinite(self.s_ref_mps) else 1.0 / self.s_ref_mps
@@ -644,8 +681,15 @@ class SpeedScale:
         return 1.0 + np.abs(np.asarray(s_mps, dtype=float)) * self.slope_per_mps
 
     def to_dict(self) -> dict:
-        return {"form": "sigma(s) = 1 + s/s_ref" if math.isfinite(self.s_ref_mps) else "sigma = 1 (constant)",
-                "s_ref_mps": self.s_ref_mps if math.isfinite(self.s_ref_mps) else None}
+        d: dict[str, object] = {"form": "sigma(s) = 1 + s/s_ref" if math.isfinite(self.s_ref_mps) else "sigma = 1 (constant)",
+             "s_ref_mps": self.s_ref_mps if math.isfinite(self.s_ref_mps) else None}
+        if self.fitted_from_mps is not None:
+            d["fitted"] = {"fit_part_mean_closing_speed_mps": self.fitted_from_mps,
+                           "factors": [f if math.isfinite(f) else None for f in FITTED_SCALE_FACTORS],
+                           "rule": "s_ref = factor x the fit part's mean closing speed (null: constant), the factor "
+                                   "whose widening covers every held-out score of the fit part's refits at the least "
+                                   "mean width; the calibration cases take no part"}
+        return d
 
 
 def normalised_scores(s_up: np.ndarray, s_dn: np.ndarray, speeds: np.ndarray, shape, scale: SpeedScale) -> np.ndarray:
@@ -691,7 +735,7 @@ class SplitConformal:
     calibration_share: float = 0.5
     shape_folds: int = 4
     min_shape: float = 0.1
-    scale: str = "constant"              # "speed": scores normalised by SpeedScale of the fit part
+    scale: str = "constant"              # "speed"/"fitted": scores normalised by SpeedScale of the fit part
     split_by: str = "case"               # "source": calibrate on recordings the fit part has not seen
     cross_fit: bool = False              # δ also covers every held-out score of the fit part's refits
     refit_maxfev: int | None = None      # outer evaluations per fold refit; None: a quarter of local_maxfev
@@ -783,9 +827,10 @@ class SplitConformal:
             held.append(fold)
         up_max, dn_max = float(np.max(np.concatenate(up))), float(np.max(np.concatenate(dn)))
         a_up, a_dn = _shape_of(up_max, dn_max, self.min_shape)
-        self.scale_ = SpeedScale.of(self.scale, F)
         # held-out scores of the fit part's cases, each from a refit (parameters, W and V) without its fold
         self.fit_part_heldout_ = (np.concatenate(up), np.concatenate(dn), closing_speeds(F)[np.concatenate(held)])
+        self.scale_ = (SpeedScale.fitted(closing_speeds(F), self.fit_part_heldout_, (a_up, a_dn))
+                       if self.scale == "fitted" else SpeedScale.of(self.scale, F))
         self.fit_part_scores_N_ = normalised_scores(*self.fit_part_heldout_, (a_up, a_dn), self.scale_)
         self.fit_part_floor_N_ = float(np.max(self.fit_part_scores_N_)) if self.cross_fit else 0.0
         self.model_, delta, k, scores = self.calibrate(model_f, C, (a_up, a_dn), scale=self.scale_,
@@ -834,6 +879,11 @@ class SplitConformal:
                      + f", and delta is at least every held-out score of the fit part's "
                      f"{self.shape_folds}-fold refits, so every training case is covered by a model that did not see it "
                      "(this only widens the split conformal set: the bound stays k/(n_c+1), it does not grow)")
+        if self.scale_.fitted_from_mps is not None:
+            text += ("; the score scale " + (f"1 + s/{self.scale_.s_ref_mps:.3g} m/s" if self.scale_.slope_per_mps > 0.0
+                                               else "1 (constant)")
+                     + " was chosen on the fit part's held-out refit scores alone, so the calibration cases stay "
+                     "exchangeable with a new case and the bound holds as stated")
         if self.achieved_confidence_ is not None:
             text += (f"; and, over the calibration draw, P(this model's coverage >= {self.coverage:g}) >= "
                      f"{self.achieved_confidence_:.4f} (asked {self.confidence:g}; training-conditional, "
@@ -899,7 +949,10 @@ def _widening_text(delta: float, shape, scale: SpeedScale) -> str:
     text = f"V widened by -{a_dn * delta:.2f}/+{a_up * delta:.2f} N"
     if scale.slope_per_mps > 0.0:
         k = scale.slope_per_mps
-        text += f" and V_speed by {a_dn * delta * k:.1f}/{a_up * delta * k:.1f} N·s/m (score scale 1 + s/{scale.s_ref_mps:.2f} m/s)"
+        text += (f" and V_speed by {a_dn * delta * k:.1f}/{a_up * delta * k:.1f} N·s/m (score scale 1 + s/{scale.s_ref_mps:.2f} m/s"
+                 + (", fitted on the fit part)" if scale.fitted_from_mps is not None else ")"))
+    elif scale.fitted_from_mps is not None:
+        text += " (score scale fitted on the fit part: constant)"
     return text
 
 

@@ -20,12 +20,16 @@ Methods, all with the speed term (the CLI default), 5-fold CV, target 0.95. Two 
 per draw, ``split`` and ``cross-fit`` (timed: ``seconds`` wall and ``*_cpu`` CPU of the whole
 ``fit`` including CV); the other rows re-calibrate one of their fit parts (well under a second):
 
-- ``split-constant``, ``split-speed``: split conformal on a random half of the cases, additive δ or
-  the speed score σ(s) = 1 + s/s_ref (the ``split`` identification runs the kind's default scale),
+- ``split-constant``, ``split-speed``, ``split-fitted``: split conformal on a random half of the cases,
+  additive δ, the speed score σ(s) = 1 + s/s_ref, or σ's s_ref chosen on the fit part's held-out refit
+  scores (``SpeedScale.fitted``),
 - ``recordings-speed``: calibration cases from recordings the fit part has not seen, speed score,
   δ from the calibration cases alone (what the recording split does by itself),
-- ``cross-fit-constant``, ``cross-fit-speed``: the same split, δ also covering the fit part's
-  held-out scores (``cross-fit-speed`` is what ``--calibration cross-fit`` runs).
+- ``cross-fit-constant``, ``cross-fit-speed``, ``cross-fit-fitted``: the same split, δ also covering
+  the fit part's held-out scores.
+
+Each identification runs its calibration's default scale per kind (``DEFAULT_SCALE``), and its sets are
+checked to be its row's.
 
 Reported per method and kind: per-draw unseen coverage, worst miss [N], mean set width [N] on the
 unseen cases, the share of draws at >= 95 %, the spread of widths, the coverage of the fastest
@@ -64,7 +68,8 @@ from tests.benchmarks.test_bench_identify_unseen import (
 COVERAGE = 0.95
 #: first training draw and unseen-session offset of the development draws (NMRF_BENCH_DEVELOPMENT=1)
 DEVELOPMENT_OFFSET = 50
-METHODS = ("split-constant", "split-speed", "recordings-speed", "cross-fit-constant", "cross-fit-speed")
+METHODS = ("split-constant", "split-speed", "split-fitted", "recordings-speed", "cross-fit-constant",
+           "cross-fit-speed", "cross-fit-fitted")
 
 
 def _figures(model, unseen, fast) -> dict:
@@ -83,7 +88,8 @@ def _recalibrated(cal: SplitConformal, tr, scale: str, cross_fit: bool):
     by_id = {c: i for i, c in enumerate(tr.case_ids)}
     F = tr.subset(np.array([by_id[c] for c in cal.fit_ids_]))
     C = tr.subset(np.array([by_id[c] for c in cal.calibration_ids_]))
-    sc = SpeedScale.of(scale, F)
+    sc = (SpeedScale.fitted(closing_speeds(F), cal.fit_part_heldout_, cal.shape_) if scale == "fitted"
+          else SpeedScale.of(scale, F))
     floor = float(np.max(normalised_scores(*cal.fit_part_heldout_, cal.shape_, sc))) if cross_fit else 0.0
     model, _, _, _ = SplitConformal(COVERAGE).calibrate(cal.fit_model_, C, cal.shape_, scale=sc, floor=floor)
     return model
@@ -96,17 +102,20 @@ def _models(kind: str, tr, contact: str) -> tuple[dict, dict, dict]:
                                      contact=contact).fit(tr)
     c1 = time.process_time()
     cross = ConformantIdentification(kind, folds=5, coverage=COVERAGE, speed_term=True, calibration="cross-fit",
-                                     scale="speed", contact=contact).fit(tr)
+                                     contact=contact).fit(tr)
     c2 = time.process_time()
     s_cal, x_cal = split.calibration_, cross.calibration_
     models = {"split-constant": _recalibrated(s_cal, tr, "constant", False),
               "split-speed": _recalibrated(s_cal, tr, "speed", False),
+              "split-fitted": _recalibrated(s_cal, tr, "fitted", False),
               "recordings-speed": _recalibrated(x_cal, tr, "speed", False),
               "cross-fit-constant": _recalibrated(x_cal, tr, "constant", True),
-              "cross-fit-speed": cross.model_}
-    # the identification's own sets are the re-calibration of its scale (checked, not assumed)
-    own = models[f"split-{split.scale}"]
-    assert own.V == split.model_.V and own.V_speed == split.model_.V_speed
+              "cross-fit-speed": _recalibrated(x_cal, tr, "speed", True),
+              "cross-fit-fitted": _recalibrated(x_cal, tr, "fitted", True)}
+    # each identification's own sets are the re-calibration of its scale (checked, not assumed)
+    for est, name in ((split, "split"), (cross, "cross-fit")):
+        own = models[f"{name}-{est.scale}"]
+        assert own.V == est.model_.V and own.V_speed == est.model_.V_speed
     guarantees = {m: (s_cal if m.startswith("split") else x_cal).guaranteed_coverage_ for m in METHODS}
     return models, guarantees, {"split": split.seconds_, "cross-fit": cross.seconds_,
                                 "split_cpu": c1 - c0, "cross-fit_cpu": c2 - c1}
