@@ -19,11 +19,12 @@ CONTACTS = ("kelvin", "zener")
 #: verify faster at as good coverage (cli/identify.py, docs/results.md); the estimator keeps the paper's
 CONTACT_DEFAULT = "zener"
 #: how ``nmrf identify`` and ``nmrf.identify`` calibrate unless told otherwise (pipeline/stages/identify.py,
-#: CALIBRATIONS): split. cross-fit, chosen on development draws, covered more unseen collisions on the
-#: benchmark's fresh draws but with wider sets (+8 % unconstrained, +19 % constrained; +54 % on the
-#: unconstrained sample cases), which the goal did not allow (docs/identification.md, "Coverage per
-#: training draw"); it is one option away
-CALIBRATION_DEFAULT = "split"
+#: CALIBRATIONS, DEFAULT_SCALE): cross-fit, with its score scale per kind chosen on development draws with
+#: the Zener class (CONTACT_DEFAULT). On the benchmark's draws 0-5 it kept >= 95 % of unseen collisions
+#: inside in 5 of 6 draws per kind at narrower sets than split's (unconstrained 71.4 N against 80.0 N,
+#: split 3 of 6 draws; constrained 89.5 N against 98.2 N, split 5 of 6); docs/identification.md,
+#: "Coverage per training draw". split is one option away
+CALIBRATION_DEFAULT = "cross-fit"
 
 #: default case length / reachability horizon after the contact onset [s] (paper Sec. V-A)
 HORIZON_DEFAULT_S = {"unconstrained": 0.06, "constrained": 0.5}

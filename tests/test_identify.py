@@ -394,6 +394,13 @@ def test_cli_coverage_writes_calibrated_sets_and_says_when_short(tmp_path):
     fit = doc["fit"]["constrained"]
     assert fit["sets_in_force"] == "calibrated" and fit["coverage_target"] == 0.8
     assert fit["guaranteed_coverage"] == pytest.approx(5 / 6) and "exchangeable" in fit["guarantee"]
+    # the default calibration (CALIBRATION_DEFAULT) with its constrained score scale (DEFAULT_SCALE): cross-fit,
+    # the additive δ; one recording, so the calibration cases are a random part of it
+    from nmrf.conventions import CALIBRATION_DEFAULT
+    assert fit["calibration"] == CALIBRATION_DEFAULT == "cross-fit" == fit["calibrated"]["calibration"]
+    assert fit["calibrated"]["score_scale"]["form"] == "sigma = 1 (constant)"
+    assert "held-out score" in fit["guarantee"] and "one recording" in fit["guarantee"]
+    assert "cross-fit split conformal" in line[0]
     cal, plain = fit["calibrated"], fit["in_sample"]
     assert (cal["n_fit"], cal["n_calibration"], cal["rank_k"]) == (5, 5, 5)
     assert doc["constrained"]["V"]["lo"] == cal["V"]["lo"] and doc["constrained"]["V"]["hi"] == cal["V"]["hi"]

@@ -88,8 +88,8 @@ probability ≥ c over the calibration draw the calibrated model's own coverage 
 ties the scores' coverage is only larger. It needs (1 − α)^n_c ≤ 1 − c, e.g. 45 calibration cases
 for 95 % at c = 0.9; with fewer, k = n_c and the confidence reached is reported.
 
-Locally adaptive score (``scale="speed"``, ``SpeedScale``; with the speed term the default of
-cross-fit and, for split, of the constrained kind, ``DEFAULT_SCALE``, measured): the
+Locally adaptive score (``scale="speed"``, ``SpeedScale``; with the speed term the default of split
+for the constrained kind, ``DEFAULT_SCALE``, measured): the
 held-out misses cluster at fast strikes, so one additive δ is set by them and widens every slow
 approach as much. The score is instead divided by σ(s) = 1 + s/s_ref, s the case's closing speed
 and s_ref the mean closing speed of the cases the model was fitted on, and the sets are widened by
@@ -97,6 +97,13 @@ and s_ref the mean closing speed of the cases the model was fitted on, and the s
 a margin at slow approach (the constrained fits put almost all of V into the slope). σ depends on
 the case's own closing speed and the fit's cases only, never on the calibration scores, so the
 guarantees above and below hold as stated; ``scale="constant"`` (σ = 1) is the additive δ.
+``scale="fitted"`` (``SpeedScale.fitted``; cross-fit's default for the unconstrained kind) takes s_ref
+from a fixed grid of octaves around the mean speed, the one whose widening covers the fit part's own
+held-out refit scores (step 2) at the least mean width: how steeply the misses grow with the speed
+depends on the fit (a Zener fit has no onset jump). It is a function of the fit part alone, as the
+locally weighted score of Lei et al. (2018, Sec. 5.2), so the calibration cases stay exchangeable
+with a new case and the guarantees hold as stated; the model file records the choice
+(``score_scale.fitted``) and the guarantee text says so.
 
 Cross-fit calibration (``calibration="cross-fit"``, ``--calibration cross-fit``; ``SplitConformal`` with
 ``split_by="source"``, ``cross_fit=True``): two changes to the split above, both measured on
