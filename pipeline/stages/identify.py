@@ -105,9 +105,9 @@ locally weighted score of Lei et al. (2018, Sec. 5.2), so the calibration cases 
 with a new case and the guarantees hold as stated; the model file records the choice
 (``score_scale.fitted``) and the guarantee text says so.
 
-Cross-fit calibration (``calibration="cross-fit"``, ``--calibration cross-fit``; ``SplitConformal`` with
-``split_by="source"``, ``cross_fit=True``): two changes to the split above, both measured on
-development draws (docs/identification.md). (a) The calibration cases are taken recording by
+Cross-fit calibration (``calibration="cross-fit"``, ``--calibration cross-fit``, the CLI's default
+``CALIBRATION_DEFAULT``; ``SplitConformal`` with ``split_by="source"``, ``cross_fit=True``): two changes
+to the split above, both measured on development draws (docs/identification.md). (a) The calibration cases are taken recording by
 recording (``CaseSet.sources``, in a seeded order; one recording may be cut to reach n_c): a lab's
 cases come in sessions, each with its own sensor bias, noise and bandwidth, and a new collision
 usually comes from a session the fit has not seen; calibration cases from the fit part's own
