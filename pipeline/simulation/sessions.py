@@ -677,7 +677,8 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
                      retare: bool = False, resting_fraction: float = 0.0, clock: str = "synced",
                      early_end_fraction: float = 0.0, pace: Pace = LAB,
                      wrench_period_ms: int = WRENCH_PERIOD_MS, desired_period_ms: int = DESIRED_PERIOD_MS,
-                     closing_speed: tuple[float, float] | None = None, ft_range_N: float = FT_RANGE) -> Session:
+                     closing_speed: tuple[float, float] | None = None, ft_range_N: float = FT_RANGE,
+                     ft_lsb_N: float = FT_LSB) -> Session:
     """All collisions of one recording, as sensor streams plus the ground truth.
 
     recording: ``continuous`` (one log of the whole session), ``paused`` (the recorder runs from a
@@ -693,7 +694,9 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     closing_speed (unconstrained only) [lo, hi] m/s: the closing speeds of the collisions
     (``simulate_case``); ft_range_N: the F/T sensor's range per force axis [N] (a lab striking at
     2 m/s fits a sensor of a larger range than the Mini45 SI-290-10 of the default; ingest rejects
-    cases whose force saturates the sensor).
+    cases whose force saturates the sensor); ft_lsb_N: its resolution per force axis [N] (a sensor
+    that reports integer counts: 1.0). A session in which the range clips any reading says so in
+    the truth (``_mark_clipping``).
     With the defaults, the same seed gives the same session as before these options existed.
     """
     if kind not in HORIZON_S:
@@ -714,7 +717,9 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
     def stream(name, t_s, values, latency_ms):
         return _stream(name, t_s, values, rng, latency_ms, stamp_epoch, log_offset)
 
-    t_w, wrench, tares = _wrench(tl, sensor, rng, srng, retare, stamp_epoch, wrench_period_ms, ft_range_N)
+    t_w, wrench, tares, unlimited = _wrench(tl, sensor, rng, srng, retare, stamp_epoch, wrench_period_ms,
+                                            ft_range_N, ft_lsb_N)
+    _mark_clipping(tl.truth, t_w, unlimited, ft_range_N, stamp_epoch, HORIZON_S[kind])
     streams = [stream("wrench", t_w, wrench, latency_ms=(0.3, 0.7))]
     streams += _vicon(tl, sensor, rng, stamp_epoch, stream)
     t_d = np.arange(tl.total_ms // desired_period_ms) * desired_period_ms * 1e-3
@@ -739,6 +744,8 @@ def simulate_session(kind: str, n_cases: int, seed: int, progress=None, recordin
         truth["closing_speed_mps"] = [float(closing_speed[0]), float(closing_speed[1])]
     if ft_range_N != FT_RANGE:
         truth["sensor"]["range_force_N"] = float(ft_range_N)
+    if ft_lsb_N != FT_LSB:
+        truth["sensor"]["resolution_force_N"] = float(ft_lsb_N)
     if pace != LAB or (wrench_period_ms, desired_period_ms) != (WRENCH_PERIOD_MS, DESIRED_PERIOD_MS):
         truth["timing"] = {"pace": next((k for k, v in PACES.items() if v == pace), None),
                            "contact_free_ms": asdict(pace),
@@ -837,9 +844,10 @@ def _timeline(cases, rng, srng, recording, stamp_epoch, filt, pace: Pace) -> _Ti
 
 
 def _wrench(tl: _Timeline, sensor, rng, srng, retare, stamp_epoch, period_ms,
-            ft_range_N: float = FT_RANGE) -> tuple[np.ndarray, np.ndarray, list]:
+            ft_range_N: float = FT_RANGE, ft_lsb_N: float = FT_LSB) -> tuple[np.ndarray, np.ndarray, list, np.ndarray]:
     """F/T readings every ``period_ms`` (times [s], values): the segments' wrench plus bias (new at
-    each tare), noise, quantisation and the sensor's range; and the tares."""
+    each tare), noise, quantisation and the sensor's range; the tares; and the force readings a
+    sensor of unlimited range would have given (for the truth)."""
     t_w = np.arange(tl.total_ms // period_ms) * period_ms * 1e-3
     w = tl.sample("wrench", t_w)
     tares = []
@@ -857,9 +865,29 @@ def _wrench(tl: _Timeline, sensor, rng, srng, retare, stamp_epoch, period_ms,
         bias_f, bias_t = np.asarray(sensor["bias_force_N"]), np.asarray(sensor["bias_torque_Nm"])
     w[:, :3] += bias_f + rng.normal(0, sensor["noise_force_N"], (t_w.size, 3))
     w[:, 3:] += bias_t + rng.normal(0, sensor["noise_torque_Nm"], (t_w.size, 3))
-    w[:, :3] = np.clip(np.round(w[:, :3] / FT_LSB) * FT_LSB, -ft_range_N, ft_range_N)
+    unlimited = np.round(w[:, :3] / ft_lsb_N) * ft_lsb_N
+    w[:, :3] = np.clip(unlimited, -ft_range_N, ft_range_N)
     w[:, 3:] = np.round(w[:, 3:] / TORQUE_LSB) * TORQUE_LSB
-    return t_w, w, tares
+    return t_w, w, tares, unlimited
+
+
+def _mark_clipping(truth: list, t_w: np.ndarray, unlimited: np.ndarray, ft_range_N: float, stamp_epoch: int,
+                   horizon_s: float) -> None:
+    """Where the sensor's range clipped any force reading of the session, give every case the largest
+    magnitude on any force axis that a sensor of unlimited range would have read from its onset to
+    the horizon (``sensor_peak_N``) and how many of those readings the range clipped
+    (``clipped_readings``): ingest must reject exactly the cases with clipped readings. A session
+    without clipping keeps its truth as before (the committed samples are what their commands make)."""
+    over = np.abs(unlimited) > ft_range_N
+    if not over.any():
+        return
+    stamps = stamp_epoch + np.round(t_w * 1e9).astype(np.int64)
+    for c in truth:
+        if "onset_ns" not in c:
+            continue
+        sel = (stamps >= c["onset_ns"]) & (stamps <= c["onset_ns"] + horizon_s * 1e9)
+        c["sensor_peak_N"] = float(np.abs(unlimited[sel]).max()) if sel.any() else 0.0
+        c["clipped_readings"] = int(np.count_nonzero(over[sel].any(axis=1)))
 
 
 def _vicon(tl: _Timeline, sensor, rng, stamp_epoch, stream) -> list[Stream]:

@@ -162,6 +162,9 @@ class IngestSettings:
     onset_threshold_n: float = ONSET_THRESHOLD_N
     #: per pose role (hand, robot, desired), the child frame to take where its topic is /tf (TFMessage)
     frames: dict[str, str] = field(default_factory=dict)
+    #: the F/T sensor's range per force axis (x, y, z) [N]; None: unknown (clipping is then seen
+    #: only where the readings repeat the recording's extreme)
+    ft_range_n: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -305,10 +308,71 @@ def _track_at_onset(t_ns, pos, onset, what) -> tuple[np.ndarray, np.ndarray] | s
     return _line_fit((t_ns[sel] - onset) * 1e-9, pos[sel])
 
 
+#: clipping evidence without a known range counts only readings at least this far [N] from the
+#: axis's rest level (its median): nearer, the readings are noise about the rest level (which
+#: holds the bias and the tool's weight), whose quantized maximum repeats by chance; and no F/T
+#: sensor used for impacts on people has a range this small
+CLIP_MIN_EXTREME_N = 20.0
+#: a reading held at the extreme is told from the flat top of a real peak by its neighbours: where
+#: the readings just before and after its run of equal readings are within this many of the
+#: sensor's counts (its resolution) of it, or within ``FLAT_MIN_N`` [N] (5 σ of the sensor's noise
+#: of 0.1–0.2 N), the signal was flat at the sensor's resolution and the repeat proves nothing
+FLAT_COUNTS = 4
+FLAT_MIN_N = 1.0
+#: with a known range, a reading at or above this share of it counts as clipped: the sensor's
+#: last counts before its limit cannot be told from the limit itself
+RANGE_SHARE = 0.999
+
+
+def resolution(col: np.ndarray) -> float:
+    """The sensor's count on one axis [N]: the median step between its distinct readings (0 for a
+    recording with a single value)."""
+    steps = np.diff(np.unique(col))
+    return float(np.median(steps)) if steps.size else 0.0
+
+
+def _held(v: np.ndarray, at: np.ndarray, flat: float) -> np.ndarray:
+    """The readings of ``at`` (all equal to v's maximum) whose run of equal readings is entered and
+    left from readings more than ``flat`` below it (a run at either end of the recording counts)."""
+    top = float(v.max())
+    d = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
+    out = np.zeros_like(at)
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        before = top - v[a - 1] if a > 0 else math.inf
+        after = top - v[b] if b < v.size else math.inf
+        if before > flat and after > flat:
+            out[a:b] = True
+    return out
+
+
+def clipped_readings(F: np.ndarray, ft_range_n: np.ndarray | None = None) -> np.ndarray:
+    """Which readings of a whole recording (rows of F, force axes as columns [N]) show the sensor at
+    its range (see module doc). On each axis: the readings equal to its largest value, to its
+    smallest value, or in magnitude to its largest magnitude, at least ``CLIP_MIN_EXTREME_N`` from
+    the axis's rest level and held there (``_held``), where more than one reading is; with a known
+    range per axis (ft_range_n [N]), also every reading at or above ``RANGE_SHARE`` of it in magnitude."""
+    F = np.asarray(F, dtype=float)
+    mask = np.zeros(F.shape[0], dtype=bool)
+    if F.shape[0] == 0:
+        return mask
+    for j in range(F.shape[1]):
+        col = F[:, j]
+        if ft_range_n is not None:
+            mask |= np.abs(col) >= RANGE_SHARE * float(ft_range_n[j])
+        loaded = np.abs(col - float(np.median(col))) >= CLIP_MIN_EXTREME_N
+        flat = max(FLAT_COUNTS * resolution(col), FLAT_MIN_N)
+        for v in (col, -col, np.abs(col)):
+            held = _held(v, (v == v.max()) & loaded, flat)
+            if np.count_nonzero(held) > 1:
+                mask |= held
+    return mask
+
+
 def _saturated(raw: np.ndarray, extremes: np.ndarray) -> bool:
+    """Three or more equal readings in a row at the extreme of an axis (a sensor held at its range)."""
     for j in range(raw.shape[1]):
         col = raw[:, j]
-        if extremes[j] < 20.0:
+        if extremes[j] < CLIP_MIN_EXTREME_N:
             continue
         at_edge = np.abs(col) >= 0.999 * extremes[j]
         same = np.concatenate([[False], col[1:] == col[:-1]]) & at_edge
@@ -458,6 +522,7 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
     td, D = streams["desired"]
     _check_roles(scan, settings.topics, events, tr, R, td, D, streams.get("hand"))
     extremes = np.max(np.abs(W[:, :3]), axis=0)
+    clipped = clipped_readings(W[:, :3], None if settings.ft_range_n is None else np.asarray(settings.ft_range_n))
     grid = np.arange(int(round(horizon * settings.rate_hz)) + 1) / settings.rate_hz
     source = scan.path.name
     stem = (scan.path.name if scan.path.is_dir() else scan.path.stem)
@@ -467,7 +532,8 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
         onset = ev.onset_ns
         case_id = f"{stem}-{n_ev:03d}"
         seg = segments[seg_of[n_ev]]
-        reason = _check_case(n_ev, events, seg_of, seg, len(segments), tw, td, horizon, onset, W[:, :3], extremes)
+        reason = _check_case(n_ev, events, seg_of, seg, len(segments), tw, td, horizon, onset, W[:, :3], extremes,
+                             clipped)
         if reason is None:
             result = _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, streams.get("hand"), kind, imp, grid)
             if isinstance(result, str):
@@ -485,7 +551,8 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
     return FileResult(source, kind, cases, rejected, len(events), notes, grav["tool_mass_kg"])
 
 
-def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes) -> str | None:
+def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes,
+                clipped) -> str | None:
     end_ns = onset + horizon * 1e9
     _, b = seg
     prev = events[n_ev - 1] if n_ev > 0 and seg_of[n_ev - 1] == seg_of[n_ev] else None
@@ -506,7 +573,7 @@ def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F
     ts = tw[in_case]
     if ts.size < 2 or np.max(np.diff(np.concatenate([[onset], ts, [end_ns]]))) > 5e6:
         return "force samples missing within the horizon (gap over 5 ms)"
-    if _saturated(F[in_case], extremes):
+    if _saturated(F[in_case], extremes) or bool(np.any(clipped[in_case])):
         return "the force sensor saturates (clipped samples)"
     if td[-1] < end_ns + 20e6 or td[0] > onset - 0.05e9:
         return "the desired pose does not cover the horizon"
