@@ -27,7 +27,8 @@ from .output import current
 
 HORIZON_HELP = ("Case length after onset [s]; default "
                 + ", ".join(f"{s:g} {k}" for k, s in HORIZON_DEFAULT_S.items()) + ".")
-TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance", "hand_frame", "robot_frame", "desired_frame"}
+TOML_KEYS = {"wrench", "hand", "robot", "desired", "kind", "impedance", "hand_frame", "robot_frame", "desired_frame",
+             "ft_range"}
 
 
 def parse_impedance(value, where: str):
@@ -83,10 +84,11 @@ def ingest(
     hand_frame: Annotated[str | None, typer.Option("--hand-frame", metavar="CHILD", help="Where the hand topic is /tf (tf2_msgs/msg/TFMessage): the hand's child frame; its pose is composed up its parents (/tf_static included) to the tree's root.")] = None,
     robot_frame: Annotated[str | None, typer.Option("--robot-frame", metavar="CHILD", help="Where the robot topic is /tf: the impactor's child frame (composed as --hand-frame).")] = None,
     desired_frame: Annotated[str | None, typer.Option("--desired-frame", metavar="CHILD", help="Where the desired topic is /tf: the desired pose's child frame.")] = None,
-    topics: Annotated[Path | None, typer.Option("--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance, hand_frame, robot_frame, desired_frame; flags override it.")] = None,
+    topics: Annotated[Path | None, typer.Option("--topics", metavar="FILE.toml", help="TOML with keys wrench, hand, robot, desired, kind, impedance, hand_frame, robot_frame, desired_frame, ft_range; flags override it.")] = None,
     horizon: Annotated[float | None, typer.Option("--horizon", metavar="S", help=HORIZON_HELP)] = None,
     rate: Annotated[float, typer.Option("--rate", metavar="HZ", help="Sample rate of the uniform output grid [Hz].")] = RATE_HZ_DEFAULT,
     onset_threshold: Annotated[float, typer.Option("--onset-threshold", metavar="N", help="Force rise over the trailing baseline that starts a collision [N]; well above sensor noise (about 0.1-0.2 N per axis), below the smallest impact worth verifying.")] = 3.0,
+    ft_range: Annotated[str | None, typer.Option("--ft-range", metavar="N|FX,FY,FZ", help="Range of the F/T sensor per force axis [N] (one number for every axis, or x,y,z; e.g. 290,290,580 for an ATI Mini45 SI-290-10): a case with a reading at 99.9 % of it or more is rejected as clipped. Without it, clipping is seen only where readings repeat an axis's extreme.")] = None,
 ) -> None:
     """Detect collisions in force-sensor and Vicon logs and write one test case per collision.
 
@@ -123,7 +125,7 @@ def ingest(
     frames = {k: v for k, v in (("hand", hand_frame or conf.get("hand_frame")), ("robot", robot_frame or conf.get("robot_frame")),
                                 ("desired", desired_frame or conf.get("desired_frame"))) if v}
     settings = IngestSettings(topics=names, kind=chosen_kind, impedance=imp, horizon_s=horizon, rate_hz=rate,
-                              onset_threshold_n=onset_threshold, frames=frames)
+                              onset_threshold_n=onset_threshold, frames=frames, ft_range_n=_ft_range(ft_range, conf, topics))
     for log in logs:
         if not log.exists():
             raise InputError(f"{log}: no such file or bag directory")
@@ -156,6 +158,21 @@ def ingest(
         df.to_parquet(tmp, index=False)
         rej.to_csv(tmp_rej, index=False)
     _summary(results, out, df, rejected_csv)
+
+
+def _ft_range(flag: str | None, conf: dict, topics: Path | None) -> tuple[float, float, float] | None:
+    """--ft-range N or FX,FY,FZ, else the settings file's ft_range (a number, [x, y, z] or "x,y,z")."""
+    from ..pipeline.stages.ingest import ft_range
+    if flag is not None:
+        value, where = flag, "--ft-range"
+    elif "ft_range" in conf:
+        value, where = conf["ft_range"], f"{topics}: ft_range"
+    else:
+        return None
+    try:
+        return ft_range(value)
+    except InputError as exc:
+        raise InputError(exc.render(where)) from None
 
 
 def _refuse_repeated(logs: list[Path]) -> None:

@@ -144,7 +144,9 @@ __all__ = [
     "IngestSettings",
     "Step",
     "assemble",
+    "clipped_readings",
     "detect_events",
+    "ft_range",
     "grouping_time",
     "ingest_scan",
     "refine_onset",
@@ -322,6 +324,23 @@ FLAT_MIN_N = 1.0
 #: with a known range, a reading at or above this share of it counts as clipped: the sensor's
 #: last counts before its limit cannot be told from the limit itself
 RANGE_SHARE = 0.999
+
+
+def ft_range(values) -> tuple[float, float, float]:
+    """The F/T sensor's range per force axis [N] from one number (every axis) or three (x, y, z;
+    many sensors have a larger range along z), as numbers or the text "N" or "FX,FY,FZ", each a
+    force in (0, ``FORCE_PLAUSIBLE_N``]."""
+    vals = values.split(",") if isinstance(values, str) else list(values) if isinstance(values, (list, tuple)) else [values]
+    try:
+        nums = [float(v) for v in vals if not isinstance(v, bool)]
+    except (TypeError, ValueError):
+        nums = []
+    if len(nums) != len(vals) or len(nums) not in (1, 3):
+        raise InputError(f"{{option}} must be one force or three (x, y, z) in N, got {values!r}", option="ft_range")
+    if not all(math.isfinite(v) and 0.0 < v <= FORCE_PLAUSIBLE_N for v in nums):
+        raise InputError(f"{{option}} must be forces of (0, {FORCE_PLAUSIBLE_N:g}] N per axis, got "
+                         + ",".join(f"{v:g}" for v in nums), option="ft_range")
+    return (nums[0],) * 3 if len(nums) == 1 else (nums[0], nums[1], nums[2])
 
 
 def resolution(col: np.ndarray) -> float:
