@@ -344,10 +344,12 @@ def ft_range(values) -> tuple[float, float, float]:
 
 
 def resolution(col: np.ndarray) -> float:
-    """The sensor's count on one axis [N]: the median step between its distinct readings (0 for a
-    recording with a single value)."""
+    """The sensor's count on one axis [N]: the smallest step between its distinct readings (0 for a
+    recording with a single value). Noise visits every count near the rest level; where readings
+    lie on several grids (a re-tare off the count), the step is smaller, which only makes the flat
+    test stricter."""
     steps = np.diff(np.unique(col))
-    return float(np.median(steps)) if steps.size else 0.0
+    return float(steps.min()) if steps.size else 0.0
 
 
 def _held(v: np.ndarray, at: np.ndarray, flat: float) -> np.ndarray:
