@@ -75,11 +75,30 @@ trial; the sensor may be re-tared between trials. Choices, and why:
   Savitzky–Golay filter (order 3, 41 ms) on the desired-pose stream, then
   u = x_d'' + (d_r/m_r) x_d' + (k_r/m_r) x_d.
 * Force: f(t) = magnitude of the bias-free force, linearly interpolated to the grid.
+* Clipping: a sensor at its range reads the range, however far the force goes beyond it; a model
+  fitted to such a peak under-predicts the force, an unsafe error. Three rules, on the raw
+  readings of each force axis, each rejecting every case that holds such a reading:
+  (1) three or more equal readings in a row at 99.9 % of the axis's extreme or more (a sensor held
+  at its range); (2) with the range unknown: a reading equal, to the bit, to the axis's largest
+  value, its smallest value or its largest magnitude, where more than one reading of the recording
+  does. A real peak does not repeat to the bit — its top lies anywhere between counts — while a
+  clipped sensor reads the same range every time, however briefly: a fast strike at 500 Hz clips
+  one or two readings, too few in a row for (1). Only readings at least ``CLIP_MIN_EXTREME_N``
+  (20 N) from the axis's rest level (median) count: near it readings are noise, whose quantized
+  maximum repeats by chance (and the rest level holds the tool's weight). A sensor with coarse
+  counts repeats the top of a real peak where the force there changes by less than a count between
+  readings; such a top is entered and left from readings within ``FLAT_COUNTS`` counts (the
+  smallest step between the axis's readings) or ``FLAT_MIN_N`` (1 N, 5 σ of the noise) of it, and
+  proves nothing; a clipped top is entered from a force still rising and left falling. What (2)
+  cannot see: a recording whose range clips a single reading in all, and a clip whose neighbours
+  lie within that flatness of the range (the force then exceeded the range by about as little).
+  (3) With the range known (``IngestSettings.ft_range_n``, ``--ft-range``): any reading at or above
+  ``RANGE_SHARE`` (99.9 %) of it in magnitude; the last counts before the limit cannot be told
+  from it. Where the range is known, give it: (3) has neither blind spot.
 
 Rejections (the case is dropped with the reason, the others are kept): fewer than 6 Vicon
 frames or a gap of more than 15 ms around the onset; no contact-free window before the
-onset; another collision starting within the horizon; the sensor saturating (three or more
-equal samples at the extreme of an axis); the segment, or the desired pose, ending before
+onset; another collision starting within the horizon; the sensor saturating (see Clipping); the segment, or the desired pose, ending before
 the horizon (a log that ends while a hand is still clamped is fine once the horizon is
 covered); wrench gaps over 5 ms.
 """
