@@ -75,11 +75,30 @@ trial; the sensor may be re-tared between trials. Choices, and why:
   Savitzky–Golay filter (order 3, 41 ms) on the desired-pose stream, then
   u = x_d'' + (d_r/m_r) x_d' + (k_r/m_r) x_d.
 * Force: f(t) = magnitude of the bias-free force, linearly interpolated to the grid.
+* Clipping: a sensor at its range reads the range, however far the force goes beyond it; a model
+  fitted to such a peak under-predicts the force, an unsafe error. Three rules, on the raw
+  readings of each force axis, each rejecting every case that holds such a reading:
+  (1) three or more equal readings in a row at 99.9 % of the axis's extreme or more (a sensor held
+  at its range); (2) with the range unknown: a reading equal, to the bit, to the axis's largest
+  value, its smallest value or its largest magnitude, where more than one reading of the recording
+  does. A real peak does not repeat to the bit — its top lies anywhere between counts — while a
+  clipped sensor reads the same range every time, however briefly: a fast strike at 500 Hz clips
+  one or two readings, too few in a row for (1). Only readings at least ``CLIP_MIN_EXTREME_N``
+  (20 N) from the axis's rest level (median) count: near it readings are noise, whose quantized
+  maximum repeats by chance (and the rest level holds the tool's weight). A sensor with coarse
+  counts repeats the top of a real peak where the force there changes by less than a count between
+  readings; such a top is entered and left from readings within ``FLAT_COUNTS`` counts (the
+  smallest step between the axis's readings) or ``FLAT_MIN_N`` (1 N, 5 σ of the noise) of it, and
+  proves nothing; a clipped top is entered from a force still rising and left falling. What (2)
+  cannot see: a recording whose range clips a single reading in all, and a clip whose neighbours
+  lie within that flatness of the range (the force then exceeded the range by about as little).
+  (3) With the range known (``IngestSettings.ft_range_n``, ``--ft-range``): any reading at or above
+  ``RANGE_SHARE`` (99.9 %) of it in magnitude; the last counts before the limit cannot be told
+  from it. Where the range is known, give it: (3) has neither blind spot.
 
 Rejections (the case is dropped with the reason, the others are kept): fewer than 6 Vicon
 frames or a gap of more than 15 ms around the onset; no contact-free window before the
-onset; another collision starting within the horizon; the sensor saturating (three or more
-equal samples at the extreme of an axis); the segment, or the desired pose, ending before
+onset; another collision starting within the horizon; the sensor saturating (see Clipping); the segment, or the desired pose, ending before
 the horizon (a log that ends while a hand is still clamped is fine once the horizon is
 covered); wrench gaps over 5 ms.
 """
@@ -144,7 +163,9 @@ __all__ = [
     "IngestSettings",
     "Step",
     "assemble",
+    "clipped_readings",
     "detect_events",
+    "ft_range",
     "grouping_time",
     "ingest_scan",
     "refine_onset",
@@ -162,6 +183,9 @@ class IngestSettings:
     onset_threshold_n: float = ONSET_THRESHOLD_N
     #: per pose role (hand, robot, desired), the child frame to take where its topic is /tf (TFMessage)
     frames: dict[str, str] = field(default_factory=dict)
+    #: the F/T sensor's range per force axis (x, y, z) [N]; None: unknown (clipping is then seen
+    #: only where the readings repeat the recording's extreme)
+    ft_range_n: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -305,10 +329,90 @@ def _track_at_onset(t_ns, pos, onset, what) -> tuple[np.ndarray, np.ndarray] | s
     return _line_fit((t_ns[sel] - onset) * 1e-9, pos[sel])
 
 
+#: clipping evidence without a known range counts only readings at least this far [N] from the
+#: axis's rest level (its median): nearer, the readings are noise about the rest level (which
+#: holds the bias and the tool's weight), whose quantized maximum repeats by chance; and no F/T
+#: sensor used for impacts on people has a range this small
+CLIP_MIN_EXTREME_N = 20.0
+#: a reading held at the extreme is told from the flat top of a real peak by its neighbours: where
+#: the readings just before and after its run of equal readings are within this many of the
+#: sensor's counts (its resolution) of it, or within ``FLAT_MIN_N`` [N] (5 σ of the sensor's noise
+#: of 0.1–0.2 N), the signal was flat at the sensor's resolution and the repeat proves nothing
+FLAT_COUNTS = 4
+FLAT_MIN_N = 1.0
+#: with a known range, a reading at or above this share of it counts as clipped: the sensor's
+#: last counts before its limit cannot be told from the limit itself
+RANGE_SHARE = 0.999
+
+
+def ft_range(values) -> tuple[float, float, float]:
+    """The F/T sensor's range per force axis [N] from one number (every axis) or three (x, y, z;
+    many sensors have a larger range along z), as numbers or the text "N" or "FX,FY,FZ", each a
+    force in (0, ``FORCE_PLAUSIBLE_N``]."""
+    vals = values.split(",") if isinstance(values, str) else list(values) if isinstance(values, (list, tuple)) else [values]
+    try:
+        nums = [float(v) for v in vals if not isinstance(v, bool)]
+    except (TypeError, ValueError):
+        nums = []
+    if len(nums) != len(vals) or len(nums) not in (1, 3):
+        raise InputError(f"{{option}} must be one force or three (x, y, z) in N, got {values!r}", option="ft_range")
+    if not all(math.isfinite(v) and 0.0 < v <= FORCE_PLAUSIBLE_N for v in nums):
+        raise InputError(f"{{option}} must be forces of (0, {FORCE_PLAUSIBLE_N:g}] N per axis, got "
+                         + ",".join(f"{v:g}" for v in nums), option="ft_range")
+    return (nums[0],) * 3 if len(nums) == 1 else (nums[0], nums[1], nums[2])
+
+
+def resolution(col: np.ndarray) -> float:
+    """The sensor's count on one axis [N]: the smallest step between its distinct readings (0 for a
+    recording with a single value). Noise visits every count near the rest level; where readings
+    lie on several grids (a re-tare off the count), the step is smaller, which only makes the flat
+    test stricter."""
+    steps = np.diff(np.unique(col))
+    return float(steps.min()) if steps.size else 0.0
+
+
+def _held(v: np.ndarray, at: np.ndarray, flat: float) -> np.ndarray:
+    """The readings of ``at`` (all equal to v's maximum) whose run of equal readings is entered and
+    left from readings more than ``flat`` below it (a run at either end of the recording counts)."""
+    top = float(v.max())
+    d = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
+    out = np.zeros_like(at)
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        before = top - v[a - 1] if a > 0 else math.inf
+        after = top - v[b] if b < v.size else math.inf
+        if before > flat and after > flat:
+            out[a:b] = True
+    return out
+
+
+def clipped_readings(F: np.ndarray, ft_range_n: np.ndarray | None = None) -> np.ndarray:
+    """Which readings of a whole recording (rows of F, force axes as columns [N]) show the sensor at
+    its range (see module doc). On each axis: the readings equal to its largest value, to its
+    smallest value, or in magnitude to its largest magnitude, at least ``CLIP_MIN_EXTREME_N`` from
+    the axis's rest level and held there (``_held``), where more than one reading is; with a known
+    range per axis (ft_range_n [N]), also every reading at or above ``RANGE_SHARE`` of it in magnitude."""
+    F = np.asarray(F, dtype=float)
+    mask = np.zeros(F.shape[0], dtype=bool)
+    if F.shape[0] == 0:
+        return mask
+    for j in range(F.shape[1]):
+        col = F[:, j]
+        if ft_range_n is not None:
+            mask |= np.abs(col) >= RANGE_SHARE * float(ft_range_n[j])
+        loaded = np.abs(col - float(np.median(col))) >= CLIP_MIN_EXTREME_N
+        flat = max(FLAT_COUNTS * resolution(col), FLAT_MIN_N)
+        for v in (col, -col, np.abs(col)):
+            held = _held(v, (v == v.max()) & loaded, flat)
+            if np.count_nonzero(held) > 1:
+                mask |= held
+    return mask
+
+
 def _saturated(raw: np.ndarray, extremes: np.ndarray) -> bool:
+    """Three or more equal readings in a row at the extreme of an axis (a sensor held at its range)."""
     for j in range(raw.shape[1]):
         col = raw[:, j]
-        if extremes[j] < 20.0:
+        if extremes[j] < CLIP_MIN_EXTREME_N:
             continue
         at_edge = np.abs(col) >= 0.999 * extremes[j]
         same = np.concatenate([[False], col[1:] == col[:-1]]) & at_edge
@@ -458,6 +562,7 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
     td, D = streams["desired"]
     _check_roles(scan, settings.topics, events, tr, R, td, D, streams.get("hand"))
     extremes = np.max(np.abs(W[:, :3]), axis=0)
+    clipped = clipped_readings(W[:, :3], None if settings.ft_range_n is None else np.asarray(settings.ft_range_n))
     grid = np.arange(int(round(horizon * settings.rate_hz)) + 1) / settings.rate_hz
     source = scan.path.name
     stem = (scan.path.name if scan.path.is_dir() else scan.path.stem)
@@ -467,7 +572,8 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
         onset = ev.onset_ns
         case_id = f"{stem}-{n_ev:03d}"
         seg = segments[seg_of[n_ev]]
-        reason = _check_case(n_ev, events, seg_of, seg, len(segments), tw, td, horizon, onset, W[:, :3], extremes)
+        reason = _check_case(n_ev, events, seg_of, seg, len(segments), tw, td, horizon, onset, W[:, :3], extremes,
+                             clipped)
         if reason is None:
             result = _build_case(onset, ev, tw, F, rot_w, tr, R, td, D, streams.get("hand"), kind, imp, grid)
             if isinstance(result, str):
@@ -485,7 +591,8 @@ def ingest_scan(scan, settings: IngestSettings, file_index: int = 0) -> FileResu
     return FileResult(source, kind, cases, rejected, len(events), notes, grav["tool_mass_kg"])
 
 
-def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes) -> str | None:
+def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F, extremes,
+                clipped) -> str | None:
     end_ns = onset + horizon * 1e9
     _, b = seg
     prev = events[n_ev - 1] if n_ev > 0 and seg_of[n_ev - 1] == seg_of[n_ev] else None
@@ -506,7 +613,7 @@ def _check_case(n_ev, events, seg_of, seg, n_segments, tw, td, horizon, onset, F
     ts = tw[in_case]
     if ts.size < 2 or np.max(np.diff(np.concatenate([[onset], ts, [end_ns]]))) > 5e6:
         return "force samples missing within the horizon (gap over 5 ms)"
-    if _saturated(F[in_case], extremes):
+    if _saturated(F[in_case], extremes) or bool(np.any(clipped[in_case])):
         return "the force sensor saturates (clipped samples)"
     if td[-1] < end_ns + 20e6 or td[0] > onset - 0.05e9:
         return "the desired pose does not cover the horizon"
