@@ -150,3 +150,109 @@ def test_capsule_gaps_from_the_path_tables_are_the_plain_distances(sample_verifi
         p = rng.uniform(-1.2, 1.2, 3)
         plain = (_segment_distance(p, path.cap1[a:b], path.cap2[a:b]) - path.cap_r).min(axis=1)
         np.testing.assert_array_equal(_capsule_gaps(p, path, slice(a, b)), plain)
+
+
+def test_compiled_occupancy_is_the_numpy_definition(sample_verifier):
+    """``occupancy.first_touch``, the whole per-cycle test (cells of the samples, the ball bound and
+    its early exit, the reaches, the search), answers what the numpy expressions it replaced answer
+    number for number: the status, the interval, and the hand distance (``PathKinematics.hand_gap``
+    after the early exit, ``_capsule_gaps`` after a search)."""
+    from nmrf.pipeline.verification.maneuver import _candidate
+    from nmrf.pipeline.verification.occupancy import CLEAR, SEARCHED, first_touch
+    from nmrf.pipeline.verification.verifier import _sample_times
+    v = sample_verifier
+    path, s = v.path, v.s
+    rng = np.random.default_rng(31)
+    seen = {CLEAR: 0, SEARCHED: 0}
+    for _ in range(600):
+        sig0 = float(rng.uniform(0.0, path.T - 0.2))
+        sd = float(rng.uniform(0.0, 1.0))
+        man = _candidate(path, 0.0, sig0, sd, float(rng.uniform(0.0, 1.0)), 0.01)
+        if rng.random() < 0.2:
+            man = Maneuver(0.0, sig0, sd, sd, 0.01, 1e-3, float(rng.uniform(sig0, path.T)))
+        dur = man.duration
+        n = max(2, int(np.ceil(dur / 0.005)) + 1)
+        tau = _sample_times(dur, n)
+        sig = man.sig_samples(tau)
+        k = int(rng.integers(0, path.n_cells))
+        p = 0.5 * (path.cap1[k] + path.cap2[k]).mean(axis=0) + rng.normal(0.0, rng.choice([0.05, 0.3, 1.0, 3.0]), 3)
+        t_abs0, t_m, lat = 5.0, 5.0 - float(rng.uniform(0.0, 0.2)), float(rng.choice([0.0, 0.03]))
+        base = s.hand_radius + s.hand_meas_error + s.e_pos
+        # the numpy computation of the cycle before the kernel
+        c = np.minimum((sig * path.inv_h).astype(np.intp), path.n_cells - 1)
+        c0, c1 = int(c[0]), int(c[-1])
+        dc = path.ball_c[c0:c1 + 1] - p
+        lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
+        if float(lb.min()) > base + s.v_hand_max * max(t_abs0 + dur - t_m + lat, 0.0):
+            want = (CLEAR, -1, path.hand_gap(p, c0))
+        else:
+            reach = base + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + lat, 0.0)
+            want = (SEARCHED, *v._touch_reference(p, c, reach))
+        got = first_touch(sig, dur, *map(float, p), base, s.v_hand_max, t_abs0, t_m, lat, path.inv_h, path.n_cells,
+                          path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                          path.cap_ok, path.cap_inv_L2, path.cap_r)
+        assert got == want
+        seen[want[0]] += 1
+    assert seen[CLEAR] > 50 and seen[SEARCHED] > 50
+
+
+def test_compiled_occupancy_refuses_samples_that_are_no_motion(sample_verifier):
+    from nmrf.pipeline.verification.occupancy import INVALID, first_touch
+    path = sample_verifier.path
+    for sig in ([0.5, np.nan, 0.6], [0.5, 0.4, 0.6], [-0.1, 0.0, 0.1], [0.5, np.inf, 0.6]):
+        got = first_touch(np.array(sig), 0.01, 0.3, 0.0, 0.5, 0.07, 2.0, 0.0, 0.0, 0.0, path.inv_h, path.n_cells,
+                          path.ball_c, path.ball_r, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                          path.cap_ok, path.cap_inv_L2, path.cap_r)
+        assert got[0] == INVALID
+
+
+def test_compiled_force_rows_are_the_largest_row(sample_verifier):
+    """``Verifier.forces`` takes f_tra from a compiled loop over the rows (``bounds.largest_row``):
+    the largest row value, each row summed in the kernel's order (the same numbers as numpy
+    elementwise in that order), and within rounding of the matrix-vector product it replaced (equal
+    to it where numpy's BLAS sums in that order, as OpenBLAS does); NaN rows give NaN."""
+    from nmrf.pipeline.verification.bounds import largest_row
+    v = sample_verifier
+    m_tra, m_qs = v._stack()
+    v_h = v.v_hand_impact
+    rng = np.random.default_rng(37)
+    for _ in range(3000):
+        v_r = float(rng.choice([0.0, rng.uniform(0.0, 0.1), rng.uniform(0.0, 3.0), rng.uniform(0.0, 50.0)]))
+        u = float(rng.choice([0.0, rng.uniform(0.0, 5.0), rng.uniform(0.0, 500.0), rng.uniform(0.0, 1e5)]))
+        rows = (m_tra[:, 0] + m_tra[:, 2] * v_h) + (m_tra[:, 1] * v_r + m_tra[:, 3] * u)
+        f_tra, f_qs = v.forces(v_r, u)
+        assert f_tra == float(rows.max())
+        x = np.array((1.0, v_r, v_h, u))
+        assert f_tra == pytest.approx(float((m_tra @ x).max()), rel=1e-14, abs=0.0)
+        assert f_qs == float((m_qs @ x).max())
+    from nmrf.pipeline.verification.bounds import row_blocks
+    for row in (0, len(m_tra) // 2, len(m_tra) - 1):
+        bad = m_tra.copy()
+        bad[row, 1] = np.nan
+        assert np.isnan(largest_row(bad, *row_blocks(bad), 0.5, v_h, 3.0))
+    one = m_tra[:1]
+    assert largest_row(one, *row_blocks(one), 0.5, v_h, 3.0) == float(one[0, 0] + one[0, 2] * v_h + (one[0, 1] * 0.5 + one[0, 3] * 3.0))
+
+
+def test_a_maneuver_with_nan_samples_is_not_verified(sample_verifier):
+    """NaN or negative σ samples (a broken plan) are never verified, neither as 'no interaction'
+    with a hand far away nor as forces from cells that are not on the path (without tracking)."""
+    import copy
+
+    from nmrf.pipeline.verification.hand import HandMonitor
+    v = copy.copy(sample_verifier)
+    man = Maneuver(0.0, float("nan"), 0.5, 0.5, 0.01, 5.0)
+    for monitor in (None, HandMonitor(v.s)):
+        v.monitor = monitor
+        if monitor is not None:
+            monitor.push(1.0, (2.0, 2.0, 2.0))
+        r = v.check(man, 1.0)
+        assert not r.verified and np.isnan(r.f_tra)
+    # σ below the path's start: refused with and without tracking (a cell index below 0 would read
+    # the tables from their end)
+    for monitor in (None, HandMonitor(v.s)):
+        v.monitor = monitor
+        if monitor is not None:
+            monitor.push(1.0, (2.0, 2.0, 2.0))
+        r = v.check(Maneuver(0.0, -1.0, 0.5, 0.5, 0.01, 5.0), 1.0)
+        assert not r.verified and np.isnan(r.f_tra)
