@@ -7,14 +7,16 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from nmrf.conventions import STEP_S
 from nmrf.errors import InputError, VerificationError
 from nmrf.limits import MAX_HAND_LATENCY_S, MAX_SPEED_MPS, MAX_TRACKING_ERROR_M
 
-from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, settling_time_s
+from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, largest_row, row_blocks, settling_time_s
 from .hand import HandMonitor, TrackMonitor
 from .maneuver import Maneuver
+from .occupancy import INVALID, first_touch, touch_search
 from .path import PathKinematics
 from .settings import JOINT_TOL, SAMPLE_S, VerifySettings
 
@@ -30,32 +32,25 @@ def _segment_distance(p, a, b):
     return np.sqrt(np.einsum("...i,...i->...", diff, diff))
 
 
-_STEPS = np.arange(4096, dtype=float)
-
-
+@njit(cache=True, nogil=True)
 def _sample_times(dur: float, n: int) -> np.ndarray:
-    """``np.linspace(0, dur, n)`` (n >= 2), the same numbers (k × (dur / (n - 1)), the last one dur)
-    without linspace's per-call overhead: the steps 0, 1, 2, .. are kept."""
-    global _STEPS
-    if n > _STEPS.size:
-        _STEPS = np.arange(2 * n, dtype=float)
-    tau = _STEPS[:n] * (dur / (n - 1))
-    tau[-1] = dur
+    """``np.linspace(0, dur, n)`` (n >= 2), the same numbers (k × (dur / (n - 1)), the last one dur),
+    compiled: about 0.8 µs a check, against 2 µs for numpy's slice of kept steps times the step (and
+    more for linspace itself)."""
+    step = dur / (n - 1)
+    tau = np.empty(n)
+    for k in range(n - 1):
+        tau[k] = k * step
+    tau[n - 1] = dur
     return tau
 
-
-#: maneuvers over more grid cells than this look at the capsules lazily (``Verifier._first_touch``);
-#: shorter ones all at once, which takes fewer numpy calls (the same result either way)
-LAZY_CELLS = 64
-#: an interval is looked at exactly unless its ball bound clears the hand's reach by this [m]
-#: (``Verifier._first_touch``): far above the rounding of the bound (~1e-15 m), far below any gap
-BALL_MARGIN_M = 1e-9
 
 def _capsule_gaps(p, path: PathKinematics, g: slice) -> np.ndarray:
     """Distance [m] from p to the nearest capsule surface at each grid point of ``g``:
     ``(_segment_distance(p, cap1[g], cap2[g]) - cap_r).min(axis=1)`` with the axes, their squared
     lengths and the degenerate-axis mask taken from the path's tables (computed by the same
-    operations when the path was built, so the same numbers: tests/test_maneuver.py)."""
+    operations when the path was built, so the same numbers: tests/test_maneuver.py). The
+    definition the compiled test (``occupancy``) computes point by point, in the same operations."""
     ab = path.cap_ab[g]
     ap = p - path.cap1[g]
     t = np.einsum("...i,...i->...", ap, ab)
@@ -142,18 +137,23 @@ class Verifier:
             qs = four(self.fb2.R_last) + four(self.tail2[None, :])
             self._m_tra = np.ascontiguousarray(np.vstack([self.fb1.R, self.fb1.R_last + self.tail1, four(self.fb2.R), qs]))
             self._m_qs = np.ascontiguousarray(qs)
+            self._tra_blocks = row_blocks(self._m_tra)
             self._stack_key = key
         return self._m_tra, self._m_qs
 
     def forces(self, v_r: float, u_bar: float) -> tuple[float, float]:
         """(f_tra, f_qs) [N] for robot speeds [-v_r, v_r] [m/s], hand speeds ±v_h (the hand impact
         speed, by default v_hand_max) and inputs [-u_bar, u_bar] [m/s²] (Alg. 1 lines 8–13); after
-        the horizons, the bound at their end plus what it can still gain (``_tail_row``)."""
+        the horizons, the bound at their end plus what it can still gain (``_tail_row``).
+        f_tra, the largest of thousands of rows (one per step of the horizons), by a compiled loop
+        (``bounds.largest_row``: the numbers of the matrix-vector product, tests/test_maneuver.py)."""
         if not (v_r >= 0.0 and u_bar >= 0.0):
             raise ValueError("forces takes a robot speed and an input bound >= 0")
         m_tra, m_qs = self._stack()
-        x = np.array((1.0, v_r, self.v_hand_impact, u_bar))
-        f_tra, f_qs = float((m_tra @ x).max()), float((m_qs @ x).max())
+        v_h = self.v_hand_impact
+        f_tra = largest_row(m_tra, *self._tra_blocks, float(v_r), float(v_h), float(u_bar))
+        x = np.array((1.0, v_r, v_h, u_bar))
+        f_qs = float((m_qs @ x)[0]) if m_qs.shape[0] == 1 else float((m_qs @ x).max())
         if not (math.isfinite(f_tra) and math.isfinite(f_qs)):
             raise VerificationError("force bound is not finite")
         return f_tra, f_qs
@@ -181,59 +181,42 @@ class Verifier:
     def v_hand_impact(self) -> float:
         return self.s.v_hand_max if self.s.v_hand_impact is None else self.s.v_hand_impact
 
-    def check(self, man: Maneuver, t_abs: float | None = None) -> CycleResult:
+    def hand_at(self, t_abs: float) -> tuple | None:
+        """The hand as the cycle at ``t_abs`` [s] sees it: the monitor's (t_m, p_m, fault), None
+        without tracking. Asked once per cycle (``OnlineVerifier.step``) and given to the check of
+        every candidate: the monitor answers the same for the same cycle."""
+        return None if self.monitor is None else self.monitor.at(t_abs)
+
+    def check(self, man: Maneuver, t_abs: float | None = None, hand: tuple | None = None) -> CycleResult:
         """The verdict on one maneuver; ``t_abs`` [s]: t_k on the hand's clock (default: the
-        path's clock, path.t0 + t_k)."""
+        path's clock, path.t0 + t_k); ``hand``: ``hand_at(t_abs)`` if the caller has it."""
         try:
-            return self._check(man, self.path.t0 + man.t_k if t_abs is None else t_abs)
+            return self._check(man, self.path.t0 + man.t_k if t_abs is None else t_abs, hand)
         except Exception:           # anything numerical going wrong: not verified, never "safe"
             return CycleResult(False, math.nan, math.nan, math.nan, math.nan)
 
     def _first_touch(self, p_m: np.ndarray, c: np.ndarray, c0: int, lb: np.ndarray,
                      reach: np.ndarray) -> tuple[int, float]:
         """(the first sample interval i whose capsules the hand's reach ``reach[i]`` may touch, or -1;
-        the hand's distance [m] to the capsules' surfaces at the maneuver's start).
-
-        Interval i spans the grid cells c[i] .. c[i+1]; it may touch if the smallest lower bound of
-        the capsule gap on its cells is not above its reach (``_touch_reference``, the exact
-        definition). The exact gaps come from the capsule distances at the grid points, which cost
-        most of a cycle on long maneuvers; here they are computed only on the intervals whose ball
-        bound ``lb`` (per cell, <= the exact cell gap: see ``PathKinematics.ball_r``) does not already
-        clear the reach by ``BALL_MARGIN_M``, in batches from the start, stopping at the first touch.
-        The gaps computed are the same numbers as the reference's (the same operations on the same
-        grid points), so the result is the reference's: an interval skipped cannot touch, since its
-        exact gap >= lb > reach + the margin (far above any rounding of lb)."""
+        the hand's distance [m] to the capsules' surfaces at the maneuver's start), by the compiled
+        search of every cycle (``occupancy``): interval i spans the grid cells c[i] .. c[i+1]; it may
+        touch if the smallest lower bound of the capsule gap on its cells is not above its reach
+        (``_touch_reference``, the definition). Exact gaps are computed only on the intervals whose
+        ball bound ``lb`` (per cell from c0, <= the exact cell gap: ``PathKinematics.ball_r``) does
+        not clear the reach by ``occupancy.BALL_MARGIN_M``, from the start, stopping at the first touch; the
+        gaps it computes are the reference's numbers, so the result is the reference's."""
         path = self.path
-        loc = c - c0
-        lb_int = np.minimum(np.minimum.reduceat(lb, loc[:-1]), lb[loc[1:]])
-        cand = np.flatnonzero(~(lb_int - BALL_MARGIN_M > reach))       # NaN reach: a candidate
-        d0 = math.nan
-        pos, size = 0, 8
-        while pos < cand.size:
-            ia = int(cand[pos])
-            ib = int(cand[min(pos + size, cand.size) - 1])
-            ga, gb = int(c[ia]), int(c[ib + 1])                       # cells ga .. gb
-            d = _capsule_gaps(p_m, path, slice(ga, gb + 2))
-            if ga == c0 and pos == 0:
-                d0 = float(d[0])
-            cell_gap = np.minimum(d[:-1], d[1:]) - path.inflate[ga:gb + 1]
-            sub = c[ia:ib + 2] - ga
-            gap = np.minimum(np.minimum.reduceat(cell_gap, sub[:-1]), cell_gap[sub[1:]])
-            hit = np.flatnonzero(~(gap > reach[ia:ib + 1]))
-            if hit.size:
-                i_touch = ia + int(hit[0])
-                break
-            pos += size
-            size *= 4
-        else:
-            i_touch = -1
-        if math.isnan(d0):
-            d0 = float(_capsule_gaps(p_m, path, slice(c0, c0 + 1))[0])
-        return i_touch, d0
+        p = np.asarray(p_m, dtype=float)
+        cells = np.asarray(c, dtype=np.intp)
+        if cells[0] != c0:
+            raise ValueError("_first_touch: c0 must be the first sample's cell")
+        return touch_search(float(p[0]), float(p[1]), float(p[2]), cells, np.asarray(lb, dtype=float),
+                            np.asarray(reach, dtype=float), path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                            path.cap_ok, path.cap_r)
 
     def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
         """``_first_touch`` computed the plain way, on every grid point the maneuver passes (the
-        definition; used for short maneuvers, and by the tests)."""
+        definition the tests hold the compiled search to; no cycle uses it)."""
         path = self.path
         c0, c1 = int(c[0]), int(c[-1])
         d = _capsule_gaps(p_m, path, slice(c0, c1 + 2))       # at the grid points bounding the cells passed
@@ -244,40 +227,34 @@ class Verifier:
         touch = np.flatnonzero(~(gap > reach))     # a NaN reach may touch: never 'no interaction'
         return (int(touch[0]) if touch.size else -1), float(d[0])
 
-    def _check(self, man: Maneuver, t_abs0: float) -> CycleResult:
+    def _check(self, man: Maneuver, t_abs0: float, hand: tuple | None = None) -> CycleResult:
         s, path = self.s, self.path
         dur = man.duration
         n = max(2, int(math.ceil(dur / SAMPLE_S)) + 1)
         tau = _sample_times(dur, n)
         sig = man.sig_samples(tau)
-        c = np.minimum((sig * path.inv_h).astype(np.intp), path.n_cells - 1)   # grid cell of each sample (σ >= 0)
-        c0, c1 = int(c[0]), int(c[-1])
+        top = path.n_cells - 1
+        sig0, sig_end = float(sig[0]), float(sig[-1])
+        if not (0.0 <= sig0 <= sig_end < math.inf):          # NaN too: not a motion along the path
+            raise VerificationError("maneuver samples are not a motion along the path")
+        c1 = min(int(sig_end * path.inv_h), top)             # grid cell of the last sample
         hand_dist, fault = math.nan, None
         i_c = 0
         if self.monitor is not None:
-            t_m, p_m, fault = self.monitor.at(t_abs0)
+            t_m, p_m, fault = self.monitor.at(t_abs0) if hand is None else hand
         # a maneuver the joints cannot follow is never verified; its force bounds are still computed
         # below, so that a measured collision in such a cycle can be compared with them
         infeasible = not path.joint_ratio(man) <= JOINT_TOL
         if self.monitor is not None and fault is None:
-            p_m = np.asarray(p_m)
-            # a coarse first look: one ball per cell around every capsule it can hold; if the hand's
-            # reach at the maneuver's end misses every ball, no capsule can be touched (exact below)
-            reach_end = (s.hand_radius + s.hand_meas_error + s.e_pos
-                         + s.v_hand_max * max(t_abs0 + dur - t_m + s.hand_latency_s, 0.0))
-            dc = path.ball_c[c0:c1 + 1] - p_m
-            lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
-            if float(lb.min()) > reach_end:
-                hand_dist = path.hand_gap(p_m, c0) - s.hand_radius
-                if infeasible:         # t_c = t_k: NaN would read as "no interaction"
-                    return CycleResult(False, math.nan, math.nan, man.t_k, hand_dist, fault, joint_limit=True)
-                return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
-            reach = (s.hand_radius + s.hand_meas_error + s.e_pos
-                     + s.v_hand_max * np.maximum(t_abs0 + tau[1:] - t_m + s.hand_latency_s, 0.0))
-            if c1 - c0 <= LAZY_CELLS:           # short: all at once (fewer calls)
-                i_touch, d0 = self._touch_reference(p_m, c, reach)
-            else:
-                i_touch, d0 = self._first_touch(p_m, c, c0, lb, reach)
+            # the first interval the hand's reach may touch (``occupancy``): a coarse first look with
+            # one ball per cell around every capsule it can hold, then the exact capsule gaps
+            status, i_touch, d0 = first_touch(
+                sig, dur, float(p_m[0]), float(p_m[1]), float(p_m[2]), s.hand_radius + s.hand_meas_error + s.e_pos,
+                s.v_hand_max, t_abs0,
+                float(t_m), s.hand_latency_s, path.inv_h, path.n_cells, path.ball_c, path.ball_r,
+                path.inflate, path.cap1, path.cap_ab, path.cap_L2, path.cap_ok, path.cap_inv_L2, path.cap_r)
+            if status == INVALID:
+                raise VerificationError("maneuver samples are not a motion along the path")
             hand_dist = float(d0 - s.hand_radius)
             if i_touch < 0:
                 if infeasible:         # t_c = t_k: NaN would read as "no interaction"
@@ -285,7 +262,7 @@ class Verifier:
                 return CycleResult(True, 0.0, 0.0, math.nan, hand_dist, None)
             i_c = i_touch
         # forces over [t_c, t_b]: bounds over every cell the maneuver passes after t_c
-        ca = int(c[i_c])
+        ca = min(int(float(sig[i_c]) * path.inv_h), top)
         v_unit = path.range_max(path.speed_sup, ca, c1 + 1)      # |dp/dσ| of any body point
         a_unit = path.range_max(path.acc_sup, ca, c1 + 1)        # |d²p/dσ²|
         sd_max, sdd_max = man.rate_bounds(float(tau[i_c]))
