@@ -603,13 +603,21 @@ class PathKinematics:
         self.warm()
 
     def warm(self) -> None:
-        """Run every compiled kernel of the control cycle once on this path's tables. Why: numba
+        """Run every compiled kernel of the control cycle over this path's tables once (the path's,
+        and the hand-occupancy test of ``occupancy``). Why: numba
         compiles (or loads from its cache) a kernel at its first call, 0.2-0.4 s of CPU in all,
         several seconds without a cache; a controller pays it when it builds its verifier, not in
         its first cycle. Nothing is kept (only the kernels' tables of ``accel_range``)."""
         from .maneuver import Maneuver
+        from .occupancy import first_touch
         mid = 0.5 * self.T
         try:
+            sig = np.array([mid, mid + 1e-3])
+            c = self.cell(mid)
+            for p in (self.ball_c[c], self.ball_c[c] + 10.0 * float(self.ball_r[c]) + 1.0):   # near, far
+                first_touch(sig, 0.01, float(p[0]), float(p[1]), float(p[2]), 0.1, 1.0, 0.0, 0.0, 0.0, self.inv_h,
+                            self.n_cells, self.ball_c, self.ball_r, self.inflate, self.cap1, self.cap_ab, self.cap_L2,
+                            self.cap_ok, self.cap_inv_L2, self.cap_r)
             self.accel_range(mid, 0.5, ahead=False, span=0.01)
             self.brake_plan(mid, 0.5)
             self.brake_plan(mid, 1.5)                               # above the tables: the iteration
