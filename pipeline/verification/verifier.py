@@ -118,6 +118,13 @@ class Verifier:
         #: or the streaming ``HandMonitor`` of an ``OnlineVerifier``; None: no tracking
         self.monitor: TrackMonitor | HandMonitor | None = (TrackMonitor(hand.t, hand.p, settings)
                                                             if self.hand is not None else None)
+        # numba loads a check's kernels at their first call (``PathKinematics.warm``): here, not in
+        # the first cycle (a fresh controller's first cycle took 4 ms for these two)
+        _sample_times(1.0, 3)
+        try:
+            self.standstill_forces()
+        except (VerificationError, ValueError):        # the same fault refuses every cycle that asks
+            pass
 
     def for_path(self, path: PathKinematics) -> Verifier:
         """The same model, settings and force bounds on another path (a new goal)."""
