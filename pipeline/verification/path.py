@@ -20,6 +20,7 @@ import os
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 
 from nmrf.errors import InputError
@@ -83,6 +84,214 @@ def _knot(abar: np.ndarray, r: np.ndarray, limit: np.ndarray) -> np.ndarray:
     return np.where(ok, np.clip(xi, 1e-9, 1.0 - 1e-9), np.where(r != 0, xs, 0.5))
 
 
+# ---- compiled kernels of the control cycle (numba): loops over a few grid cells and joints, where
+# numpy's per-call overhead (~1 µs per operation on arrays of 7-100 elements) cost most of a cycle
+# and a long brake's iterations cost milliseconds. Each evaluates the same IEEE operations in the same
+# order as the array expressions they replaced (kept as references in tests/test_path_kernels.py), so
+# they give the same numbers; numba compiles without fast-math, so nothing is reassociated or fused.
+# Reductions propagate NaN (a NaN need or bound is never read as a small one).
+
+
+@njit(cache=True)
+def _py_max(x: float, y: float) -> float:
+    """Python's ``max(x, y)`` (y only if y > x: NaN as x stays NaN)."""
+    return y if y > x else x
+
+
+@njit(cache=True)
+def _py_min(x: float, y: float) -> float:
+    """Python's ``min(x, y)``."""
+    return y if y < x else x
+
+
+@njit(cache=True)
+def _nan_max(x: float, y: float) -> float:
+    """np.maximum of two floats (NaN if either is)."""
+    if x != x or y != y:
+        return math.nan
+    return x if x >= y else y
+
+
+@njit(cache=True)
+def _nan_min(x: float, y: float) -> float:
+    """np.minimum of two floats (NaN if either is)."""
+    if x != x or y != y:
+        return math.nan
+    return x if x <= y else y
+
+
+@njit(cache=True)
+def _k_range_max(arr, i, j):
+    """``arr[i:j].max()``, NaN if any element is; like the slice's, an empty range is an error."""
+    j = min(j, arr.size)
+    if i < 0 or j <= i:
+        raise ValueError("range_max: an empty range of cells")
+    m = arr[i]
+    for c in range(i + 1, j):
+        m = _nan_max(m, arr[c])
+    return m
+
+
+@njit(cache=True)
+def _k_cell(sig, inv_h, top):
+    """``PathKinematics.cell``: index of the grid cell holding σ, clipped to 0 .. top."""
+    i = int(sig * inv_h)
+    return 0 if i < 0 else (top if i > top else i)
+
+
+@njit(cache=True)
+def _k_accel_range(ddq, moving_rows, moving, d1, c34lo, c34hi, neg_a, a, i, j, sdot, beta_max):
+    """``accel_range`` over grid points i .. j-1 at speed sdot."""
+    if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
+        return -beta_max, beta_max
+    lo = -math.inf
+    hi = math.inf
+    for r in range(i, j):
+        for q in range(a.size):
+            if not moving[r, q]:
+                continue
+            d2 = ddq[r, q] * sdot * sdot
+            c1 = (neg_a[q] - d2) / d1[r, q]
+            c2 = (a[q] - d2) / d1[r, q]
+            lo = _nan_max(lo, _nan_max(_nan_min(c1, c2), c34lo[r, q]))
+            hi = _nan_min(hi, _nan_min(_nan_max(c1, c2), c34hi[r, q]))
+    return _py_max(lo, -beta_max), _py_min(hi, beta_max)
+
+
+@njit(cache=True)
+def _k_brake_lookup(tables, speeds, i, sig, sdot, T):
+    """``brake_plan``'s table: β of the slowest speed bucket (``speeds``, fastest first) at or above
+    sdot whose brake from cell i is proven and ends on the path, else 0."""
+    for b in range(speeds.size - 1, -1, -1):          # slowest bucket first
+        if sdot <= speeds[b]:
+            beta = tables[b, i]
+            if beta > 0.0 and sig + sdot * sdot / (2.0 * beta) <= T:
+                return beta
+    return 0.0
+
+
+@njit(cache=True)
+def _k_brake(sg, q1_lo, q1_hi, q2_lo, q2_hi, neg, neg_div, pos, pos_div, a, qd_max, T, inv_h,
+             sig, sdot, beta, joint_tol, beta_max, finite, lb):
+    """``brake_plan``'s iteration from the first guess β (see there): (β, proven).
+
+    Two exact shortcuts where the tables are ``finite``. (1) Once the running minimum of an
+    iteration's bounds is below ``cut`` = 1e-3 (1 - 1e-9), that iteration's β is too (a minimum
+    only falls), so it cannot be accepted (β >= 1e-3 there) and the next β is below 1e-3: the answer
+    is (1e-3, False) whatever the remaining cells hold. Where the recorded motion needs the limits
+    all along, β falls so far that the brake reaches the path's end: thousands of cells per
+    iteration without it. (2) A cell is skipped where σ'² <= 1 at both its ends and ``lb`` (the
+    cell's bound at speed 1, ``PathKinematics._brake_cells``) is not below the running minimum:
+    with e <= 1, q''_hi e <= max(q''_hi, 0) and q''_lo e >= min(q''_lo, 0) in floating point too
+    (rounding is monotone), so each of the cell's bounds is >= lb and none can lower the minimum."""
+    top = sg.size - 2
+    nj = a.size
+    s2 = sdot * sdot
+    cut = 1e-3 * (1 - 1e-9)
+    for _ in range(6):
+        if beta <= 1e-3:
+            return 1e-3, False
+        end = _py_min(sig + s2 / (2 * beta), T)
+        i0 = _k_cell(sig, inv_h, top)
+        i1 = _k_cell(end, inv_h, top)
+        if i1 < i0:
+            raise ValueError("brake_plan: the brake ends before it starts")
+        b_new = math.inf
+        for c in range(i0, i1 + 1):
+            e1 = _nan_max(s2 - 2 * beta * (_nan_max(sg[c], sig) - sig), 0.0)
+            e2 = _nan_max(s2 - 2 * beta * (_nan_min(sg[c + 1], end) - sig), 0.0)
+            if finite and e1 <= 1.0 and e2 <= 1.0 and lb[c] >= b_new:
+                continue
+            for q in range(nj):
+                if neg[c, q]:
+                    up = _nan_max(q2_hi[c, q] * e1, q2_hi[c, q] * e2)
+                    b_new = _nan_min(b_new, (a[q] - up) / neg_div[c, q])
+                if pos[c, q]:
+                    dn = _nan_min(q2_lo[c, q] * e1, q2_lo[c, q] * e2)
+                    b_new = _nan_min(b_new, (a[q] + dn) / pos_div[c, q])
+            if finite and b_new < cut:
+                return 1e-3, False
+        if b_new != b_new:        # NaN: the reference's next cell index fails the same way
+            raise ValueError("brake_plan: the brake bound is NaN")
+        b_new = _py_max(b_new, 0.0)
+        if b_new >= beta * (1 - 1e-9):
+            # the upper bounds on β hold; check the whole need too (where the recorded motion
+            # itself needs more than the limits, braking cannot fix it: not proven)
+            need_a = -math.inf
+            need_v = -math.inf
+            for c in range(i0, i1 + 1):
+                e1 = _nan_max(s2 - 2 * beta * (_nan_max(sg[c], sig) - sig), 0.0)
+                e2 = _nan_max(s2 - 2 * beta * (_nan_min(sg[c + 1], end) - sig), 0.0)
+                root = math.sqrt(_nan_max(e1, e2))
+                for q in range(nj):
+                    d1lo, d1hi = q1_lo[c, q], q1_hi[c, q]
+                    up = _nan_max(q2_hi[c, q] * e1, q2_hi[c, q] * e2)
+                    dn = _nan_min(q2_lo[c, q] * e1, q2_lo[c, q] * e2)
+                    lo = _nan_min(-beta * d1lo, -beta * d1hi) + dn
+                    hi = _nan_max(-beta * d1lo, -beta * d1hi) + up
+                    need_a = _nan_max(need_a, _nan_max(abs(lo), abs(hi)) / a[q])
+                    need_v = _nan_max(need_v, _nan_max(abs(d1lo), abs(d1hi)) * root / qd_max[q])
+            need = _nan_max(need_a, need_v)
+            return beta, (need <= joint_tol and beta <= beta_max and sig + s2 / (2 * beta) <= T)
+        beta = b_new
+    return _py_min(_py_max(beta, 1e-3), beta_max), False
+
+
+@njit(cache=True)
+def _k_ramp_need(need_acc1, need_acc2, need_vel, i0, i1, acc, s2):
+    """``_joint_ratio``'s coarse bound of a ramp over cells i0 .. i1-1: max(|σ''| max need_acc1 +
+    σ'² max need_acc2, σ' max need_vel)."""
+    return _py_max(acc * _k_range_max(need_acc1, i0, i1) + s2 * _k_range_max(need_acc2, i0, i1),
+                   math.sqrt(s2) * _k_range_max(need_vel, i0, i1))
+
+
+@njit(cache=True)
+def _k_phase_need(sg, q1_lo, q1_hi, q2_lo, q2_hi, qdd_max, qd_max, inv_h, a, b, s2a, k, x):
+    """``_joint_ratio``'s interval bound on one phase over σ in [a, b] (b <= T), σ'² = s2a + k (σ - a),
+    σ'' = x: the largest need over its cells and joints."""
+    top = sg.size - 2
+    i0 = _k_cell(a, inv_h, top)
+    i1 = _k_cell(b, inv_h, top)
+    if i1 < i0:
+        raise ValueError("joint_ratio: a phase ends before it starts")
+    worst = -math.inf
+    for c in range(i0, i1 + 1):
+        lo_s = _nan_max(sg[c], a)
+        hi_s = _nan_min(sg[c + 1], b)
+        e1 = _nan_max(s2a + k * (lo_s - a), 0.0)
+        e2 = _nan_max(s2a + k * (hi_s - a), 0.0)
+        s2lo = _nan_min(e1, e2)
+        s2hi = _nan_max(e1, e2)
+        root = math.sqrt(s2hi)
+        for q in range(qdd_max.size):
+            d1lo, d1hi = q1_lo[c, q], q1_hi[c, q]
+            d2lo, d2hi = q2_lo[c, q], q2_hi[c, q]
+            lo = _nan_min(d1lo * x, d1hi * x) + _nan_min(d2lo * s2lo, d2lo * s2hi)
+            hi = _nan_max(d1lo * x, d1hi * x) + _nan_max(d2hi * s2lo, d2hi * s2hi)
+            worst = _nan_max(worst, _nan_max(abs(lo), abs(hi)) / qdd_max[q])
+            worst = _nan_max(worst, _nan_max(abs(d1lo), abs(d1hi)) * root / qd_max[q])
+    return worst
+
+
+@njit(cache=True)
+def _k_joint_at(xs, c0, d, a1, tau, qk, vk, a2, x, out):
+    """``JointPath.at`` at one x strictly inside (x_0, x_K): q and q' into out[0], out[1]."""
+    i = np.searchsorted(xs, x, side="right") - 1
+    i = min(max(i, 0), xs.size - 2)
+    s = x - xs[i]
+    n = c0.shape[1]
+    q = out[0]
+    dq = out[1]
+    for j in range(n):
+        if s < tau[i, j]:
+            q[j] = c0[i, j] + d[i, j] * s + 0.5 * a1[i, j] * s * s
+            dq[j] = d[i, j] + a1[i, j] * s
+        else:
+            u = s - tau[i, j]
+            q[j] = qk[i, j] + vk[i, j] * u + 0.5 * a2[i, j] * u * u
+            dq[j] = vk[i, j] + a2[i, j] * u
+
+
 class JointPath:
     """C¹ piecewise-quadratic interpolant of samples (t_i, q_i) with velocities d_i at them: on
     every sample interval one interior knot per joint, q'' = a1 before it and a2 after it.
@@ -104,7 +313,6 @@ class JointPath:
         self.tau = xi * h                                         # knot offset from t_i [s]
         self.v_knot = d[:-1] + self.a1 * self.tau                 # q' at the knot
         self.q_knot = q[:-1] + d[:-1] * self.tau + 0.5 * self.a1 * self.tau ** 2
-        self._rows: dict[int, tuple] = {}          # ``at_lists``: the intervals' rows as lists
 
     def __call__(self, x, nu: int = 0) -> np.ndarray:
         xa = np.asarray(x, dtype=float)
@@ -147,32 +355,16 @@ class JointPath:
         return q, dq
 
     def at_lists(self, x: float) -> tuple[list[float], list[float]]:
-        """``at`` in plain Python floats, one joint at a time: the same expressions in the same
-        order, so the same numbers (tests/test_maneuver.py), without numpy's per-call cost on
-        arrays of a few joints (the setpoint of every control cycle)."""
+        """``at`` in plain Python floats: the same expressions in a compiled loop over the joints, so
+        the same numbers (tests/test_maneuver.py), without numpy's per-call cost on arrays of a few
+        joints (the setpoint of every control cycle)."""
         xs = self.x
         if not (x > xs[0] and x < xs[-1]):
             q_end, dq_end = self.at(x)
             return q_end.tolist(), dq_end.tolist()
-        i = min(max(int(np.searchsorted(xs, x, side="right")) - 1, 0), xs.size - 2)
-        s = float(x - xs[i])
-        rows = self._rows.get(i)
-        if rows is None:
-            rows = tuple(a[i].tolist() for a in (self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2))
-            if len(self._rows) > 64:
-                self._rows.clear()
-            self._rows[i] = rows
-        c0, d, a1, tau, qk, vk, a2 = rows
-        q: list[float] = []
-        dq: list[float] = []
-        for j in range(len(c0)):
-            if s < tau[j]:
-                q.append(c0[j] + d[j] * s + 0.5 * a1[j] * s * s)
-                dq.append(d[j] + a1[j] * s)
-            else:
-                u = s - tau[j]
-                q.append(qk[j] + vk[j] * u + 0.5 * a2[j] * u * u)
-                dq.append(vk[j] + a2[j] * u)
+        out = np.empty((2, self.c0.shape[1]))     # allocated here: cheaper than an array made in the kernel
+        _k_joint_at(xs, self.c0, self.d, self.a1, self.tau, self.q_knot, self.v_knot, self.a2, float(x), out)
+        q, dq = out.tolist()
         return q, dq
 
     def cell_bounds(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -272,7 +464,8 @@ def _check_ends(spline: JointPath, sig, arm, source: str) -> None:
 #: bytes the path tables and the verification rows take per grid point (GRID_S of recorded time),
 #: measured with the LWA 4P and its tool, rounded up: the issue's 1400 s recording grew to 1.2 GB;
 #: +~330 B since the control cycle's tables (axis lengths, accel_range's and brake_plan's per-cell
-#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc
+#: parts) are kept: 1731 B per point for the sample path's tables, measured with tracemalloc (+8 B
+#: since brake_plan's per-cell lower bounds)
 BYTES_PER_GRID_POINT = 2432
 
 
@@ -333,7 +526,8 @@ class PathKinematics:
         _check_ends(spline, sig, arm, source)
         n = int(math.ceil(self.T / GRID_S)) + 1
         self.sg = np.linspace(0.0, self.T, n)
-        self.h = self.sg[1] - self.sg[0] if n > 1 else 1.0
+        # a Python float: the control cycle's scalar arithmetic on it costs a third of numpy's (same numbers)
+        self.h = float(self.sg[1] - self.sg[0]) if n > 1 else 1.0
         self.inv_h = 1.0 / self.h
         self.n_cells = self.sg.size - 1
         self.q = spline(self.sg)
@@ -349,6 +543,8 @@ class PathKinematics:
         # the joint-limit check of whole maneuvers (``joint_ratio``)
         h = self.h
         self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi = spline.cell_bounds(h, n)
+        #: the per-cell intervals are finite (``_k_brake``'s shortcut)
+        self._finite_q = all(bool(np.isfinite(x).all()) for x in (self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi))
         q1_sup = np.maximum(np.abs(self.q1_lo), np.abs(self.q1_hi))
         q2_sup = np.maximum(np.abs(self.q2_lo), np.abs(self.q2_hi))
         self.qd_max = np.asarray(arm.qd_max, dtype=float)
@@ -381,7 +577,7 @@ class PathKinematics:
         seg = np.linalg.norm(np.diff(tip, axis=0), axis=1)
         self.path_len = np.concatenate([[0.0], np.cumsum(seg)])     # m travelled by the tool tip
         self.window = max(1, int(round(0.5 / self.h)))      # braking looks 0.5 s of σ ahead
-        self.qdd_max = np.asarray(arm.qdd_max)
+        self.qdd_max = np.asarray(arm.qdd_max, dtype=float)
         # next grid index at which the arm is at rest in joint space (the path itself stops)
         still = np.max(np.abs(self.dq), axis=1) < 1e-6
         nxt = np.full(self.sg.size, self.sg.size - 1)
@@ -390,7 +586,7 @@ class PathKinematics:
             if still[i]:
                 last = i
             nxt[i] = last
-        self.rest_ahead = nxt
+        self.rest_sig = self.sg[nxt]            # σ there (``rest_sigma``)
         # per cell, the largest need per unit of |σ''|, of σ'² and of σ' over the joints (a coarse,
         # sign-blind bound of ``joint_ratio``'s, used only to accept a ramp quickly)
         q1abs = np.maximum(np.abs(self.q1_lo), np.abs(self.q1_hi))
@@ -398,12 +594,57 @@ class PathKinematics:
         self.need_acc1 = (q1abs / self.qdd_max).max(axis=1)
         self.need_acc2 = (q2abs / self.qdd_max).max(axis=1)
         self.need_vel = (q1abs / self.qd_max).max(axis=1)
-        # the per-cell tables read by range maxima (``range_max``) are finite: plain max may be used
-        self._finite_tables = all(bool(np.all(np.isfinite(a))) for a in
-                                  (self.need_acc1, self.need_acc2, self.need_vel, self.speed_sup, self.acc_sup))
         #: per speed bucket s (``BRAKE_SPEEDS``): β per cell proven for every start speed <= s
-        self.brake_tables = [self._brake_table(v) for v in BRAKE_SPEEDS]
+        self._accel_t: tuple | None = None       # ``_accel_tables``
+        self.brake_tables = np.array([self._brake_table(v) for v in BRAKE_SPEEDS])     # (buckets, n-1)
+        self._brake_speeds = np.array(BRAKE_SPEEDS)
+        self._brake_lb = self._brake_cells(1.0)[0]      # ``_k_brake``'s per-cell lower bounds (speed 1)
         self.brake_table = self.brake_tables[0]
+        self.warm()
+
+    def warm(self) -> None:
+        """Run every compiled kernel of the control cycle over this path's tables once (the path's,
+        and the hand-occupancy test of ``occupancy``). Why: numba
+        compiles (or loads from its cache) a kernel at its first call, 0.2-0.4 s of CPU in all,
+        several seconds without a cache; a controller pays it when it builds its verifier, not in
+        its first cycle. Nothing is kept (only the kernels' tables of ``accel_range``)."""
+        from .maneuver import Maneuver
+        from .occupancy import first_touch
+        mid = 0.5 * self.T
+        try:
+            sig = np.array([mid, mid + 1e-3])
+            c = self.cell(mid)
+            for p in (self.ball_c[c], self.ball_c[c] + 10.0 * float(self.ball_r[c]) + 1.0):   # near, far
+                first_touch(sig, 0.01, float(p[0]), float(p[1]), float(p[2]), 0.1, 1.0, 0.0, 0.0, 0.0, self.inv_h,
+                            self.n_cells, self.ball_c, self.ball_r, self.inflate, self.cap1, self.cap_ab, self.cap_L2,
+                            self.cap_ok, self.cap_inv_L2, self.cap_r)
+            self.accel_range(mid, 0.5, ahead=False, span=0.01)
+            self.brake_plan(mid, 0.5)
+            self.brake_plan(mid, 1.5)                               # above the tables: the iteration
+            self.spline.at_lists(mid)
+            for beta, rest, proven in ((1e3, math.inf, True), (1e-3, self.T, False)):     # a brake, a coast
+                man = Maneuver(0.0, mid, 0.5, 0.5, 0.01, beta, rest, proven)
+                self.joint_ratio(man)
+                self.joint_ratio(man, coarse=False)
+                man.sig_samples(np.linspace(0.0, man.duration, 3))
+        except (ValueError, ArithmeticError):   # fails the same way in a cycle, which then is not verified
+            pass
+
+    def _brake_cells(self, s_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per cell, for a brake passing it at any σ'² = e in [0, s_max²] (``_brake_table``): the
+        smallest over joints of the bounds (a - max(q''_hi s², 0)) / -q'_lo and (a + min(q''_lo s², 0))
+        / q'_hi on β (inf where no joint bounds it), and whether the cell fits at all."""
+        a = self.qdd_max
+        lo1, hi1, lo2, hi2 = self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi
+        s2 = s_max * s_max
+        up, dn = np.maximum(hi2 * s2, 0.0), np.minimum(lo2 * s2, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b_up = np.where(lo1 < -1e-12, (a - up) / np.where(lo1 < -1e-12, -lo1, 1.0), np.inf)
+            b_dn = np.where(hi1 > 1e-12, (a + dn) / np.where(hi1 > 1e-12, hi1, 1.0), np.inf)
+        b = np.minimum(b_up, b_dn).min(axis=1)
+        fits = np.all(up <= a, axis=1) & np.all(dn >= -a, axis=1)
+        fits &= np.all(np.maximum(np.abs(lo1), np.abs(hi1)) * s_max <= JOINT_TOL * self.qd_max, axis=1)
+        return b, fits
 
     def _brake_table(self, s_max: float = 1.0) -> np.ndarray:
         """β_i [1/s] per cell i: a constant path deceleration proven within the joint limits for a
@@ -418,17 +659,9 @@ class PathKinematics:
         ends within s_max²/(2β) of σ past the cell, so β is proven if it is below that bound on every
         cell up to there. The largest such β of a geometric ladder (<= 4 % below the supremum) is kept.
         """
-        a = self.qdd_max
-        lo1, hi1, lo2, hi2 = self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi
-        s2 = s_max * s_max
-        up, dn = np.maximum(hi2 * s2, 0.0), np.minimum(lo2 * s2, 0.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            b_up = np.where(lo1 < -1e-12, (a - up) / np.where(lo1 < -1e-12, -lo1, 1.0), np.inf)
-            b_dn = np.where(hi1 > 1e-12, (a + dn) / np.where(hi1 > 1e-12, hi1, 1.0), np.inf)
-        b = np.minimum(b_up, b_dn).min(axis=1)
-        fits = np.all(up <= a, axis=1) & np.all(dn >= -a, axis=1)
-        fits &= np.all(np.maximum(np.abs(lo1), np.abs(hi1)) * s_max <= JOINT_TOL * self.qd_max, axis=1)
+        b, fits = self._brake_cells(s_max)
         b = np.where(fits, np.maximum(b, 0.0), 0.0)                 # (n-1,), per cell
+        s2 = s_max * s_max
         m = b.size
         # sparse table of forward minima: lev[k][i] = min(b[i : i + 2^k]) (inf past the end)
         lev = [np.concatenate([b, [np.inf]])]
@@ -494,28 +727,21 @@ class PathKinematics:
         q'' = q'(σ) σ'' + q''(σ) σ'^2, for every path speed in [0, sdot] and, with ``ahead``, at
         every point of the next 0.5 s of path (braking runs that far), else of the next ``span`` [s]
         of σ (a ramp over one cycle covers at most cycle × max σ')."""
-        i = min(int(sig / self.h), self.sg.size - 1)
-        j = min(self.sg.size, i + (self.window if ahead else int(math.ceil(span / self.h)) + 2))
-        t = self._accel_tables()
-        moving_rows, moving, d1, c34lo, c34hi = t
-        if moving_rows[j] == moving_rows[i]:          # no joint moves on these grid points
-            return -BETA_MAX, BETA_MAX
-        a = self.qdd_max
-        mv, d1 = moving[i:j], d1[i:j]
-        d2 = self.ddq[i:j] * sdot * sdot
-        # speed sdot:  -a <= d1 x + d2 <= a ;  speed 0:  -a <= d1 x <= a  (the latter precomputed)
-        c1, c2 = (self._neg_qdd_max - d2) / d1, (a - d2) / d1
-        lows = np.where(mv, np.maximum(np.minimum(c1, c2), c34lo[i:j]), -np.inf)
-        highs = np.where(mv, np.minimum(np.maximum(c1, c2), c34hi[i:j]), np.inf)
-        lo, hi = float(lows.max()), float(highs.min())
-        return max(lo, -BETA_MAX), min(hi, BETA_MAX)
+        h, size = self.h, self.n_cells + 1
+        i = min(int(sig / h), size - 1)
+        if i < 0:              # the kernel would read the tables from their end
+            raise ValueError(f"accel_range: σ = {sig!r} lies before the path")
+        j = min(size, i + (self.window if ahead else int(math.ceil(span / h)) + 2))
+        moving_rows, moving, d1, c34lo, c34hi = self._accel_t or self._accel_tables()
+        return _k_accel_range(self.ddq, moving_rows, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max,
+                              i, j, float(sdot), BETA_MAX)
 
     def _accel_tables(self) -> tuple:
         """What ``accel_range`` needs that does not depend on the path speed, per grid point and
         joint, built on first use: which joints move (|q'| > 1e-9), the running count of grid points
         with any moving joint, q' (1 where at rest, masked), and the bounds -a/q', a/q' of σ'' at rest.
         The same operations as computing them per call, so the same numbers."""
-        t = getattr(self, "_accel_t", None)
+        t = self._accel_t
         if t is None:
             a = self.qdd_max
             moving = np.abs(self.dq) > 1e-9
@@ -539,42 +765,16 @@ class PathKinematics:
         Fast path: the per-cell table (``_brake_table``), proven for every speed <= 1."""
         if sdot <= BRAKE_SPEEDS[0]:
             i = min(max(int(sig / self.h), 0), self.sg.size - 2)
-            for v, table in zip(BRAKE_SPEEDS[::-1], self.brake_tables[::-1]):      # slowest bucket first
-                if sdot <= v:
-                    beta = float(table[i])
-                    if beta > 0.0 and sig + sdot * sdot / (2.0 * beta) <= self.T:
-                        return beta, True
+            beta = _k_brake_lookup(self.brake_tables, self._brake_speeds, i, float(sig), float(sdot), self.T)
+            if beta > 0.0:
+                return beta, True
         lo, _ = self.accel_range(sig, sdot, ahead=False)
         beta = -lo if lo < 0 else 0.0
-        a = self.qdd_max
         neg, neg_div, pos, pos_div = self._brake_masks()
-        for _ in range(6):
-            if beta <= 1e-3:
-                return 1e-3, False
-            end = min(sig + sdot * sdot / (2 * beta), self.T)
-            i0, i1 = self.cell(sig), self.cell(end)
-            e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(self.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
-            e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(self.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
-            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
-            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
-            up = np.maximum(d2hi * e1, d2hi * e2)           # largest q''σ'^2 on the cell
-            dn = np.minimum(d2lo * e1, d2lo * e2)           # smallest
-            # σ'' = -β:  -β d1 + q''σ'^2 <= a  (binding at d1lo < 0),  >= -a  (binding at d1hi > 0);
-            # the masks and divisors do not depend on the brake (``_brake_masks``)
-            n1 = np.where(neg[i0:i1 + 1], (a - up) / neg_div[i0:i1 + 1], np.inf)
-            n2 = np.where(pos[i0:i1 + 1], (a + dn) / pos_div[i0:i1 + 1], np.inf)
-            b_new = max(float(min(n1.min(), n2.min())), 0.0)
-            if b_new >= beta * (1 - 1e-9):
-                # the upper bounds on β hold; check the whole need too (where the recorded motion
-                # itself needs more than the limits, braking cannot fix it: not proven)
-                lo = np.minimum(-beta * d1lo, -beta * d1hi) + dn
-                hi = np.maximum(-beta * d1lo, -beta * d1hi) + up
-                need = max(float((np.maximum(np.abs(lo), np.abs(hi)) / a).max()),
-                           float((np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(np.maximum(e1, e2)) / self.qd_max).max()))
-                return float(beta), (need <= JOINT_TOL and beta <= BETA_MAX
-                                     and sig + sdot * sdot / (2 * beta) <= self.T)
-            beta = b_new
-        return float(min(max(beta, 1e-3), BETA_MAX)), False
+        b, proven = _k_brake(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, neg, neg_div, pos, pos_div,
+                             self.qdd_max, self.qd_max, self.T, self.inv_h, float(sig), float(sdot), float(beta),
+                             JOINT_TOL, BETA_MAX, self._finite_q, self._brake_lb)
+        return float(b), bool(proven)
 
     def _brake_masks(self) -> tuple:
         """``brake_plan``'s per-cell masks q'_lo < -1e-12, q'_hi > 1e-12 and the divisors -q'_lo, q'_hi
@@ -587,8 +787,9 @@ class PathKinematics:
 
     def joint_ratio(self, man: Maneuver, coarse: bool = True) -> float:
         """Largest need of the maneuver over every instant and joint, as a multiple of the joint
-        limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or, when a coarser bound of it is
-        already within ``JOINT_TOL``, that bound: callers only compare it with the tolerance). On each phase (ramp, brake,
+        limits: max(|q'|σ' / qd_max, |q'σ'' + q''σ'²| / qdd_max) (or a coarser bound of it wherever
+        that is proven to fall on the same side of ``JOINT_TOL``: callers only compare it with the
+        tolerance, so either way they decide the same, and the value still bounds the need). On each phase (ramp, brake,
         coast) σ'' is constant and σ'² is linear in σ, so on every grid cell the need is bounded
         by interval arithmetic on the cell's q', q'' intervals: a bound, not samples. A maneuver
         running past the recording's end holds still there (the interpolant ends at rest, and
@@ -603,25 +804,27 @@ class PathKinematics:
         return out
 
     def _joint_ratio(self, man: Maneuver, coarse: bool) -> float:
-        parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         proven = man.brake_proven and not man._coast
-        if coarse and not man._coast and (proven or man._t_stop <= 0) and man._sig_c > man.sig0 and man.sig0 < self.T:
+        sig0, sig_c, T = man.sig0, man._sig_c, self.T
+        if coarse and not man._coast and (proven or man._t_stop <= 0) and sig_c > sig0 and sig0 < T:
             # the ramp alone: |q' σ'' + q'' σ'²| <= |q'| |σ''| + |q''| σ'², per joint, maximised over
             # the cells separately -- larger than the interval bound below, so if it is within the
             # tolerance, so is that; otherwise the interval bound decides
-            i0 = min(int(man.sig0 / self.h), self.sg.size - 2)
-            i1 = min(int(min(man._sig_c, self.T) / self.h), self.sg.size - 2) + 1
-            s2 = max(man.sd0, man.sd1) ** 2
-            rmax = self.range_max
-            rough = max(abs(man._acc) * rmax(self.need_acc1, i0, i1) + s2 * rmax(self.need_acc2, i0, i1),
-                        math.sqrt(s2) * rmax(self.need_vel, i0, i1))
+            top = self.n_cells - 1
+            i0 = min(int(sig0 / self.h), top)
+            i1 = min(int(min(sig_c, T) / self.h), top) + 1
+            rough = _k_ramp_need(self.need_acc1, self.need_acc2, self.need_vel, i0, i1, float(abs(man._acc)),
+                                 float(max(man.sd0, man.sd1) ** 2))
             if rough <= JOINT_TOL:
                 return rough
+        parts = [(sig0, sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
         if man._coast:                       # coast at sd1, then its final stop (``Maneuver``)
             a, b, k = man.stop_phase()
             bound = self._coast_bound(man, a, b, k) if coarse else math.inf
             if bound <= JOINT_TOL:
                 return bound
+            if coarse and self._coast_floor(man, a) > JOINT_TOL:
+                return bound                 # above the tolerance, as the interval bound is
             parts.append((man._sig_c, a, man.sd1 ** 2, man.sd1 ** 2, 0.0))
             parts.append((a, b, man.sd1 ** 2, 0.0, -k))
         elif man._t_stop > 0 and not proven:   # a proven brake needs no second look
@@ -629,34 +832,20 @@ class PathKinematics:
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, 0.0, -man.beta))
         worst = 0.0
         for a, b, s2a, s2b, x in parts:
-            if b <= a:
+            if b <= a or a >= self.T:
                 continue
             k = (s2b - s2a) / (b - a)                   # σ'² = s2a + k (σ - a) on the phase
-            if a >= self.T:
-                continue
-            b = min(b, self.T)
-            i0, i1 = int(self.cells(a)), int(self.cells(b))
-            lo_s = np.maximum(self.sg[i0:i1 + 1], a)
-            hi_s = np.minimum(self.sg[i0 + 1:i1 + 2], b)
-            e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
-            e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
-            s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
-            d1lo, d1hi = self.q1_lo[i0:i1 + 1], self.q1_hi[i0:i1 + 1]
-            d2lo, d2hi = self.q2_lo[i0:i1 + 1], self.q2_hi[i0:i1 + 1]
-            lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
-            hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
-            acc = np.maximum(np.abs(lo), np.abs(hi)) / self.qdd_max
-            vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / self.qd_max
-            worst = max(worst, float(acc.max()), float(vel.max()))
+            need = _k_phase_need(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, self.qdd_max,
+                                 self.qd_max, self.inv_h, float(a), float(min(b, self.T)), float(s2a), float(k),
+                                 float(x))
+            if need > worst or need != need:            # a NaN need is kept (never read as small)
+                worst = need
         return worst
 
     def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
-        """``float(arr[i:j].max())`` of a per-cell table (j > i): for a few cells in plain floats
-        (the same number: a maximum is exact), else numpy. NaN tables always take numpy's max,
-        which propagates NaN (Python's max may not)."""
-        if j - i <= 16 and self._finite_tables:
-            return max(arr[i:j].tolist())
-        return float(arr[i:j].max())
+        """``float(arr[i:j].max())`` of a per-cell table (j > i), NaN if any element is (a compiled
+        loop: the same number, a maximum is exact)."""
+        return float(_k_range_max(arr, i, j))
 
     def cell(self, sig: float) -> int:
         """``cells`` of one σ, in plain ints (the same arithmetic)."""
@@ -687,7 +876,22 @@ class PathKinematics:
             out = max(out, need, acc)
         return out * (1.0 + 1e-12)
 
+    def _coast_floor(self, man: Maneuver, a: float) -> float:
+        """A lower bound of ``joint_ratio``'s interval bound for a coast, from its phase at constant
+        speed sd1 (σ_c to a) alone. There σ'' = 0 and σ'² = sd1², so the interval bound on a cell is
+        max over joints of max(|q''|) sd1² / qdd_max and max(|q'|) sd1 / qd_max: the per-cell tables
+        ``need_acc2``, ``need_vel`` times sd1², sd1, the same three numbers multiplied in another order
+        (a few units of rounding apart; 1e-9 covers them). Why: most coasts the controller refuses
+        run through a stretch the recorded motion itself cannot take at sd1, and the interval bound
+        over their ~1000 cells cost 0.1-0.2 ms per candidate, several times in a cycle."""
+        lo, hi = man._sig_c, min(a, self.T)
+        if not (a > lo and lo < self.T):
+            return 0.0
+        i0, i1 = self.cell(lo), self.cell(hi) + 1
+        s = man.sd1
+        return max(s * self.range_max(self.need_vel, i0, i1), s * s * self.range_max(self.need_acc2, i0, i1)) * (1.0 - 1e-9)
+
     def rest_sigma(self, sig: float) -> float:
         """σ of the next point where the recorded path itself is at rest."""
         i = min(int(math.ceil(sig / self.h - 1e-9)), self.sg.size - 1)
-        return float(self.sg[self.rest_ahead[i]])
+        return float(self.rest_sig[i])
