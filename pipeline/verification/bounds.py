@@ -115,9 +115,14 @@ ROW_BLOCK = 32
 def row_blocks(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``largest_row``'s blocks of the rows of m (k, 4): per block of ``ROW_BLOCK`` consecutive rows
     the largest coefficient of each column, tops (blocks, 4), and the blocks' first rows, starts
-    (blocks + 1,) (the last entry k)."""
+    (blocks + 1,) (the last entry k). A column of a block holding a non-finite coefficient gets the top +inf:
+    with a multiplier of 0 the block's bound is then NaN, as that row is (±inf or NaN times 0; a
+    finite top would let the block be passed over), otherwise +inf, so its rows are all visited."""
     starts = np.append(np.arange(0, m.shape[0], ROW_BLOCK), m.shape[0]).astype(np.intp)
-    tops = np.maximum.reduceat(m, starts[:-1], axis=0) if m.shape[0] else np.zeros((0, 4))
+    if not m.shape[0]:
+        return np.zeros((0, 4)), starts
+    tops = np.maximum.reduceat(m, starts[:-1], axis=0)
+    tops[np.logical_or.reduceat(~np.isfinite(m), starts[:-1], axis=0)] = np.inf
     return np.ascontiguousarray(tops, dtype=float), starts
 
 
