@@ -21,6 +21,7 @@ import pytest
 
 from nmrf.pipeline.verification.maneuver import Maneuver, _candidate
 from nmrf.pipeline.verification.settings import BETA_MAX, COAST_STOP_S, JOINT_TOL
+from tests.test_path_kernels import ref_brake_iteration, ref_joint_ratio
 
 RUNS = Path(__file__).resolve().parents[1] / "datasets" / "sample" / "lwa4p_runs.mcap"
 
@@ -60,72 +61,6 @@ def ref_accel_lo(p, sig, sdot):
     c1, c2 = (-a - d2) / d1, (a - d2) / d1
     lows = np.where(mv, np.maximum(np.minimum(c1, c2), np.minimum(c3, c4)), -np.inf)
     return max(float(lows.max()), -BETA_MAX)
-
-
-def ref_brake_iteration(p, sig, sdot, beta):
-    """main's ``brake_plan`` after its table, from the first guess β (array expressions)."""
-    a = p.qdd_max
-    neg, pos = p.q1_lo < -1e-12, p.q1_hi > 1e-12
-    neg_div, pos_div = np.where(neg, -p.q1_lo, 1.0), np.where(pos, p.q1_hi, 1.0)
-    top = p.sg.size - 2
-    for _ in range(6):
-        if beta <= 1e-3:
-            return 1e-3, False
-        end = min(sig + sdot * sdot / (2 * beta), p.T)
-        i0, i1 = min(max(int(sig * p.inv_h), 0), top), min(max(int(end * p.inv_h), 0), top)
-        e1 = np.maximum(sdot * sdot - 2 * beta * (np.maximum(p.sg[i0:i1 + 1], sig) - sig), 0.0)[:, None]
-        e2 = np.maximum(sdot * sdot - 2 * beta * (np.minimum(p.sg[i0 + 1:i1 + 2], end) - sig), 0.0)[:, None]
-        d1lo, d1hi = p.q1_lo[i0:i1 + 1], p.q1_hi[i0:i1 + 1]
-        d2lo, d2hi = p.q2_lo[i0:i1 + 1], p.q2_hi[i0:i1 + 1]
-        up = np.maximum(d2hi * e1, d2hi * e2)
-        dn = np.minimum(d2lo * e1, d2lo * e2)
-        n1 = np.where(neg[i0:i1 + 1], (a - up) / neg_div[i0:i1 + 1], np.inf)
-        n2 = np.where(pos[i0:i1 + 1], (a + dn) / pos_div[i0:i1 + 1], np.inf)
-        b_new = max(float(min(n1.min(), n2.min())), 0.0)
-        if b_new >= beta * (1 - 1e-9):
-            lo = np.minimum(-beta * d1lo, -beta * d1hi) + dn
-            hi = np.maximum(-beta * d1lo, -beta * d1hi) + up
-            need = max(float((np.maximum(np.abs(lo), np.abs(hi)) / a).max()),
-                       float((np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(np.maximum(e1, e2)) / p.qd_max).max()))
-            return float(beta), (need <= JOINT_TOL and beta <= BETA_MAX and sig + sdot * sdot / (2 * beta) <= p.T)
-        beta = b_new
-    return float(min(max(beta, 1e-3), BETA_MAX)), False
-
-
-def ref_phase_need(p, a, b, s2a, s2b, x):
-    k = (s2b - s2a) / (b - a)
-    b = min(b, p.T)
-    top = p.sg.size - 2
-    i0, i1 = min(max(int(a * (1.0 / p.h)), 0), top), min(max(int(b * (1.0 / p.h)), 0), top)
-    lo_s = np.maximum(p.sg[i0:i1 + 1], a)
-    hi_s = np.minimum(p.sg[i0 + 1:i1 + 2], b)
-    e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
-    e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
-    s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
-    d1lo, d1hi = p.q1_lo[i0:i1 + 1], p.q1_hi[i0:i1 + 1]
-    d2lo, d2hi = p.q2_lo[i0:i1 + 1], p.q2_hi[i0:i1 + 1]
-    lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
-    hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
-    acc = np.maximum(np.abs(lo), np.abs(hi)) / p.qdd_max
-    vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / p.qd_max
-    return max(float(acc.max()), float(vel.max()))
-
-
-def ref_joint_ratio(p, man):
-    """main's interval bound (``joint_ratio(man, coarse=False)``)."""
-    parts = [(man.sig0, man._sig_c, man.sd0 ** 2, man.sd1 ** 2, man._acc)]
-    if man._coast:
-        a, b, k = man.stop_phase()
-        parts.append((man._sig_c, a, man.sd1 ** 2, man.sd1 ** 2, 0.0))
-        parts.append((a, b, man.sd1 ** 2, 0.0, -k))
-    elif man._t_stop > 0 and not (man.brake_proven and not man._coast):
-        parts.append((man._sig_c, float(man.state(man.duration)[0]), man.sd1 ** 2, 0.0, -man.beta))
-    worst = 0.0
-    for a, b, s2a, s2b, x in parts:
-        if b <= a or a >= p.T:
-            continue
-        worst = max(worst, ref_phase_need(p, a, b, s2a, s2b, x))
-    return worst
 
 
 def dense_need(p, sig, sd, sdd) -> float:
