@@ -127,7 +127,7 @@ def test_accel_range_is_the_array_computation(path):
     for sig, sd in _states(path, rng, 3000):
         span = float(rng.choice([0.0, 0.01, 0.05]))
         sig = min(sig, path.T)
-        assert path.accel_range(sig, sd, ahead=False, span=span) == ref_accel_range(path, sig, sd, span)
+        assert path.accel_range(sig, sd, span=span) == ref_accel_range(path, sig, sd, span)
 
 
 def test_brake_plan_iteration_is_the_array_computation(path):
@@ -139,7 +139,7 @@ def test_brake_plan_iteration_is_the_array_computation(path):
     for sig, sd in _states(path, rng, 1500):
         if sd <= 0.0:
             continue
-        lo, _ = path.accel_range(sig, sd, ahead=False)
+        lo, _ = path.accel_range(sig, sd)
         for beta in (-lo if lo < 0 else 0.0, float(rng.uniform(0.0, 60.0))):
             try:
                 want = ref_brake_iteration(path, sig, sd, beta)
@@ -251,7 +251,7 @@ def test_a_nan_in_the_tables_is_never_read_as_within_the_limits():
         except ValueError:
             proven = False
         assert not proven
-        lo, hi = p.accel_range(p.sg[c], sd, ahead=False, span=0.01)
+        lo, hi = p.accel_range(p.sg[c], sd, span=0.01)
         assert math.isnan(lo) and math.isnan(hi)
 
 
@@ -259,7 +259,7 @@ def test_kernels_never_read_the_tables_from_their_end(path):
     """A σ before the path (a caller's fault) is an error, never a bound read from the tables'
     other end (numba, like numpy, wraps negative indices)."""
     with pytest.raises(ValueError):
-        path.accel_range(-5.0 * path.h, 0.5, ahead=False, span=0.01)
+        path.accel_range(-5.0 * path.h, 0.5, span=0.01)
     with pytest.raises(ValueError):
         path.range_max(path.need_vel, -3, 2)
     man = Maneuver(0.0, -5.0 * path.h, 0.5, 0.5, 0.01, 1.0, math.inf, True)

@@ -46,7 +46,7 @@ def paths():
 # ---------------------------------------------------------------- main's definitions
 
 def ref_accel_lo(p, sig, sdot):
-    """main's ``accel_range(sig, sdot, ahead=False)[0]`` (span 0)."""
+    """main's ``accel_range(sig, sdot)[0]`` (span 0)."""
     i = min(int(sig / p.h), p.sg.size - 1)
     j = min(p.sg.size, i + 2)
     moving = np.abs(p.dq) > 1e-9

@@ -225,7 +225,7 @@ def test_bounds_hold_against_dense_evaluation_of_sample_maneuvers(sample_path):
     for _ in range(30):
         sig0 = rng.uniform(0.4, path.T - 0.5)
         sd0 = rng.choice([0.0, rng.uniform(0, 1), 1.0])
-        lo, hi = path.accel_range(sig0, max(sd0, 1e-3), ahead=False)
+        lo, hi = path.accel_range(sig0, max(sd0, 1e-3))
         sd1 = float(np.clip(sd0 + rng.uniform(min(lo, 0) * 0.5, max(hi, 0)) * 0.01, 0.0, 1.0))
         if sd0 == 0 and sd1 == 0:
             sd1 = 0.05

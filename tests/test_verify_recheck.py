@@ -132,7 +132,7 @@ def near_standstill_maneuvers(path, cycle: float = 0.01, limit: int = 40):
         if man._coast and len(out) < limit:
             out.append(man)
     for sig in np.arange(0.0, path.T - 0.05, 0.5):
-        lo, hi = path.accel_range(float(sig), 1e-3, ahead=False, span=cycle)
+        lo, hi = path.accel_range(float(sig), 1e-3, span=cycle)
         if hi > 0:
             out.append(_candidate(path, 0.0, float(sig), 0.0, min(1.0, hi * cycle), cycle))
     return out

@@ -421,7 +421,7 @@ class OnlineVerifier:
         if self._pending is not None:             # the fail-safe runs out before the change of path
             self.last_maneuver = None
             return self._run_out(t_s, t)
-        lo, hi = path.accel_range(sig, max(sd, 1e-3), ahead=False, span=dt)
+        lo, hi = path.accel_range(sig, max(sd, 1e-3), span=dt)
         up = min(1.0, sd + max(hi, 0.0) * dt)
         down = max(0.0, sd + min(lo, 0.0) * 0.5 * dt)
         chosen: Maneuver | None = None

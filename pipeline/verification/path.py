@@ -576,7 +576,6 @@ class PathKinematics:
         self.tool_speed = np.linalg.norm(dP, axis=1)
         seg = np.linalg.norm(np.diff(tip, axis=0), axis=1)
         self.path_len = np.concatenate([[0.0], np.cumsum(seg)])     # m travelled by the tool tip
-        self.window = max(1, int(round(0.5 / self.h)))      # braking looks 0.5 s of σ ahead
         self.qdd_max = np.asarray(arm.qdd_max, dtype=float)
         # next grid index at which the arm is at rest in joint space (the path itself stops)
         still = np.max(np.abs(self.dq), axis=1) < 1e-6
@@ -618,7 +617,7 @@ class PathKinematics:
                 first_touch(sig, 0.01, float(p[0]), float(p[1]), float(p[2]), 0.1, 1.0, 0.0, 0.0, 0.0, self.inv_h,
                             self.n_cells, self.ball_c, self.ball_r, self.inflate, self.cap1, self.cap_ab, self.cap_L2,
                             self.cap_ok, self.cap_inv_L2, self.cap_r)
-            self.accel_range(mid, 0.5, ahead=False, span=0.01)
+            self.accel_range(mid, 0.5, span=0.01)
             self.brake_plan(mid, 0.5)
             self.brake_plan(mid, 1.5)                               # above the tables: the iteration
             self.spline.at_lists(mid)
@@ -722,16 +721,15 @@ class PathKinematics:
         w = w.reshape(w.shape + (1,) * (arr.ndim - 1))
         return arr[i] * (1 - w) + arr[i + 1] * w
 
-    def accel_range(self, sig: float, sdot: float, ahead: bool, span: float = 0.0) -> tuple[float, float]:
+    def accel_range(self, sig: float, sdot: float, span: float = 0.0) -> tuple[float, float]:
         """Feasible path accelerations σ'' [1/s] with every joint within its acceleration limit,
-        q'' = q'(σ) σ'' + q''(σ) σ'^2, for every path speed in [0, sdot] and, with ``ahead``, at
-        every point of the next 0.5 s of path (braking runs that far), else of the next ``span`` [s]
-        of σ (a ramp over one cycle covers at most cycle × max σ')."""
+        q'' = q'(σ) σ'' + q''(σ) σ'^2, for every path speed in [0, sdot] at every point of the next
+        ``span`` [s] of σ (a ramp over one cycle covers at most cycle × max σ')."""
         h, size = self.h, self.n_cells + 1
         i = min(int(sig / h), size - 1)
         if i < 0:              # the kernel would read the tables from their end
             raise ValueError(f"accel_range: σ = {sig!r} lies before the path")
-        j = min(size, i + (self.window if ahead else int(math.ceil(span / h)) + 2))
+        j = min(size, i + int(math.ceil(span / h)) + 2)
         moving_rows, moving, d1, c34lo, c34hi = self._accel_t or self._accel_tables()
         return _k_accel_range(self.ddq, moving_rows, moving, d1, c34lo, c34hi, self._neg_qdd_max, self.qdd_max,
                               i, j, float(sdot), BETA_MAX)
@@ -768,7 +766,7 @@ class PathKinematics:
             beta = _k_brake_lookup(self.brake_tables, self._brake_speeds, i, float(sig), float(sdot), self.T)
             if beta > 0.0:
                 return beta, True
-        lo, _ = self.accel_range(sig, sdot, ahead=False)
+        lo, _ = self.accel_range(sig, sdot)
         beta = -lo if lo < 0 else 0.0
         neg, neg_div, pos, pos_div = self._brake_masks()
         b, proven = _k_brake(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, neg, neg_div, pos, pos_div,
