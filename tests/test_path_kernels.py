@@ -107,10 +107,24 @@ def ref_joint_ratio(p, man):
         parts.append((man._sig_c, float(man.state(man.duration)[0]), man.sd1 ** 2, 0.0, -man.beta))
     worst = 0.0
     for a, b, s2a, s2b, x in parts:
-        if b <= a or a >= p.T:
+        if a >= p.T:
             continue
-        worst = max(worst, ref_phase_need(p, a, b, s2a, s2b, x))
+        worst = max(worst, ref_phase_need(p, a, b, s2a, s2b, x) if b > a else ref_point_need(p, a, b, s2a, s2b, x))
     return worst
+
+
+def ref_point_need(p, a, b, s2a, s2b, x):
+    """The interval bound on a phase whose σ span is 0 in floating point (b <= a): σ'' = x at the
+    cells from b to a, σ'² anywhere in [s2a, s2b] (either order)."""
+    i0, i1 = int(p.cells(min(a, b))), int(p.cells(min(a, p.T)))
+    s2lo, s2hi = max(min(s2a, s2b), 0.0), max(s2a, s2b, 0.0)
+    d1lo, d1hi = p.q1_lo[i0:i1 + 1], p.q1_hi[i0:i1 + 1]
+    d2lo, d2hi = p.q2_lo[i0:i1 + 1], p.q2_hi[i0:i1 + 1]
+    lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
+    hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
+    acc = np.maximum(np.abs(lo), np.abs(hi)) / p.qdd_max
+    vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / p.qd_max
+    return max(float(acc.max()), float(vel.max()))
 
 
 def _states(p, rng, n):

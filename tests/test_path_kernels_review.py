@@ -242,19 +242,34 @@ def _sub_ulp_brake(man) -> bool:
     return man._t_stop > 0 and not man.brake_proven and not float(man.state(man.duration)[0]) > man._sig_c
 
 
-@pytest.mark.xfail(strict=True, reason="pre-existing on main (not a kernel): a phase with b <= a is skipped")
-def test_a_brake_shorter_than_an_ulp_of_sigma_is_not_looked_at(paths):
-    """Found by this review, on main as well as on i19-path: a brake from σ' = 1e-7 at β = 29 travels
-    1.7e-16 of σ, below the ulp of σ = 9, so ``joint_ratio`` skips its phase (``b <= a``) and
-    never bounds its σ'' = -β: |q'| β / qdd_max is 5.4 there for 3.4 ns. The velocity it changes is
-    σ' |q'| (negligible), but "the largest need over every instant" does not hold."""
+def test_a_brake_shorter_than_an_ulp_of_sigma_is_bounded_too(paths):
+    """Found by this review (on main before the kernels as well): a brake from σ' = 1e-7 at β = 29
+    travels 1.7e-16 of σ, below the ulp of σ = 9, so ``joint_ratio`` skipped its phase (``b <= a``)
+    and never bounded its σ'' = -β: |q'| β / qdd_max is 5.4 there for 3.4 ns. Such a phase is now
+    bounded at its point of σ: the maneuver's bound is at least the need sampled densely over its
+    stop, and above the tolerance."""
     p = paths["sample"]
     man = Maneuver(0.0, 8.9739599767405, 0.0, 1e-7, 0.01, 29.287688994247954)
-    assert _sub_ulp_brake(man) and p.joint_ratio(man) <= JOINT_TOL
-    t_stop = man._t_stop
-    tau = man.cycle + np.linspace(0.0, t_stop, 50)[1:-1]
+    assert _sub_ulp_brake(man)
+    tau = man.cycle + np.linspace(0.0, man._t_stop, 50)[1:-1]
     sig, sd, sdd = man.state(tau)
-    assert dense_need(p, sig, sd, sdd) <= JOINT_TOL
+    need = dense_need(p, sig, sd, sdd)
+    assert need > JOINT_TOL
+    assert p.joint_ratio(man) >= need and p.joint_ratio(man, coarse=False) >= need
+    rng = np.random.default_rng(246)
+    seen = 0
+    for _ in range(400):           # sub-ulp brakes and coast stops anywhere on both paths
+        q = paths[str(rng.choice(["sample", "tight"]))]
+        sd1 = float(10 ** rng.uniform(-9, -6))
+        m = Maneuver(0.0, float(rng.uniform(1.0, q.T - 0.5)), 0.0, sd1, 0.01, float(rng.uniform(5.0, 50.0)),
+                     float(rng.choice([math.inf, q.T])))
+        if not _sub_ulp_brake(m):
+            continue
+        seen += 1
+        t = m.cycle + np.linspace(0.0, m._t_stop, 20)[1:-1]
+        s_, v_, a_ = m.state(t)
+        assert q.joint_ratio(m, coarse=False) >= dense_need(q, s_, v_, a_) * (1 - 1e-9)
+    assert seen > 20
 
 
 def test_joint_ratio_special_maneuvers_are_never_within_the_tolerance(paths):

@@ -829,15 +829,23 @@ class PathKinematics:
             sig_end = man.at(man.duration)[0]             # = state(duration)[0] (tests/test_maneuver.py)
             parts.append((man._sig_c, sig_end, man.sd1 ** 2, 0.0, -man.beta))
         worst = 0.0
+        tables = (self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, self.qdd_max, self.qd_max, self.inv_h)
         for a, b, s2a, s2b, x in parts:
-            if b <= a or a >= self.T:
+            if a >= self.T:
                 continue
-            k = (s2b - s2a) / (b - a)                   # σ'² = s2a + k (σ - a) on the phase
-            need = _k_phase_need(self.sg, self.q1_lo, self.q1_hi, self.q2_lo, self.q2_hi, self.qdd_max,
-                                 self.qd_max, self.inv_h, float(a), float(min(b, self.T)), float(s2a), float(k),
-                                 float(x))
-            if need > worst or need != need:            # a NaN need is kept (never read as small)
-                worst = need
+            if b > a:
+                k = (s2b - s2a) / (b - a)               # σ'² = s2a + k (σ - a) on the phase
+                needs = (_k_phase_need(*tables, float(a), float(min(b, self.T)), float(s2a), float(k), float(x)),)
+            else:
+                # a phase within an ulp of σ (a brake from σ' ~ 1e-7 travels ~1e-16): its σ'' = x still
+                # acts, at σ'² anywhere between s2a and s2b; the need is convex in σ'², so its largest
+                # value over that interval is at one of its ends (k = 0: σ'² fixed over the cell)
+                lo = float(min(b, a))
+                needs = tuple(_k_phase_need(*tables, lo, float(min(a, self.T)), float(s2), 0.0, float(x))
+                              for s2 in (s2a, s2b))
+            for need in needs:
+                if need > worst or need != need:        # a NaN need is kept (never read as small)
+                    worst = need
         return worst
 
     def range_max(self, arr: np.ndarray, i: int, j: int) -> float:
