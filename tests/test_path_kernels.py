@@ -77,15 +77,20 @@ def ref_brake_iteration(p, sig, sdot, beta):
 
 
 def ref_phase_need(p, a, b, s2a, s2b, x):
-    """``_joint_ratio``'s interval bound on one phase."""
-    k = (s2b - s2a) / (b - a)
-    b = min(b, p.T)
-    i0, i1 = int(p.cells(a)), int(p.cells(b))
-    lo_s = np.maximum(p.sg[i0:i1 + 1], a)
-    hi_s = np.minimum(p.sg[i0 + 1:i1 + 2], b)
-    e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
-    e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
-    s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
+    """``_joint_ratio``'s interval bound on one phase; on a phase whose σ span is 0 in floating
+    point (b <= a), σ'' = x at the cells from b to a with σ'² anywhere in [s2a, s2b]."""
+    if b > a:
+        k = (s2b - s2a) / (b - a)
+        b = min(b, p.T)
+        i0, i1 = int(p.cells(a)), int(p.cells(b))
+        lo_s = np.maximum(p.sg[i0:i1 + 1], a)
+        hi_s = np.minimum(p.sg[i0 + 1:i1 + 2], b)
+        e1 = np.maximum(s2a + k * (lo_s - a), 0.0)
+        e2 = np.maximum(s2a + k * (hi_s - a), 0.0)
+        s2lo, s2hi = np.minimum(e1, e2)[:, None], np.maximum(e1, e2)[:, None]
+    else:
+        i0, i1 = int(p.cells(min(a, b))), int(p.cells(min(a, p.T)))
+        s2lo, s2hi = max(min(s2a, s2b), 0.0), max(s2a, s2b, 0.0)
     d1lo, d1hi = p.q1_lo[i0:i1 + 1], p.q1_hi[i0:i1 + 1]
     d2lo, d2hi = p.q2_lo[i0:i1 + 1], p.q2_hi[i0:i1 + 1]
     lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
@@ -109,22 +114,8 @@ def ref_joint_ratio(p, man):
     for a, b, s2a, s2b, x in parts:
         if a >= p.T:
             continue
-        worst = max(worst, ref_phase_need(p, a, b, s2a, s2b, x) if b > a else ref_point_need(p, a, b, s2a, s2b, x))
+        worst = max(worst, ref_phase_need(p, a, b, s2a, s2b, x))
     return worst
-
-
-def ref_point_need(p, a, b, s2a, s2b, x):
-    """The interval bound on a phase whose σ span is 0 in floating point (b <= a): σ'' = x at the
-    cells from b to a, σ'² anywhere in [s2a, s2b] (either order)."""
-    i0, i1 = int(p.cells(min(a, b))), int(p.cells(min(a, p.T)))
-    s2lo, s2hi = max(min(s2a, s2b), 0.0), max(s2a, s2b, 0.0)
-    d1lo, d1hi = p.q1_lo[i0:i1 + 1], p.q1_hi[i0:i1 + 1]
-    d2lo, d2hi = p.q2_lo[i0:i1 + 1], p.q2_hi[i0:i1 + 1]
-    lo = np.minimum(d1lo * x, d1hi * x) + np.minimum(d2lo * s2lo, d2lo * s2hi)
-    hi = np.maximum(d1lo * x, d1hi * x) + np.maximum(d2hi * s2lo, d2hi * s2hi)
-    acc = np.maximum(np.abs(lo), np.abs(hi)) / p.qdd_max
-    vel = np.maximum(np.abs(d1lo), np.abs(d1hi)) * np.sqrt(s2hi) / p.qd_max
-    return max(float(acc.max()), float(vel.max()))
 
 
 def _states(p, rng, n):
