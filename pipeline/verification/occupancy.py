@@ -26,6 +26,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .path import _k_cell
+
 #: an interval is looked at exactly unless its ball bound clears the hand's reach by this [m]:
 #: far above the rounding of the bound (~1e-15 m), far below any gap
 BALL_MARGIN_M = 1e-9
@@ -146,8 +148,7 @@ def first_touch(sig, dur, px, py, pz, base, v_max, t_abs0, t_m, latency, inv_h, 
         x = sig[j]
         if not (x >= 0.0 and x < math.inf):
             return INVALID, -1, math.nan
-        y = x * inv_h                  # clipped before the cast: int() of y >= 2^63 is undefined in numba
-        cells[j] = int(y) if y < top else top
+        cells[j] = _k_cell(x, inv_h, top)
         if j and cells[j] < cells[j - 1]:          # σ runs backwards: not a maneuver along the path
             return INVALID, -1, math.nan
     c0 = cells[0]

@@ -134,9 +134,13 @@ def _k_range_max(arr, i, j):
 
 @njit(cache=True)
 def _k_cell(sig, inv_h, top):
-    """``PathKinematics.cell``: index of the grid cell holding σ, clipped to 0 .. top."""
-    i = int(sig * inv_h)
-    return 0 if i < 0 else (top if i > top else i)
+    """``PathKinematics.cell``: index of the grid cell holding σ, clipped to 0 .. top. Clipped before
+    the cast: numba's int() of a float at or above 2^63 (σ ~ 1e16 s) is undefined, not an error
+    (it came out negative and read the tables from their end); below 0 and NaN give 0, as before."""
+    y = sig * inv_h
+    if not y >= 0.0:
+        return 0
+    return int(y) if y < top else top
 
 
 @njit(cache=True)
