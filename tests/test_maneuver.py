@@ -3,7 +3,7 @@
 ``Maneuver``'s scalar paths (``at``, ``sig_samples``) describe the same motion as ``state``, the one
 the verifier's bounds are proven for: a mismatch would command a motion other than the verified one
 (a coast's final stop was once missing from the fast paths). The others (``JointPath.at_lists``,
-``Verifier._first_touch``, the sample times, ``PathKinematics._coast_bound``) are equal to, or in
+``occupancy.touch_search``, the sample times, ``PathKinematics._coast_bound``) are equal to, or in
 the case of the coarse joint bound never below, their reference computations."""
 
 from pathlib import Path
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from nmrf.pipeline.verification.maneuver import Maneuver
+from nmrf.pipeline.verification.occupancy import touch_search
 
 RUNS = Path(__file__).resolve().parents[1] / "datasets" / "sample" / "lwa4p_runs.mcap"
 
@@ -86,7 +87,7 @@ def test_joint_path_lists_are_at(sample_verifier):
 
 
 def test_lazy_first_touch_is_the_reference(sample_verifier):
-    """``Verifier._first_touch`` (capsule distances only where the ball bound does not clear the
+    """``occupancy.touch_search`` (capsule distances only where the ball bound does not clear the
     reach, in batches, stopping at the first touch) answers what the plain computation over every
     grid point answers: the same interval, the same hand distance, for hands near and far and for
     long coasts (thousands of cells) as well as short brakes."""
@@ -114,7 +115,8 @@ def test_lazy_first_touch_is_the_reference(sample_verifier):
         dc = path.ball_c[c0:c1 + 1] - p
         lb = np.sqrt(np.einsum("ij,ij->i", dc, dc)) - path.ball_r[c0:c1 + 1]
         want = v._touch_reference(p, c, reach)
-        got = v._first_touch(p, c, c0, lb, reach)
+        got = touch_search(*map(float, p), c, lb, reach, path.inflate, path.cap1, path.cap_ab, path.cap_L2,
+                           path.cap_ok, path.cap_r)
         assert got == want
         lazy_used += c1 - c0 > 64
         hits += want[0] >= 0

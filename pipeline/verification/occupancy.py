@@ -124,7 +124,8 @@ def _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok,
 
 @njit(cache=True, nogil=True)
 def touch_search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r):
-    """``_search`` for given cells, ball bounds and reaches (``Verifier._first_touch``)."""
+    """``_search`` for given cells, ball bounds and reaches (what tests/test_maneuver.py holds to
+    ``Verifier._touch_reference``)."""
     return _search(px, py, pz, cells, lb, reach, inflate, cap1, cap_ab, cap_L2, cap_ok, cap_r)
 
 

@@ -16,7 +16,7 @@ from nmrf.limits import MAX_HAND_LATENCY_S, MAX_SPEED_MPS, MAX_TRACKING_ERROR_M
 from .bounds import _force_bound, _horizon_steps, _tail_row, impact_time_s, largest_row, row_blocks, settling_time_s
 from .hand import HandMonitor, TrackMonitor
 from .maneuver import Maneuver
-from .occupancy import INVALID, first_touch, touch_search
+from .occupancy import INVALID, first_touch
 from .path import PathKinematics
 from .settings import JOINT_TOL, SAMPLE_S, VerifySettings
 
@@ -202,28 +202,10 @@ class Verifier:
         except Exception:           # anything numerical going wrong: not verified, never "safe"
             return CycleResult(False, math.nan, math.nan, math.nan, math.nan)
 
-    def _first_touch(self, p_m: np.ndarray, c: np.ndarray, c0: int, lb: np.ndarray,
-                     reach: np.ndarray) -> tuple[int, float]:
-        """(the first sample interval i whose capsules the hand's reach ``reach[i]`` may touch, or -1;
-        the hand's distance [m] to the capsules' surfaces at the maneuver's start), by the compiled
-        search of every cycle (``occupancy``): interval i spans the grid cells c[i] .. c[i+1]; it may
-        touch if the smallest lower bound of the capsule gap on its cells is not above its reach
-        (``_touch_reference``, the definition). Exact gaps are computed only on the intervals whose
-        ball bound ``lb`` (per cell from c0, <= the exact cell gap: ``PathKinematics.ball_r``) does
-        not clear the reach by ``occupancy.BALL_MARGIN_M``, from the start, stopping at the first touch; the
-        gaps it computes are the reference's numbers, so the result is the reference's."""
-        path = self.path
-        p = np.asarray(p_m, dtype=float)
-        cells = np.asarray(c, dtype=np.intp)
-        if cells[0] != c0:
-            raise ValueError("_first_touch: c0 must be the first sample's cell")
-        return touch_search(float(p[0]), float(p[1]), float(p[2]), cells, np.asarray(lb, dtype=float),
-                            np.asarray(reach, dtype=float), path.inflate, path.cap1, path.cap_ab, path.cap_L2,
-                            path.cap_ok, path.cap_r)
-
     def _touch_reference(self, p_m: np.ndarray, c: np.ndarray, reach: np.ndarray) -> tuple[int, float]:
-        """``_first_touch`` computed the plain way, on every grid point the maneuver passes (the
-        definition the tests hold the compiled search to; no cycle uses it)."""
+        """The first sample interval whose capsules the reach ``reach[i]`` may touch (-1: none) and the
+        hand's gap [m] at the first sample, computed the plain way on every grid point the maneuver
+        passes: the definition the tests hold the compiled search (``occupancy``) to; no cycle uses it."""
         path = self.path
         c0, c1 = int(c[0]), int(c[-1])
         d = _capsule_gaps(p_m, path, slice(c0, c1 + 2))       # at the grid points bounding the cells passed
